@@ -1,0 +1,149 @@
+"""Extreme Learning Machine readout and its regularized online-sequential update (OS-ELM).
+
+The parameterized skill (seed Eq. 3.2):
+
+    PS_i(tau) = sum_j W_out[i, j] * sigmoid(sum_k W_inp[j, k] * tau_hat_k + b_j)
+
+with tau_hat the task scaled from its declared bounds to [-1, 1]. W_inp and b are a fixed
+random projection; only W_out (F, N_H) is learned, by ridge regression
+
+    W_out = Y^T H (H^T H + gamma I)^-1                           (batch, ``fit``)
+
+or by recursive least squares started from P_0 = I / gamma, W_0 = 0 (regularized OS-ELM,
+Huynh & Won), one sample (h, y) at a time, with forgetting factor lam in (0, 1]:
+
+    k = P h / (lam + h^T P h)
+    W <- W + (y - W h) k^T
+    P <- (P - k h^T P) / lam                                      (``update``)
+
+With lam = 1, after k updates W equals the batch ridge solution on the same k samples
+(P_k = (gamma I + sum h h^T)^-1). With lam < 1, past samples and the regularization decay
+by lam per update (Zhao et al. 2012). P is re-symmetrized after every update so that
+float32 runs of many thousands of updates keep it symmetric.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxps import validation
+
+
+class ELMState(NamedTuple):
+    """Learnable state of an ELM readout."""
+
+    w_inp: jax.Array  # (N_H, E) fixed random input projection
+    b: jax.Array  # (N_H,) fixed random biases
+    w_out: jax.Array  # (F, N_H) readout weights
+    p: jax.Array  # (N_H, N_H) RLS inverse correlation matrix
+    n_updates: jax.Array  # () int32, samples consolidated so far
+
+
+class ELM(NamedTuple):
+    """ELM as pure functions closed over static sizes and task bounds.
+
+    Attributes:
+        init: (key, gamma) -> ELMState with W_out = 0 and P = I / gamma.
+        features: (state, tau (E,)) -> (N_H,) hidden activations h(tau).
+        predict: (state, tau (E,)) -> (F,) PS(tau), Eq. (3.2).
+        update: (state, tau (E,), y (F,), forgetting) -> state, one RLS step.
+        fit: (state, taus (N, E), ys (N, F), gamma) -> state, batch ridge regression.
+    """
+
+    n_hidden: int
+    n_out: int
+    init: Callable
+    features: Callable
+    predict: Callable
+    update: Callable
+    fit: Callable
+
+
+def scale_to_unit(tau: jax.Array, low: jax.Array, high: jax.Array) -> jax.Array:
+    """Affine map of tau from [low, high] to [-1, 1] (elementwise)."""
+    return 2.0 * (tau - low) / (high - low) - 1.0
+
+
+def make_elm(
+    task_low,
+    task_high,
+    n_hidden: int,
+    n_out: int,
+    input_scale: float = 1.0,
+    bias_scale: float = 1.0,
+    dtype=jnp.float32,
+) -> ELM:
+    """Build an ELM readout for tasks inside the box [task_low, task_high].
+
+    Args:
+        task_low, task_high: (E,) declared task bounds, low < high elementwise.
+        n_hidden: hidden units N_H.
+        n_out: output dimension F (policy parameters).
+        input_scale: W_inp entries ~ U(-input_scale, input_scale).
+        bias_scale: b entries ~ U(-bias_scale, bias_scale).
+        dtype: float dtype of the state (use float64 under ``jax.enable_x64`` for tiny gamma).
+
+    Returns:
+        ELM (init, features, predict, update, fit).
+
+    Raises:
+        ValueError: bad sizes or bounds.
+    """
+    low, high = validation.bounds("task bounds", task_low, task_high)
+    validation.positive_int("ELM n_hidden", n_hidden)
+    validation.positive_int("ELM n_out", n_out)
+    n_in = low.size
+    low_j, high_j = jnp.asarray(low, dtype), jnp.asarray(high, dtype)
+
+    def _check_gamma(gamma):
+        if not isinstance(gamma, jax.Array):  # traced/array gammas are the caller's job
+            validation.positive_float("ridge gamma", gamma)
+
+    def init(key: jax.Array, gamma) -> ELMState:
+        _check_gamma(gamma)
+        k_w, k_b = jax.random.split(key)
+        w_inp = jax.random.uniform(k_w, (n_hidden, n_in), dtype, -input_scale, input_scale)
+        b = jax.random.uniform(k_b, (n_hidden,), dtype, -bias_scale, bias_scale)
+        p = jnp.eye(n_hidden, dtype=dtype) / jnp.asarray(gamma, dtype)
+        return ELMState(w_inp, b, jnp.zeros((n_out, n_hidden), dtype), p, jnp.int32(0))
+
+    def features(state: ELMState, tau: jax.Array) -> jax.Array:
+        if tau.shape != (n_in,):
+            raise ValueError(f"tau must have shape ({n_in},), got {tau.shape}")
+        tau_hat = scale_to_unit(tau.astype(dtype), low_j, high_j)
+        return jax.nn.sigmoid(state.w_inp @ tau_hat + state.b)
+
+    def predict(state: ELMState, tau: jax.Array) -> jax.Array:
+        return state.w_out @ features(state, tau)  # Eq. (3.2)
+
+    def update(state: ELMState, tau: jax.Array, y: jax.Array, forgetting=1.0) -> ELMState:
+        if y.shape != (n_out,):
+            raise ValueError(f"target y must have shape ({n_out},), got {y.shape}")
+        h = features(state, tau)
+        ph = state.p @ h
+        gain = ph / (forgetting + h @ ph)
+        w_out = state.w_out + jnp.outer(y.astype(dtype) - state.w_out @ h, gain)
+        p = (state.p - jnp.outer(gain, ph)) / forgetting
+        p = 0.5 * (p + p.T)
+        return state._replace(w_out=w_out, p=p, n_updates=state.n_updates + 1)
+
+    def fit(state: ELMState, taus: jax.Array, ys: jax.Array, gamma) -> ELMState:
+        _check_gamma(gamma)
+        if taus.ndim != 2 or ys.ndim != 2 or taus.shape[0] != ys.shape[0]:
+            raise ValueError(f"taus (N, E) and ys (N, F) expected, got {taus.shape}, {ys.shape}")
+        h = jax.vmap(lambda t: features(state, t))(taus)  # (N, N_H)
+        a = h.T @ h + gamma * jnp.eye(n_hidden, dtype=dtype)
+        p = jnp.linalg.inv(a)
+        w_out = jnp.linalg.solve(a, h.T @ ys.astype(dtype)).T
+        return state._replace(w_out=w_out, p=0.5 * (p + p.T), n_updates=jnp.int32(taus.shape[0]))
+
+    return ELM(n_hidden, n_out, init, features, predict, update, fit)
+
+
+def readout_norm(state: ELMState) -> jax.Array:
+    """Frobenius norm ||W_out|| (the seed's measure of model complexity)."""
+    return jnp.linalg.norm(state.w_out)

@@ -1,0 +1,102 @@
+"""10-DOF planar arm: static postures reaching 2-D targets (seed Fig. 3.6/3.7, Table 3.1).
+
+As in the seed, the policy is a static posture, π_τ = θ: θ are the joint angles (rad).
+Forward kinematics of a serial planar chain with its base at the origin:
+
+    φ_i = θ_1 + ... + θ_i,   p(θ) = Σ_i l_i (cos φ_i, sin φ_i)
+
+Reward (seed Eq. 3.3a; the learner adds the regularization −α‖θ − θ_PS‖ of Eq. 3.3b):
+
+    R(θ; v) = −‖p(θ) − v‖²
+
+A posture succeeds when ‖p(θ) − v‖ ≤ ``tolerance`` (default 1 cm), i.e. the reward
+threshold is r_th = −tolerance². Default targets lie in the box x ∈ [0.45, 0.75] m,
+y ∈ [0.0, 0.3] m in front of the curled home posture (every joint at 0.15 rad, which puts
+the hand near (0.66, 0.53) m).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxps import validation
+from jaxps.tasks.base import RolloutInfo, Task, finite_or_worst, uniform_box_sampler
+
+DEFAULT_TARGET_LOW = (0.45, 0.0)
+DEFAULT_TARGET_HIGH = (0.75, 0.3)
+
+
+def forward_kinematics(theta: jax.Array, link_lengths: jax.Array) -> jax.Array:
+    """End-effector position (2,) of joint angles theta (n,) for link lengths (n,)."""
+    phi = jnp.cumsum(theta)
+    return jnp.stack([link_lengths @ jnp.cos(phi), link_lengths @ jnp.sin(phi)])
+
+
+def joint_positions(theta: jax.Array, link_lengths: jax.Array) -> jax.Array:
+    """Positions of the base and every joint/end of link, (n + 1, 2); for drawing."""
+    phi = jnp.cumsum(theta)
+    steps = link_lengths[:, None] * jnp.stack([jnp.cos(phi), jnp.sin(phi)], axis=1)
+    return jnp.concatenate([jnp.zeros((1, 2), steps.dtype), jnp.cumsum(steps, axis=0)])
+
+
+def make_planar_arm(
+    n_links: int = 10,
+    link_lengths=None,
+    target_low=DEFAULT_TARGET_LOW,
+    target_high=DEFAULT_TARGET_HIGH,
+    home_angle: float = 0.15,
+    tolerance: float = 0.01,
+    sigma0: float = 0.03,
+) -> Task:
+    """Build the planar-arm task family.
+
+    Args:
+        n_links: number of links and joints (F = n_links).
+        link_lengths: (n_links,) metres; default equal links of total length 1 m.
+        target_low, target_high: (2,) box of reaching targets (m).
+        home_angle: every joint of the home posture (rad).
+        tolerance: success radius (m); r_th = −tolerance².
+        sigma0: default initial CMA-ES step size (rad).
+
+    Returns:
+        Task with rollout_reward(thetas (N, n_links), tau (2,)).
+    """
+    n_links = validation.positive_int("n_links", n_links)
+    if link_lengths is None:
+        link_lengths = np.full(n_links, 1.0 / n_links)
+    lengths = validation.array_shape("link_lengths", link_lengths, (n_links,))
+    if np.any(lengths <= 0):
+        raise ValueError(f"link_lengths must be positive, got {lengths}")
+    low, high = validation.bounds("target bounds", target_low, target_high)
+    if low.shape != (2,):
+        raise ValueError(f"target bounds must be 2-D points, got shape {low.shape}")
+    tolerance = validation.positive_float("tolerance", tolerance)
+    sigma0 = validation.positive_float("sigma0", sigma0)
+    home_angle = validation.finite_float("home_angle", home_angle)
+    lengths_j = jnp.asarray(lengths, jnp.float32)
+
+    def rollout_reward(thetas: jax.Array, tau: jax.Array):
+        if thetas.ndim != 2 or thetas.shape[1] != n_links:
+            raise ValueError(f"thetas must have shape (N, {n_links}), got {thetas.shape}")
+        if tau.shape != (2,):
+            raise ValueError(f"tau must have shape (2,), got {tau.shape}")
+        hands = jax.vmap(lambda th: forward_kinematics(th, lengths_j))(thetas)
+        error = jnp.linalg.norm(hands - tau, axis=-1)
+        reward = finite_or_worst(-jnp.sum((hands - tau) ** 2, axis=-1))  # Eq. (3.3a)
+        error = jnp.where(jnp.isfinite(error), error, jnp.inf)
+        return reward, RolloutInfo(error=error, success=error <= tolerance)
+
+    sampler = uniform_box_sampler(low, high)
+    return Task(
+        name="planar-arm",
+        task_low=jnp.asarray(low, jnp.float32),
+        task_high=jnp.asarray(high, jnp.float32),
+        theta_home=jnp.full((n_links,), home_angle, jnp.float32),
+        sigma0=sigma0,
+        reward_threshold=-(tolerance**2),
+        rollout_reward=rollout_reward,
+        sample_train=sampler,
+        sample_eval=sampler,
+    )
