@@ -98,6 +98,7 @@ class Learner(NamedTuple):
 
     task: Task
     config: LearnerConfig
+    pop_size: int  # CMA-ES Nλ actually used
     init: Callable[[jax.Array, LearnerParams], LearnerState]
     predict: Callable[[LearnerState, jax.Array], jax.Array]
     evaluate: Callable[[LearnerState, jax.Array], tuple[jax.Array, jax.Array]]
@@ -258,6 +259,6 @@ def make_learner(task: Task, config: LearnerConfig = LearnerConfig()) -> Learner
         return jax.vmap(lambda k, t: search_from(k, t, home, params))(keys, taus)
 
     del task_dim
-    return Learner(task, config, init, predict, evaluate, step, run_tasks, run, search_from,
+    return Learner(task, config, search.pop_size, init, predict, evaluate, step, run_tasks, run, search_from,
                    sample_tasks, scratch)
 

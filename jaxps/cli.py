@@ -1,0 +1,50 @@
+"""Command line: ``jaxps list`` and ``jaxps run NAME [--quick] [--seeds N] [--out DIR]``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit code 2, no traceback
+        self.exit(2, f"jaxps: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="jaxps", description="Bootstrapping parameterized skills in JAX.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub.add_parser("list", help="name the experiments")
+    run = sub.add_parser("run", help="run an experiment")
+    run.add_argument("name", help="experiment name (see `jaxps list`)")
+    run.add_argument("--quick", action="store_true", help="small setting (CPU, minutes)")
+    run.add_argument("--seeds", type=int, default=None, help="number of seeds")
+    run.add_argument("--seed", type=int, default=0, help="root random seed")
+    run.add_argument("--out", default=None, help="output folder (default results/NAME)")
+    run.add_argument("--quiet", action="store_true", help="no progress output")
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    from jaxps import experiments
+
+    if args.command == "list":
+        for name, exp in sorted(experiments.EXPERIMENTS.items()):
+            print(f"{name:16s} {exp.description}")
+        return 0
+    if args.name not in experiments.EXPERIMENTS:
+        known = ", ".join(sorted(experiments.EXPERIMENTS))
+        print(f"jaxps: error: unknown experiment {args.name!r}; known: {known}", file=sys.stderr)
+        return 2
+    if args.seeds is not None and args.seeds <= 0:
+        print(f"jaxps: error: --seeds must be positive, got {args.seeds}", file=sys.stderr)
+        return 2
+    out = args.out or f"results/{args.name}{'-quick' if args.quick else ''}"
+    experiments.run_experiment(args.name, quick=args.quick, n_seeds=args.seeds, out_dir=out,
+                               seed=args.seed, progress=not args.quiet)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

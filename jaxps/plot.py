@@ -1,0 +1,116 @@
+"""Plots shared by the CLI, the benchmarks and the notebooks (matplotlib, no global state).
+
+Every ``plot_*`` function draws on an ``Axes`` it is given and returns it; ``save_*``
+functions build a figure, write it and close it.
+"""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg", force=False)
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _band(ax, x, values, label, color=None, log=False):
+    values = np.asarray(values, dtype=float)
+    med = np.median(values, axis=0)
+    q25, q75 = np.percentile(values, [25, 75], axis=0)
+    (line,) = ax.plot(x, med, label=label, color=color, lw=1.8)
+    ax.fill_between(x, q25, q75, color=line.get_color(), alpha=0.2, lw=0)
+    if log:
+        ax.set_yscale("log")
+    return line
+
+
+def plot_rollouts_per_task(ax, rollouts, scratch=None, groups=None, group_label="α"):
+    """Median and interquartile band of rollouts per task against the task index.
+
+    Args:
+        ax: matplotlib Axes.
+        rollouts: (B, N) rollouts per learner and task.
+        scratch: optional (S, N) rollouts of CMA-ES from scratch on the same tasks.
+        groups: optional (B,) condition value per learner; one curve per value.
+    """
+    rollouts = np.asarray(rollouts)
+    x = np.arange(1, rollouts.shape[1] + 1)
+    if groups is None:
+        _band(ax, x, rollouts, "bootstrapped PS", log=True)
+    else:
+        groups = np.asarray(groups)
+        for g in np.unique(groups):
+            _band(ax, x, rollouts[groups == g], f"PS, {group_label}={g:g}", log=True)
+    if scratch is not None:
+        _band(ax, x, np.atleast_2d(scratch), "CMA-ES from scratch", color="0.4", log=True)
+    ax.set_xlabel("training task")
+    ax.set_ylabel("rollouts per task")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    return ax
+
+
+def plot_eval_success(ax, success, groups=None, group_label="α"):
+    """Held-out success rate of PS alone (median and IQR) against the task index."""
+    success = np.asarray(success)
+    x = np.arange(1, success.shape[1] + 1)
+    if groups is None:
+        _band(ax, x, success, "PS alone")
+    else:
+        groups = np.asarray(groups)
+        for g in np.unique(groups):
+            _band(ax, x, success[groups == g], f"{group_label}={g:g}")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("training task")
+    ax.set_ylabel("held-out success rate")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    return ax
+
+
+def save_summary_figure(path, history, scratch_rollouts, groups=None, title=None):
+    """Two panels: rollouts per task (log) and held-out success; written to ``path``."""
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    plot_rollouts_per_task(ax1, history.rollouts, scratch_rollouts, groups)
+    plot_eval_success(ax2, history.eval_success_rate, groups)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_heatmap(ax, values, row_labels, col_labels, row_title, col_title, log=False,
+                 fmt="{:.2g}", cmap="viridis"):
+    """Annotated heatmap of a (R, C) table (e.g. Fig. 3.5 / 3.7 of the seed)."""
+    values = np.asarray(values, dtype=float)
+    shown = np.log10(np.maximum(values, 1e-30)) if log else values
+    im = ax.imshow(shown, cmap=cmap, aspect="auto")
+    ax.set_xticks(range(len(col_labels)), [str(c) for c in col_labels])
+    ax.set_yticks(range(len(row_labels)), [str(r) for r in row_labels])
+    ax.set_xlabel(col_title)
+    ax.set_ylabel(row_title)
+    for i in range(values.shape[0]):
+        for j in range(values.shape[1]):
+            ax.text(j, i, fmt.format(values[i, j]), ha="center", va="center", fontsize=7,
+                    color="w")
+    cbar = ax.figure.colorbar(im, ax=ax)
+    if log:
+        cbar.set_label("log10")
+    return ax
+
+
+def plot_arm_postures(ax, joint_xy, target=None, color="C0", alpha=0.6, label=None):
+    """Planar arm postures: joint_xy (P, n + 1, 2) or (n + 1, 2)."""
+    joint_xy = np.asarray(joint_xy)
+    if joint_xy.ndim == 2:
+        joint_xy = joint_xy[None]
+    for i, xy in enumerate(joint_xy):
+        ax.plot(xy[:, 0], xy[:, 1], "-o", ms=2, color=color, alpha=alpha,
+                label=label if i == 0 else None)
+    if target is not None:
+        ax.plot(*np.asarray(target), "rx", ms=8, mew=2)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    return ax

@@ -1,0 +1,115 @@
+"""Run a batch of learners (seeds × conditions) as one vmapped, jitted computation.
+
+The task loop is a ``lax.scan``; it is cut into chunks of ``chunk_size`` tasks so that
+the host can print progress (and save checkpoints) between chunks without a host
+callback inside the compiled loop. Every chunk has the same shape, so it compiles once;
+a chunked run gives the same history as one scan over all tasks.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxps.bootstrap import Learner, LearnerParams, LearnerState, TaskRecord
+
+
+class Batch(NamedTuple):
+    """Inputs of a batch of B learners; leading axis B everywhere."""
+
+    keys: jax.Array  # (B,) learner keys (ELM init, CMA-ES sampling)
+    taus: jax.Array  # (B, N, E) training tasks
+    eval_taus: jax.Array  # (B, M, E) held-out tasks
+    params: LearnerParams  # fields (B,)
+
+
+def make_batch(learner: Learner, seed: int, n_seeds: int, params: LearnerParams) -> Batch:
+    """Seeds × conditions: learner b = (seed s, condition c), B = n_seeds * C.
+
+    ``params`` fields have shape (C,) (or ()); all conditions of one seed share its task
+    sequence, so conditions are compared on the same tasks.
+    """
+    params = jax.tree.map(jnp.atleast_1d, params)
+    n_cond = params.alpha.shape[0]
+    root = jax.random.key(seed)
+    seed_keys = jax.random.split(root, n_seeds)
+    task_keys = jax.vmap(lambda k: jax.random.fold_in(k, 0))(seed_keys)
+    taus, eval_taus = jax.vmap(learner.sample_tasks)(task_keys)  # (S, N, E), (S, M, E)
+    learner_keys = jax.vmap(
+        lambda k: jax.random.split(jax.random.fold_in(k, 1), n_cond))(seed_keys)  # (S, C)
+
+    def per_learner(x):  # (S, ...) -> (S * C, ...)
+        return jnp.repeat(x, n_cond, axis=0)
+
+    return Batch(
+        keys=learner_keys.reshape(-1),
+        taus=per_learner(taus),
+        eval_taus=per_learner(eval_taus),
+        params=jax.tree.map(lambda p: jnp.tile(p, n_seeds), params),
+    )
+
+
+def _concat_history(parts: list[TaskRecord]) -> TaskRecord:
+    return jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *parts)
+
+
+def run_batch(
+    learner: Learner,
+    batch: Batch,
+    chunk_size: int | None = None,
+    progress: Callable[[str], None] | None = print,
+    on_chunk: Callable[[int, LearnerState, TaskRecord], None] | None = None,
+    start: tuple[int, LearnerState, TaskRecord | None] | None = None,
+) -> tuple[LearnerState, TaskRecord, dict]:
+    """Run all learners of ``batch`` over their tasks.
+
+    Args:
+        learner: from ``make_learner``.
+        batch: from ``make_batch``.
+        chunk_size: tasks per compiled chunk; must divide N. None: all tasks at once.
+        progress: called with one line per chunk (None: silent).
+        on_chunk: called after every chunk with (tasks done, state, history so far),
+            e.g. to write a checkpoint.
+        start: (tasks done, state, history) to resume from, as ``on_chunk`` received them.
+
+    Returns:
+        (final state, history with fields (B, N, ...) as NumPy, timing dict with
+        ``wall_s`` and ``first_chunk_s`` (compile + first chunk)).
+    """
+    n_tasks = batch.taus.shape[1]
+    chunk = n_tasks if chunk_size is None else int(chunk_size)
+    if chunk <= 0 or n_tasks % chunk:
+        raise ValueError(f"chunk_size must divide the {n_tasks} training tasks, got {chunk_size}")
+    run_chunk = jax.jit(jax.vmap(learner.run_tasks))
+    t0 = time.perf_counter()
+    if start is None:
+        done, state, parts = 0, jax.jit(jax.vmap(learner.init))(batch.keys, batch.params), []
+    else:
+        done, state, history = start
+        parts = [] if history is None else [history]
+    first_chunk_s = None
+    while done < n_tasks:
+        taus = batch.taus[:, done:done + chunk]
+        state, record = run_chunk(state, taus, batch.eval_taus, batch.params)
+        record = jax.tree.map(np.asarray, record)
+        if first_chunk_s is None:
+            first_chunk_s = time.perf_counter() - t0
+        parts.append(record)
+        done += chunk
+        if progress is not None:
+            progress(
+                f"  tasks {done:4d}/{n_tasks} | median rollouts/task "
+                f"{np.median(record.rollouts):7.1f} | held-out success "
+                f"{np.median(record.eval_success_rate[:, -1]):.2f} | "
+                f"{time.perf_counter() - t0:6.1f} s"
+            )
+        if on_chunk is not None:
+            on_chunk(done, state, _concat_history(parts))
+    history = _concat_history(parts)
+    timing = {"wall_s": time.perf_counter() - t0, "first_chunk_s": first_chunk_s}
+    return state, history, timing
