@@ -146,7 +146,7 @@ def _select(pred, on_true, on_false):
     return jax.tree.map(lambda a, b: jnp.where(pred, a, b), on_true, on_false)
 
 
-def make_learner(task: Task, config: LearnerConfig = LearnerConfig()) -> Learner:
+def make_learner(task: Task, config: LearnerConfig | None = None) -> Learner:
     """Build the bootstrapping learner for ``task``.
 
     Args:
@@ -161,6 +161,7 @@ def make_learner(task: Task, config: LearnerConfig = LearnerConfig()) -> Learner
         (a ``lax.scan`` of ``step``), and
         ``run(key, params) -> (state, history)`` which samples its own tasks.
     """
+    config = LearnerConfig() if config is None else config
     if config.mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {config.mode!r}")
     validation.positive_int("n_train_tasks", config.n_train_tasks)
@@ -168,7 +169,7 @@ def make_learner(task: Task, config: LearnerConfig = LearnerConfig()) -> Learner
     validation.positive_int("n_hidden", config.n_hidden)
     validation.positive_float("elm_input_scale", config.elm_input_scale)
     validation.positive_float("elm_bias_scale", config.elm_bias_scale, allow_zero=True)
-    n_params, task_dim = task.num_params, task.task_dim
+    n_params = task.num_params
     elm = make_elm(task.task_low, task.task_high, config.n_hidden, n_params,
                    config.elm_input_scale, config.elm_bias_scale)
     search = make_cma_search(n_params, config.pop_size, config.max_generations)
@@ -258,7 +259,6 @@ def make_learner(task: Task, config: LearnerConfig = LearnerConfig()) -> Learner
         keys = jax.random.split(key, taus.shape[0])
         return jax.vmap(lambda k, t: search_from(k, t, home, params))(keys, taus)
 
-    del task_dim
-    return Learner(task, config, search.pop_size, init, predict, evaluate, step, run_tasks, run, search_from,
-                   sample_tasks, scratch)
+    return Learner(task, config, search.pop_size, init, predict, evaluate, step, run_tasks,
+                   run, search_from, sample_tasks, scratch)
 

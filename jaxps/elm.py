@@ -136,9 +136,13 @@ def make_elm(
         if taus.ndim != 2 or ys.ndim != 2 or taus.shape[0] != ys.shape[0]:
             raise ValueError(f"taus (N, E) and ys (N, F) expected, got {taus.shape}, {ys.shape}")
         h = jax.vmap(lambda t: features(state, t))(taus)  # (N, N_H)
-        a = h.T @ h + gamma * jnp.eye(n_hidden, dtype=dtype)
-        p = jnp.linalg.inv(a)
-        w_out = jnp.linalg.solve(a, h.T @ ys.astype(dtype)).T
+        eye = jnp.eye(n_hidden, dtype=dtype)
+        # Ridge as least squares on [H; sqrt(gamma) I] (better conditioned than the
+        # normal equations): min ||H W^T - Y||^2 + gamma ||W||^2.
+        h_aug = jnp.concatenate([h, jnp.sqrt(jnp.asarray(gamma, dtype)) * eye])
+        y_aug = jnp.concatenate([ys.astype(dtype), jnp.zeros((n_hidden, n_out), dtype)])
+        w_out = jnp.linalg.lstsq(h_aug, y_aug)[0].T
+        p = jnp.linalg.inv(h.T @ h + gamma * eye)
         return state._replace(w_out=w_out, p=0.5 * (p + p.T), n_updates=jnp.int32(taus.shape[0]))
 
     return ELM(n_hidden, n_out, init, features, predict, update, fit)

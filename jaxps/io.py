@@ -91,7 +91,8 @@ def load_skill(path, task=None) -> tuple[Learner, LearnerState, dict]:
         with np.load(path, allow_pickle=False) as data:
             meta = json.loads(str(data["meta"]))
             if meta.get("format") != SKILL_FORMAT:
-                raise ValueError(f"{path}: not a {SKILL_FORMAT} file (format {meta.get('format')!r})")
+                found = meta.get("format")
+                raise ValueError(f"{path}: not a {SKILL_FORMAT} file (format {found!r})")
             state = _state_from_arrays(data)
     except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError, EOFError) as err:
         raise ValueError(f"{path}: cannot read skill file ({type(err).__name__}: {err})") from None

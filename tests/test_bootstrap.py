@@ -1,0 +1,94 @@
+"""The bootstrapping learner: loop vs scan, consolidation rule, modes, recompiles."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxps.bootstrap import LearnerConfig, make_learner, make_params
+from jaxps.tasks.planar_arm import make_planar_arm
+
+TASK = make_planar_arm(n_links=4, tolerance=0.03, target_low=(0.4, 0.1),
+                       target_high=(0.6, 0.3))
+CONFIG = LearnerConfig(n_train_tasks=6, n_eval_tasks=4, n_hidden=8, pop_size=6,
+                       max_generations=40)
+LEARNER = make_learner(TASK, CONFIG)
+PARAMS = make_params(TASK, alpha=1e-3, ridge=1e-4, sigma0=0.1)
+
+
+def test_python_loop_and_scan_agree(key):
+    taus, eval_taus = LEARNER.sample_tasks(jax.random.key(1))
+    state0 = LEARNER.init(key, PARAMS)
+    scanned_state, scanned = jax.jit(LEARNER.run_tasks)(state0, taus, eval_taus, PARAMS)
+    step = jax.jit(LEARNER.step)
+    state, records = state0, []
+    for tau in taus:
+        state, rec = step(state, tau, eval_taus, PARAMS)
+        records.append(rec)
+    looped = jax.tree.map(lambda *xs: np.stack(xs), *records)
+    np.testing.assert_array_equal(looped.rollouts, scanned.rollouts)
+    np.testing.assert_array_equal(looped.consolidated, scanned.consolidated)
+    np.testing.assert_allclose(looped.r_opt, scanned.r_opt, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(state.ps.w_out, scanned_state.ps.w_out, rtol=1e-4, atol=1e-5)
+    # bookkeeping: rollouts = generations * pop + the PS check; first task starts from home
+    np.testing.assert_array_equal(scanned.rollouts, scanned.generations * 6 + 1)
+    assert scanned.rollouts.shape == (6,) and scanned.theta_opt.shape == (6, 4)
+
+
+def test_only_successful_results_are_consolidated(key):
+    # An unreachable threshold: no search succeeds, so PS must stay untouched.
+    params = PARAMS._replace(reward_threshold=jnp.float32(1.0))
+    state, hist = jax.jit(LEARNER.run)(key, params)
+    assert not np.any(hist.consolidated)
+    assert np.all(np.asarray(state.ps.w_out) == 0.0) and int(state.ps.n_updates) == 0
+    np.testing.assert_array_equal(hist.rollouts, 40 * 6 + 1)
+    # A reachable one: consolidated exactly when r_opt >= r_th
+    state, hist = jax.jit(LEARNER.run)(key, PARAMS)
+    np.testing.assert_array_equal(hist.consolidated, hist.r_opt >= PARAMS.reward_threshold)
+    assert int(state.ps.n_updates) == int(np.sum(hist.consolidated)) > 0
+
+
+def test_mode_always_optimizes_every_task(key):
+    learner = make_learner(TASK, CONFIG._replace(mode="always"))
+    _, hist = jax.jit(learner.run)(key, PARAMS)
+    assert np.all(hist.generations >= 1)
+    _, hist_default = jax.jit(LEARNER.run)(key, PARAMS)
+    skipped = hist_default.r_ps >= PARAMS.reward_threshold
+    np.testing.assert_array_equal(hist_default.generations[skipped], 0)
+
+
+def test_many_learners_in_one_call_without_recompiling(key):
+    traces = []
+
+    def run(k, p):
+        traces.append(1)
+        return LEARNER.run(k, p)
+
+    batched = jax.jit(jax.vmap(run))
+    keys = jax.random.split(key, 4)
+    p1 = make_params(TASK, alpha=jnp.array([0.0, 1e-3, 1e-2, 0.0]), ridge=1e-4, sigma0=0.1)
+    p2 = make_params(TASK, alpha=jnp.array([1e-1, 0.0, 0.0, 0.0]), ridge=1e-3, sigma0=0.2)
+    _, h1 = batched(keys, p1)
+    _, h2 = batched(keys, p2)
+    assert len(traces) == 1
+    assert h1.rollouts.shape == (4, 6)
+    # learner 3 of the batch equals learner 0 except for its key
+    _, alone = jax.jit(LEARNER.run)(keys[3], jax.tree.map(lambda x: x[3], p1))
+    np.testing.assert_array_equal(alone.rollouts, h1.rollouts[3])
+
+
+@pytest.mark.parametrize("kwargs,match", [({"alpha": -1.0}, "alpha"), ({"ridge": 0.0}, "ridge"),
+                                          ({"forgetting": 1.5}, "forgetting"),
+                                          ({"sigma0": float("nan")}, "sigma0"),
+                                          ({"reward_threshold": float("nan")},
+                                           "reward_threshold")])
+def test_bad_params(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        make_params(TASK, **kwargs)
+
+
+def test_bad_config():
+    with pytest.raises(ValueError, match="mode"):
+        make_learner(TASK, CONFIG._replace(mode="sometimes"))
+    with pytest.raises(ValueError, match="n_hidden"):
+        make_learner(TASK, CONFIG._replace(n_hidden=0))

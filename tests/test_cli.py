@@ -1,0 +1,55 @@
+"""The command line, and the main job's promise on its quick setting."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from jaxps import cli
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "jaxps.cli", *args], capture_output=True,
+                          text=True, timeout=600)
+
+
+def test_list_names_experiments(capsys):
+    assert cli.main(["list"]) == 0
+    assert "planar-arm" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["run", "no-such-experiment"], "unknown experiment 'no-such-experiment'"),
+    (["run", "planar-arm", "--seeds", "0"], "--seeds"),
+    (["run", "planar-arm", "--bogus"], "unrecognized arguments: --bogus"),
+    (["fly"], "invalid choice: 'fly'"),
+])
+def test_bad_command_lines_give_one_line_errors(args, needle):
+    proc = run_cli(*args)
+    assert proc.returncode == 2
+    assert needle in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) <= 3  # usage line + message at most
+
+
+def test_quick_main_job_bootstraps(tmp_path):
+    out = tmp_path / "pa"
+    proc = run_cli("run", "planar-arm", "--quick", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "tasks   60/60" in proc.stdout  # progress lines
+    summary = json.loads((out / "summary.json").read_text())
+    for field in ("experiment", "device", "wall_s", "n_learners", "n_train_tasks",
+                  "n_eval_tasks", "reward_threshold", "rollouts_per_task", "eval_success_rate",
+                  "final_eval_success_rate", "total_rollouts", "scratch_rollouts_per_task"):
+        assert field in summary, field
+    r = np.asarray(summary["rollouts_per_task"])
+    scratch = np.asarray(summary["scratch_rollouts_per_task"])
+    n3 = len(r) // 3
+    assert len(r) == summary["n_train_tasks"] == 60
+    assert np.median(r[-n3:]) <= 0.25 * np.median(r[:n3])
+    assert np.median(r[-n3:]) <= 0.25 * np.median(scratch)
+    assert summary["final_eval_success_rate"] >= 0.8
+    for name in ("history.npz", "skill.npz", "rollouts.png"):
+        assert (out / name).stat().st_size > 0
