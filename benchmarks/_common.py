@@ -1,0 +1,45 @@
+"""Shared bits of the benchmark scripts: arguments, JSON output, device line."""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import sys
+from pathlib import Path
+
+import jax
+
+
+def parser(description: str, default_out: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("--quick", action="store_true", help="small setting (CPU, minutes)")
+    p.add_argument("--out", default=default_out, help="output JSON path (PNG next to it)")
+    p.add_argument("--seed", type=int, default=0)
+    return p
+
+
+def provenance(args) -> dict:
+    dev = jax.devices()[0]
+    return {
+        "device": f"{dev.platform}: {getattr(dev, 'device_kind', dev)} x{jax.device_count()}",
+        "date": datetime.date.today().isoformat(),
+        "jax_version": jax.__version__,
+        "quick": bool(args.quick),
+        "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
+    }
+
+
+def write_json(path, payload: dict) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(payload, indent=2))
+    return path
+
+
+def table(rows: list[list], header: list[str]) -> str:
+    cells = [header] + [[f"{c:.3g}" if isinstance(c, float) else str(c) for c in r] for r in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
+    lines = ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in cells]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
