@@ -141,6 +141,19 @@ def make_params(task: Task, alpha=0.0, ridge=1e-5, forgetting=1.0, sigma0=None,
     return LearnerParams(**{k: jnp.broadcast_to(v, shape) for k, v in arrays.items()})
 
 
+def regularized_objective(task: Task, tau, anchor, alpha):
+    """Objective for CMA-ES: thetas (N, F) -> (R_α (N,), R (N,)).
+
+    R_α(θ) = R(θ; τ) − α‖θ − anchor‖, seed Eq. (3.3); the anchor is θ_PS (or home).
+    """
+
+    def objective_fn(thetas):
+        reward, _ = task.rollout_reward(thetas, tau)
+        return reward - alpha * jnp.linalg.norm(thetas - anchor, axis=-1), reward
+
+    return objective_fn
+
+
 def _select(pred, on_true, on_false):
     """Elementwise pytree select by a scalar bool."""
     return jax.tree.map(lambda a, b: jnp.where(pred, a, b), on_true, on_false)
@@ -195,11 +208,7 @@ def make_learner(task: Task, config: LearnerConfig | None = None) -> Learner:
         ``start_reward`` is R(mean; τ) if the caller already paid that rollout.
         """
 
-        def objective_fn(thetas):
-            reward, _ = task.rollout_reward(thetas, tau)
-            penalty = params.alpha * jnp.linalg.norm(thetas - mean, axis=-1)
-            return reward - penalty, reward  # Eq. (3.3)
-
+        objective_fn = regularized_objective(task, tau, mean, params.alpha)
         if start_reward is None:
             start_reward = task.rollout_reward(mean[None], tau)[0][0]
         return search.run(key, objective_fn, mean, params.sigma0, params.reward_threshold,
