@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# Set up a bare GPU machine that has JAX but lacks some of our dependencies: install the
+# carried wheels in .whl/ whose module is not importable there, into /tmp/site.
+# Usage (in the repo root):  source benchmarks/gpu_setup.sh
+declare -A module=( [mujoco]=mujoco [mujoco_mjx]=mujoco.mjx [evosax]=evosax [trimesh]=trimesh
+  [dotmap]=dotmap [flax]=flax [msgpack]=msgpack [rich]=rich [markdown_it_py]=markdown_it
+  [mdurl]=mdurl [pygments]=pygments [pyyaml]=yaml [optax]=optax [chex]=chex [etils]=etils
+  [absl_py]=absl [glfw]=glfw [pyopengl]=OpenGL [toolz]=toolz [treescope]=treescope
+  [matplotlib]=matplotlib [pillow]=PIL [fonttools]=fontTools [kiwisolver]=kiwisolver
+  [contourpy]=contourpy [cycler]=cycler [pyparsing]=pyparsing [python_dateutil]=dateutil )
+# the pinned MuJoCo/MJX pair and evosax always come from .whl; the rest only if missing
+need=(.whl/mujoco-[0-9]*.whl .whl/mujoco_mjx-*.whl .whl/evosax-*.whl)
+for whl in .whl/*.whl; do
+  name=$(basename "$whl" | cut -d- -f1 | tr 'A-Z' 'a-z')
+  mod=${module[$name]:-$name}
+  python3 -c "import importlib.util as u, sys; sys.exit(0 if u.find_spec('${mod%%.*}') else 1)" \
+    2>/dev/null || need+=("$whl")
+done
+if [ ${#need[@]} -gt 0 ]; then
+  printf 'installing %s\n' "${need[@]}" | sort -u
+  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
+    --target /tmp/site $(printf '%s\n' "${need[@]}" | sort -u)
+fi
+export PYTHONPATH=/tmp/site:$PWD${PYTHONPATH:+:$PYTHONPATH}
