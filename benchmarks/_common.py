@@ -20,9 +20,10 @@ def parser(description: str, default_out: str) -> argparse.ArgumentParser:
 
 
 def provenance(args) -> dict:
-    dev = jax.devices()[0]
+    from jaxps.experiments import device_description
+
     return {
-        "device": f"{dev.platform}: {getattr(dev, 'device_kind', dev)} x{jax.device_count()}",
+        "device": device_description(),
         "date": datetime.date.today().isoformat(),
         "jax_version": jax.__version__,
         "quick": bool(args.quick),

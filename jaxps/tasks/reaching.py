@@ -1,0 +1,193 @@
+"""Humanoid upper-body reaching through a grid, simulated in MJX (seed Fig. 3.2).
+
+Model: ``assets/upper_body_grid.xml``: a fixed torso with waist yaw/pitch, a rigid head
+and left arm, and a 5-DOF right arm (shoulder pitch/roll/yaw, elbow, wrist): 7 actuated
+DOF with joint limits and position servos (kp 120/120/80/80/40/40/10). In front of the
+robot, in the plane x = 0.42 m, a grid of 3 vertical and 3 horizontal bars leaves 2 × 2
+openings of 0.17 m. Only the right forearm and hand collide, and only with the bars:
+12 candidate geom pairs (18 contact slots). Gravity is off (a gravity-compensated robot).
+
+Task τ = (y, z) of a target in the plane x = 0.52 m, 10 cm behind the grid, inside one
+of the openings (3 cm margin); bounds y ∈ [-0.355, -0.045], z ∈ [0.295, 0.605] m.
+
+Policy: a joint-space DMP (``jaxps.dmp``, linear canonical system) with K kernels per DOF
+and learned goal offsets: goal = home + offsets, θ = (7K weights, 7 offsets). The DMP
+trajectory is tracked by the position servos for T steps of 10 ms in MJX.
+
+Reward (the learner adds −α‖θ − θ_PS‖):
+
+    R = −d² − 0.1 · (fraction of steps in contact) − 10 · (max penetration depth [m])
+        − 1e-8 · mean_t ‖q̈_des(t)‖²
+
+with d the final hand–target distance. Success: d ≤ 3 cm and no contact at any step;
+r_th = −(0.03)², so that reaching r_th implies no contact and d < 3 cm. A simulation that
+blows up (non-finite state) gets reward −inf.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxps import validation
+from jaxps.dmp import DMPConfig, make_dmp
+from jaxps.tasks.base import RolloutInfo, Task, finite_or_worst
+
+ASSET = "upper_body_grid.xml"
+HOME = (0.0, 0.0, 0.3, -0.15, 0.0, -1.85, 0.0)  # hand at about (0.22, -0.25, 0.18) m
+TARGET_X = 0.52
+OPENING_CENTERS_Y = (-0.3, -0.1)
+OPENING_CENTERS_Z = (0.35, 0.55)
+OPENING_HALF = 0.085  # half-width of an opening (0.2 m pitch minus a 0.03 m bar)
+CONTACT_FRACTION_WEIGHT = 0.1
+PENETRATION_WEIGHT = 10.0
+EFFORT_WEIGHT = 1e-8
+
+
+class ReachingConfig(NamedTuple):
+    """Static settings of the reaching task."""
+
+    n_kernels: int = 4
+    n_steps: int = 100  # 10 ms each
+    tolerance: float = 0.03
+    margin: float = 0.03  # targets keep this far from the bars' inner edges
+    sigma0: float = 0.1
+
+
+class Simulation(NamedTuple):
+    """One rollout's trace (for plots and tests)."""
+
+    hand: jax.Array  # (T, 3) hand position
+    penetration: jax.Array  # (T,) deepest penetration over contacts (0: no contact)
+    qpos: jax.Array  # (T, 7)
+    q_des: jax.Array  # (T, 7) DMP trajectory given to the servos
+
+
+def model_path() -> str:
+    return str(resources.files("jaxps.assets").joinpath(ASSET))
+
+
+def load_model():
+    """The MuJoCo model (``mujoco.MjModel``)."""
+    import mujoco
+
+    return mujoco.MjModel.from_xml_path(model_path())
+
+
+def grid_bars(mj_model) -> np.ndarray:
+    """(n_bars, 2, 3) min/max corners of the grid's boxes, for drawing."""
+    import mujoco
+
+    bars = []
+    for g in range(mj_model.ngeom):
+        name = mujoco.mj_id2name(mj_model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
+        if name.startswith("bar_"):
+            data = mujoco.MjData(mj_model)
+            mujoco.mj_kinematics(mj_model, data)
+            c, h = data.geom_xpos[g], mj_model.geom_size[g]
+            bars.append([c - h, c + h])
+    return np.asarray(bars)
+
+
+def sample_targets(key, n: int, margin: float) -> jax.Array:
+    """n targets (y, z), uniformly over the 2 × 2 openings, ``margin`` from the bars."""
+    k_open, k_pos = jax.random.split(key)
+    half = OPENING_HALF - margin
+    centers = jnp.asarray([[y, z] for y in OPENING_CENTERS_Y for z in OPENING_CENTERS_Z])
+    which = jax.random.randint(k_open, (n,), 0, centers.shape[0])
+    offset = jax.random.uniform(k_pos, (n, 2), minval=-half, maxval=half)
+    return centers[which] + offset
+
+
+def make_reaching(config: ReachingConfig = ReachingConfig()) -> Task:
+    """Build the reaching task (MJX, JAX backend).
+
+    Returns:
+        Task with ``rollout_reward(thetas (N, 7K + 7), tau (2,))`` and an extra
+        ``simulate(theta (F,), tau (2,)) -> Simulation`` reachable as
+        ``jaxps.tasks.reaching.simulator(config)``.
+    """
+    return _build(config)[0]
+
+
+def simulator(config: ReachingConfig = ReachingConfig()):
+    """``simulate(theta (F,)) -> Simulation`` for the reaching model (one rollout)."""
+    return _build(config)[1]
+
+
+_CACHE: dict = {}
+
+
+def _build(config: ReachingConfig):
+    if config in _CACHE:
+        return _CACHE[config]
+    validation.positive_int("n_kernels", config.n_kernels)
+    validation.positive_int("n_steps", config.n_steps)
+    validation.positive_float("tolerance", config.tolerance)
+    validation.positive_float("sigma0", config.sigma0)
+    margin = validation.positive_float("margin", config.margin, allow_zero=True)
+    if margin >= OPENING_HALF:
+        raise ValueError(f"margin must be < {OPENING_HALF} m, got {margin}")
+    import mujoco
+    from mujoco import mjx
+
+    mj_model = load_model()
+    mx = mjx.put_model(mj_model, impl="jax")
+    hand_site = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, "hand")
+    home = jnp.asarray(HOME, jnp.float32)
+    dmp = make_dmp(DMPConfig(n_dof=7, n_kernels=config.n_kernels, n_steps=config.n_steps,
+                             duration=config.n_steps * float(mj_model.opt.timestep),
+                             canonical="linear", learn_goal=True))
+    d0 = mjx.make_data(mx, impl="jax").replace(qpos=home)
+    d0 = mjx.forward(mx, d0)
+
+    def simulate(theta) -> Simulation:
+        traj = dmp.rollout(theta, home, home)
+
+        def step(d, q_des):
+            d = mjx.step(mx, d.replace(ctrl=q_des))
+            pen = jnp.max(jnp.maximum(-d._impl.contact.dist, 0.0))
+            return d, (d.site_xpos[hand_site], pen, d.qpos)
+
+        _, (hand, pen, qpos) = jax.lax.scan(step, d0, traj.pos)
+        return Simulation(hand, pen, qpos, traj.pos)
+
+    def score(theta, tau):
+        sim = simulate(theta)
+        effort = jnp.mean(jnp.sum(dmp.rollout(theta, home, home).acc ** 2, axis=-1))
+        target = jnp.concatenate([jnp.asarray([TARGET_X], tau.dtype), tau])
+        dist = jnp.linalg.norm(sim.hand[-1] - target)
+        in_contact = sim.penetration > 0
+        reward = (-(dist**2) - CONTACT_FRACTION_WEIGHT * jnp.mean(in_contact)
+                  - PENETRATION_WEIGHT * jnp.max(sim.penetration) - EFFORT_WEIGHT * effort)
+        finite = jnp.all(jnp.isfinite(sim.qpos)) & jnp.all(jnp.isfinite(sim.hand))
+        reward = jnp.where(finite, reward, -jnp.inf)
+        dist = jnp.where(finite & jnp.isfinite(dist), dist, jnp.inf)
+        success = finite & (dist <= config.tolerance) & ~jnp.any(in_contact)
+        return finite_or_worst(reward), dist, success
+
+    def rollout_reward(thetas, tau):
+        if thetas.ndim != 2 or thetas.shape[1] != dmp.num_params:
+            raise ValueError(f"thetas must have shape (N, {dmp.num_params}), got {thetas.shape}")
+        if tau.shape != (2,):
+            raise ValueError(f"tau must have shape (2,), got {tau.shape}")
+        reward, dist, success = jax.vmap(score, in_axes=(0, None))(thetas, tau)
+        return reward, RolloutInfo(error=dist, success=success)
+
+    half = OPENING_HALF - margin
+    low = (min(OPENING_CENTERS_Y) - half, min(OPENING_CENTERS_Z) - half)
+    high = (max(OPENING_CENTERS_Y) + half, max(OPENING_CENTERS_Z) + half)
+
+    def sampler(key, n):
+        return sample_targets(key, n, margin)
+
+    theta_home = jnp.zeros((dmp.num_params,), jnp.float32)  # no forcing, goal = home
+    task = Task("reaching", jnp.asarray(low, jnp.float32), jnp.asarray(high, jnp.float32),
+                theta_home, config.sigma0, -(config.tolerance**2), rollout_reward,
+                sampler, sampler)
+    _CACHE[config] = (task, simulate)
+    return _CACHE[config]
