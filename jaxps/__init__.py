@@ -7,6 +7,11 @@ back into PS by a regularized OS-ELM update, so that rollouts per task fall towa
 Public API (benchmarks and notebooks use only this):
 """
 
+import os as _os
+
+if not _os.environ.get("DISPLAY"):  # headless: MuJoCo's offscreen renderer through EGL
+    _os.environ.setdefault("MUJOCO_GL", "egl")
+
 from jaxps.bootstrap import (
     Learner,
     LearnerConfig,

@@ -28,6 +28,7 @@ from jaxps.search import SearchResult, make_cma_search
 from jaxps.tasks.base import Task
 
 MODES = ("when_ps_fails", "always")
+PREDICTORS = ("elm", "nearest")
 
 
 class LearnerConfig(NamedTuple):
@@ -41,6 +42,8 @@ class LearnerConfig(NamedTuple):
         max_generations: CMA-ES generation cap per task.
         mode: "when_ps_fails" (optimize only if PS(τ) fails; seed line 10) or "always".
         elm_input_scale, elm_bias_scale: ranges of the ELM's random projection.
+        predictor: "elm" (the parameterized skill) or "nearest" (baseline: start from the
+            θ* of the nearest task solved before; home if none).
     """
 
     n_train_tasks: int = 30
@@ -51,6 +54,7 @@ class LearnerConfig(NamedTuple):
     mode: str = "when_ps_fails"
     elm_input_scale: float = 2.0
     elm_bias_scale: float = 1.0
+    predictor: str = "elm"
 
 
 class LearnerParams(NamedTuple):
@@ -71,10 +75,18 @@ class LearnerParams(NamedTuple):
     reward_threshold: jax.Array
 
 
+class NearestState(NamedTuple):
+    """Memory of solved tasks for the nearest-neighbour baseline."""
+
+    taus: jax.Array  # (N, E) solved tasks (first ``count`` rows valid)
+    offsets: jax.Array  # (N, F) their θ* − θ_home
+    count: jax.Array  # () int32
+
+
 class LearnerState(NamedTuple):
     """Carry of the task loop."""
 
-    ps: ELMState  # the parameterized skill's readout
+    ps: ELMState | NearestState  # the parameterized skill (ELM readout) or the memory
     key: jax.Array  # PRNG key for the searches still to come
 
 
@@ -87,7 +99,7 @@ class TaskRecord(NamedTuple):
     r_ps: jax.Array  # () task reward of θ_PS
     r_opt: jax.Array  # () task reward of θ*
     consolidated: jax.Array  # () bool, θ* went into the PS
-    w_out_norm: jax.Array  # () ‖W_out‖ after the task
+    w_out_norm: jax.Array  # () ‖W_out‖ after the task (0 for the nearest baseline)
     eval_success_rate: jax.Array  # () fraction of held-out tasks PS alone solves
     eval_error: jax.Array  # () mean task error of PS alone on held-out tasks
     theta_opt: jax.Array  # (F,) θ*
@@ -177,6 +189,8 @@ def make_learner(task: Task, config: LearnerConfig | None = None) -> Learner:
     config = LearnerConfig() if config is None else config
     if config.mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {config.mode!r}")
+    if config.predictor not in PREDICTORS:
+        raise ValueError(f"predictor must be one of {PREDICTORS}, got {config.predictor!r}")
     validation.positive_int("n_train_tasks", config.n_train_tasks)
     validation.positive_int("n_eval_tasks", config.n_eval_tasks)
     validation.positive_int("n_hidden", config.n_hidden)
@@ -188,12 +202,43 @@ def make_learner(task: Task, config: LearnerConfig | None = None) -> Learner:
     search = make_cma_search(n_params, config.pop_size, config.max_generations)
     home = task.theta_home
 
+    if config.predictor == "elm":
+        def skill_init(key, params):
+            return elm.init(key, params.ridge)
+
+        def skill_predict(skill, tau):
+            return elm.predict(skill, tau)
+
+        def skill_update(skill, tau, offset, params):
+            return elm.update(skill, tau, offset, params.forgetting)
+
+        skill_norm = readout_norm
+    else:
+        def skill_init(key, params):
+            del key, params
+            return NearestState(jnp.zeros((config.n_train_tasks, task.task_dim)),
+                                jnp.zeros((config.n_train_tasks, n_params)), jnp.int32(0))
+
+        def skill_predict(skill, tau):
+            dist = jnp.linalg.norm(skill.taus - tau, axis=-1)
+            dist = jnp.where(jnp.arange(dist.shape[0]) < skill.count, dist, jnp.inf)
+            return jnp.where(skill.count > 0, skill.offsets[jnp.argmin(dist)], 0.0)
+
+        def skill_update(skill, tau, offset, params):
+            del params
+            i = jnp.minimum(skill.count, config.n_train_tasks - 1)
+            return NearestState(skill.taus.at[i].set(tau), skill.offsets.at[i].set(offset),
+                                skill.count + 1)
+
+        def skill_norm(skill):
+            return jnp.float32(0.0)  # no readout
+
     def init(key, params: LearnerParams) -> LearnerState:
         k_elm, k_run = jax.random.split(key)
-        return LearnerState(elm.init(k_elm, params.ridge), k_run)
+        return LearnerState(skill_init(k_elm, params), k_run)
 
     def predict(state: LearnerState, tau):
-        return home + elm.predict(state.ps, tau)
+        return home + skill_predict(state.ps, tau)
 
     def evaluate(state: LearnerState, eval_taus):
         """PS alone on held-out tasks: (success rate (), mean task error ())."""
@@ -222,7 +267,7 @@ def make_learner(task: Task, config: LearnerConfig | None = None) -> Learner:
         skip = ps_solves if config.mode == "when_ps_fails" else jnp.bool_(False)
         result = search_from(k_search, tau, theta_ps, params, r_ps, skip)
         consolidate = result.reward >= params.reward_threshold  # seed line 11
-        updated = elm.update(state.ps, tau, result.theta - home, params.forgetting)
+        updated = skill_update(state.ps, tau, result.theta - home, params)
         ps = _select(consolidate, updated, state.ps)
         state = LearnerState(ps, key)
         success, error = evaluate(state, eval_taus)
@@ -233,7 +278,7 @@ def make_learner(task: Task, config: LearnerConfig | None = None) -> Learner:
             r_ps=r_ps,
             r_opt=result.reward,
             consolidated=consolidate,
-            w_out_norm=readout_norm(ps),
+            w_out_norm=skill_norm(ps),
             eval_success_rate=success,
             eval_error=error,
             theta_opt=result.theta,

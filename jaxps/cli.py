@@ -22,6 +22,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, default=0, help="root random seed")
     run.add_argument("--out", default=None, help="output folder (default results/NAME)")
     run.add_argument("--quiet", action="store_true", help="no progress output")
+    run.add_argument("--checkpoint-every", type=int, default=None, metavar="N",
+                     help="tasks per chunk, checkpointed to OUT/checkpoint.npz after each")
+    run.add_argument("--resume", action="store_true",
+                     help="continue from OUT/checkpoint.npz (error if it is missing)")
     return parser
 
 
@@ -41,8 +45,13 @@ def main(argv=None) -> int:
         print(f"jaxps: error: --seeds must be positive, got {args.seeds}", file=sys.stderr)
         return 2
     out = args.out or f"results/{args.name}{'-quick' if args.quick else ''}"
-    experiments.run_experiment(args.name, quick=args.quick, n_seeds=args.seeds, out_dir=out,
-                               seed=args.seed, progress=not args.quiet)
+    try:
+        experiments.run_experiment(args.name, quick=args.quick, n_seeds=args.seeds,
+                                   out_dir=out, seed=args.seed, progress=not args.quiet,
+                                   checkpoint_every=args.checkpoint_every, resume=args.resume)
+    except (ValueError, TypeError) as err:
+        print(f"jaxps: error: {err}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxps import io, plot
+from jaxps import io, plot, validation
 from jaxps.bootstrap import LearnerConfig, make_learner, make_params
 from jaxps.runner import make_batch, run_batch
 from jaxps.tasks.base import Task
@@ -38,6 +38,8 @@ class Experiment:
         seeds, quick_seeds: default number of seeds.
         ridge: ELM ridge γ.
         chunk_size, quick_chunk_size: tasks per compiled chunk (progress granularity).
+        extra_outputs: optional (out_dir, learner, state, batch) -> None, e.g. the
+            reaching paths plot; called after the standard outputs are written.
     """
 
     name: str
@@ -51,6 +53,7 @@ class Experiment:
     ridge: float = 1e-5
     chunk_size: int = 10
     quick_chunk_size: int = 10
+    extra_outputs: Callable | None = None
 
 
 EXPERIMENTS: dict[str, Experiment] = {
@@ -69,9 +72,57 @@ EXPERIMENTS: dict[str, Experiment] = {
 }
 
 
+def reaching_outputs(out: Path, learner, state, batch) -> None:
+    """Fig. 3.2-style plot of PS-alone hand paths on held-out targets, and a rendered frame."""
+    import matplotlib.pyplot as plt
+
+    from jaxps.tasks import reaching
+
+    simulate = learner.task.simulate
+    first = jax.tree.map(lambda x: x[0], state)
+    taus = batch.eval_taus[0]
+    thetas = jax.vmap(lambda t: learner.predict(first, t))(taus)
+    sims = jax.jit(jax.vmap(simulate))(thetas)
+    _, info = jax.jit(jax.vmap(lambda th, t: learner.task.rollout_reward(th[None], t)))(
+        thetas, taus)
+    targets = np.concatenate([np.full((len(taus), 1), reaching.TARGET_X), np.asarray(taus)], 1)
+    bars = reaching.grid_bars(reaching.load_model())
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.5))
+    plot.plot_reaching_paths(ax1, ax2, sims.hand, targets, bars, info.success[:, 0])
+    fig.tight_layout()
+    fig.savefig(out / "reaching_paths.png", dpi=120)
+    plt.close(fig)
+    img = reaching.render_frame(sims.qpos[0, -1], targets[0], sims.hand[0])
+    if img is not None:
+        plt.imsave(out / "reaching_frame.png", img)
+
+
 def register(experiment: Experiment) -> None:
-    """Add an experiment to the registry (task modules call this)."""
+    """Add an experiment to the registry."""
     EXPERIMENTS[experiment.name] = experiment
+
+
+def _reaching_task():
+    from jaxps.tasks.reaching import ReachingConfig, make_reaching
+
+    return make_reaching(ReachingConfig(n_kernels=3, n_steps=60))
+
+
+register(Experiment(
+    name="reaching",
+    description="humanoid upper body reaching through a grid, MJX (seed Fig. 3.2)",
+    make_task=_reaching_task,
+    config=LearnerConfig(n_train_tasks=50, n_eval_tasks=20, n_hidden=30,
+                         max_generations=120),
+    quick_config=LearnerConfig(n_train_tasks=6, n_eval_tasks=4, n_hidden=30,
+                               max_generations=25),
+    alphas=(1e-3,),
+    seeds=8,
+    quick_seeds=1,
+    chunk_size=10,
+    quick_chunk_size=3,
+    extra_outputs=reaching_outputs,
+))
 
 
 def get_experiment(name: str) -> Experiment:
@@ -119,6 +170,7 @@ def summarize(exp_name, learner, params, history, scratch, timing, n_seeds) -> d
         "jax_version": jax.__version__,
         "wall_s": timing["wall_s"],
         "first_chunk_s": timing["first_chunk_s"],
+        "compile_s": timing["compile_s"],
         "scratch_wall_s": timing.get("scratch_wall_s"),
         "n_learners": int(rollouts.shape[0]),
         "n_seeds": int(n_seeds),
@@ -146,8 +198,22 @@ def run_experiment(
     out_dir: str | Path | None = None,
     seed: int = 0,
     progress: bool = True,
+    checkpoint_every: int | None = None,
+    resume: bool = False,
 ) -> dict:
     """Run a named experiment and (if ``out_dir``) write its outputs.
+
+    Args:
+        name: a registered experiment (``jaxps list``).
+        quick: the small setting.
+        n_seeds: seeds (learners = seeds × α); default the experiment's.
+        out_dir: where to write summary.json, history.npz, skill.npz, rollouts.png.
+        seed: root random seed.
+        progress: print a line per chunk of tasks.
+        checkpoint_every: tasks per chunk, with a checkpoint in ``out_dir`` after each
+            (must divide the number of training tasks); default the experiment's chunk.
+        resume: continue from ``out_dir/checkpoint.npz``; a missing, corrupt or
+            incompatible checkpoint is an error, never a silent restart.
 
     Returns:
         The summary dictionary (also written as ``out_dir/summary.json``).
@@ -156,8 +222,15 @@ def run_experiment(
     say = print if progress else (lambda *_: None)
     config = exp.quick_config if quick else exp.config
     n_seeds = (exp.quick_seeds if quick else exp.seeds) if n_seeds is None else n_seeds
-    if isinstance(n_seeds, bool) or not isinstance(n_seeds, int) or n_seeds <= 0:
-        raise ValueError(f"seeds must be a positive integer, got {n_seeds!r}")
+    validation.positive_int("seeds", n_seeds)
+    chunk = (exp.quick_chunk_size if quick else exp.chunk_size)
+    if checkpoint_every is not None:
+        chunk = validation.positive_int("checkpoint_every", checkpoint_every)
+    if chunk > config.n_train_tasks or config.n_train_tasks % chunk:
+        raise ValueError(f"checkpoint_every must divide the {config.n_train_tasks} training "
+                         f"tasks, got {chunk}")
+    if resume and out_dir is None:
+        raise ValueError("resume needs out_dir (where the checkpoint is)")
     task = exp.make_task()
     learner = make_learner(task, config)
     params = make_params(task, alpha=jnp.asarray(exp.alphas), ridge=exp.ridge)
@@ -166,8 +239,24 @@ def run_experiment(
     say(f"jaxps run {name}{' --quick' if quick else ''}: {n_learners} learners "
         f"({n_seeds} seeds x {len(exp.alphas)} alphas), {config.n_train_tasks} tasks, "
         f"device {device_description()}")
-    chunk = exp.quick_chunk_size if quick else exp.chunk_size
-    state, history, timing = run_batch(learner, batch, chunk, progress=say if progress else None)
+
+    out = None if out_dir is None else Path(out_dir)
+    run_id = {"experiment": name, "quick": bool(quick), "n_seeds": int(n_seeds),
+              "seed": int(seed), "chunk": int(chunk)}
+    on_chunk, start = None, None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        ckpt = out / "checkpoint.npz"
+
+        def on_chunk(done, state, history):
+            io.save_checkpoint(ckpt, done, state, history, run_id)
+
+        if resume:
+            template = jax.eval_shape(jax.vmap(learner.init), batch.keys, batch.params)
+            start = io.load_checkpoint(ckpt, template, run_id)
+            say(f"  resuming after task {start[0]} from {ckpt}")
+    state, history, timing = run_batch(learner, batch, chunk, progress=say if progress else None,
+                                       on_chunk=on_chunk, start=start)
 
     say("  CMA-ES from scratch on the same tasks (reference) ...")
     t0 = time.perf_counter()
@@ -179,15 +268,15 @@ def run_experiment(
     timing["scratch_wall_s"] = time.perf_counter() - t0
 
     summary = summarize(name, learner, batch.params, history, scratch, timing, n_seeds)
-    if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
+    if out is not None:
         (out / "summary.json").write_text(json.dumps(summary, indent=2))
         io.save_history(out / "history.npz", history, batch.params, scratch.n_rollouts)
         io.save_skill(out / "skill.npz", learner, jax.tree.map(lambda x: x[0], state),
-                      name=name)
+                      name=name, extra={"quick": bool(quick)})
         plot.save_summary_figure(out / "rollouts.png", history, scratch.n_rollouts,
                                  batch.params.alpha, title=f"{name}: bootstrapping")
+        if exp.extra_outputs is not None:
+            exp.extra_outputs(out, learner, state, batch)
         say(f"  wrote {out}/summary.json, history.npz, skill.npz, rollouts.png")
     say(format_summary(summary))
     return summary

@@ -107,3 +107,66 @@ def load_skill(path, task=None) -> tuple[Learner, LearnerState, dict]:
     if state.ps.w_out.shape != (task.num_params, learner.config.n_hidden):
         raise ValueError(f"{path}: W_out shape {state.ps.w_out.shape} does not fit the config")
     return learner, state, meta
+
+
+CHECKPOINT_FORMAT = "jaxps-checkpoint-v1"
+
+
+def _flatten_state(state: LearnerState) -> list[np.ndarray]:
+    state = state._replace(key=jax.random.key_data(state.key))
+    return [np.asarray(x) for x in jax.tree.leaves(state)]
+
+
+def save_checkpoint(path, tasks_done: int, state: LearnerState, history: TaskRecord,
+                    meta: dict) -> None:
+    """Atomically write a run's progress: tasks done, batched state, history so far.
+
+    ``meta`` identifies the run (experiment, setting, seeds); ``load_checkpoint`` refuses
+    a checkpoint whose meta differs.
+    """
+    path = Path(path)
+    arrays = {f"state_{i}": x for i, x in enumerate(_flatten_state(state))}
+    arrays.update({f"history_{f}": np.asarray(v) for f, v in history._asdict().items()})
+    header = {"format": CHECKPOINT_FORMAT, "tasks_done": int(tasks_done), "meta": meta}
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, header=np.asarray(json.dumps(header)), **arrays)
+    tmp.replace(path)
+
+
+def load_checkpoint(path, template: LearnerState, meta: dict):
+    """Read a checkpoint written by ``save_checkpoint``.
+
+    Args:
+        path: the checkpoint file.
+        template: a batched LearnerState (or its ``jax.eval_shape``) of the run to resume.
+        meta: the run's identity; must equal the checkpoint's.
+
+    Returns:
+        (tasks_done, state, history).
+
+    Raises:
+        ValueError: missing, corrupt or incompatible checkpoint (never a silent restart).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"no checkpoint to resume from at {path}")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            header = json.loads(str(data["header"]))
+            if header.get("format") != CHECKPOINT_FORMAT:
+                raise ValueError(f"{path}: not a {CHECKPOINT_FORMAT} file")
+            leaves = [data[f"state_{i}"] for i in range(len(jax.tree.leaves(template)) )]
+            history = TaskRecord(**{f: data[f"history_{f}"] for f in TaskRecord._fields})
+    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError, EOFError,
+            ValueError) as err:
+        raise ValueError(f"{path}: corrupt or unreadable checkpoint ({err})") from None
+    if header["meta"] != meta:
+        raise ValueError(f"{path}: checkpoint is of another run: {header['meta']} != {meta}")
+    key_template = template._replace(key=jax.eval_shape(jax.random.key_data, template.key))
+    for leaf, want in zip(leaves, jax.tree.leaves(key_template), strict=True):
+        if leaf.shape != want.shape or leaf.dtype != want.dtype:
+            raise ValueError(f"{path}: incompatible checkpoint (array {leaf.shape} {leaf.dtype}"
+                             f" where {want.shape} {want.dtype} is expected)")
+    state = jax.tree.unflatten(jax.tree.structure(key_template), [jnp.asarray(x) for x in leaves])
+    state = state._replace(key=jax.random.wrap_key_data(state.key))
+    return int(header["tasks_done"]), state, history

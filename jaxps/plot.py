@@ -114,3 +114,34 @@ def plot_arm_postures(ax, joint_xy, target=None, color="C0", alpha=0.6, label=No
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     return ax
+
+
+def plot_reaching_paths(ax_front, ax_side, paths, targets, bars, success=None):
+    """End-effector paths with the grid (seed Fig. 3.2), in two views.
+
+    Args:
+        ax_front: Axes for the y-z view (looking at the grid from the robot).
+        ax_side: Axes for the x-z view (from the side), or None.
+        paths: (P, T, 3) hand positions; targets: (P, 3); bars: (n, 2, 3) box corners.
+        success: optional (P,) bool; failures are drawn dashed.
+    """
+    paths, targets, bars = (np.asarray(a) for a in (paths, targets, bars))
+    success = np.ones(len(paths), bool) if success is None else np.asarray(success)
+    from matplotlib.patches import Rectangle
+
+    views = [(ax_front, 1, 2, "y [m]")] + ([(ax_side, 0, 2, "x [m]")] if ax_side else [])
+    for ax, i, j, xlabel in views:
+        for lo, hi in bars:
+            ax.add_patch(Rectangle((lo[i], lo[j]), hi[i] - lo[i], hi[j] - lo[j],
+                                   color="saddlebrown", alpha=0.8))
+        for p, t, ok in zip(paths, targets, success, strict=True):
+            ax.plot(p[:, i], p[:, j], "k-" if ok else "k--", lw=1)
+            ax.plot(t[i], t[j], "o", color="C3" if ok else "C1", ms=4)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("z [m]")
+        ax.set_aspect("equal")
+    ax_front.invert_xaxis()  # seen from the robot: +y (left) is on the left
+    ax_front.set_title("PS alone, held-out targets (front)")
+    if ax_side:
+        ax_side.set_title("side")
+    return ax_front

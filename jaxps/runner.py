@@ -15,7 +15,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from jaxps import validation
 from jaxps.bootstrap import Learner, LearnerParams, LearnerState, TaskRecord
 
 
@@ -54,6 +56,49 @@ def make_batch(learner: Learner, seed: int, n_seeds: int, params: LearnerParams)
     )
 
 
+def select_devices(devices="all") -> list:
+    """``"all"`` (every visible device), an int N (the first N) or a list of devices."""
+    visible = jax.devices()
+    if devices is None or devices == "all":
+        return visible
+    if isinstance(devices, (list, tuple)):
+        return list(devices)
+    n = validation.positive_int("devices", devices)
+    if n > len(visible):
+        raise ValueError(f"devices={n} but only {len(visible)} are visible: {visible}")
+    return visible[:n]
+
+
+def pad_learners(tree, n_total: int):
+    """Pad every leaf's leading (learner) axis to ``n_total`` with copies of learner 0."""
+
+    def pad(x):
+        n_pad = n_total - x.shape[0]
+        return x if n_pad == 0 else jnp.concatenate([x, jnp.repeat(x[:1], n_pad, axis=0)])
+
+    return jax.tree.map(pad, tree)
+
+
+def shard_batch(batch: Batch, devices) -> tuple[Batch, int]:
+    """Pad the learner axis to a multiple of the device count and shard it over devices.
+
+    Padding learners are copies of learner 0 (valid inputs, results dropped later).
+    Returns (sharded batch, number of real learners).
+    """
+    n_real = batch.keys.shape[0]
+    n_total = n_real + (-n_real) % len(devices)
+    mesh = Mesh(np.asarray(devices), ("learners",))
+    sharding = NamedSharding(mesh, PartitionSpec("learners"))
+    padded = pad_learners(batch, n_total)
+    keys = jax.random.wrap_key_data(jax.device_put(jax.random.key_data(padded.keys), sharding))
+    rest = jax.device_put((padded.taus, padded.eval_taus, padded.params), sharding)
+    return Batch(keys, *rest), n_real
+
+
+def _real(state: LearnerState, n_real: int) -> LearnerState:
+    return jax.tree.map(lambda x: x[:n_real], state)
+
+
 def _concat_history(parts: list[TaskRecord]) -> TaskRecord:
     return jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *parts)
 
@@ -65,6 +110,7 @@ def run_batch(
     progress: Callable[[str], None] | None = print,
     on_chunk: Callable[[int, LearnerState, TaskRecord], None] | None = None,
     start: tuple[int, LearnerState, TaskRecord | None] | None = None,
+    devices=None,
 ) -> tuple[LearnerState, TaskRecord, dict]:
     """Run all learners of ``batch`` over their tasks.
 
@@ -76,15 +122,22 @@ def run_batch(
         on_chunk: called after every chunk with (tasks done, state, history so far),
             e.g. to write a checkpoint.
         start: (tasks done, state, history) to resume from, as ``on_chunk`` received them.
+        devices: None (default device), ``"all"``, an int N or a list: the learner axis is
+            padded to a multiple of the device count and sharded over them
+            (``jax.sharding``); results are returned for the real learners only.
 
     Returns:
         (final state, history with fields (B, N, ...) as NumPy, timing dict with
-        ``wall_s`` and ``first_chunk_s`` (compile + first chunk)).
+        ``wall_s`` (all of it), ``compile_s`` (the chunk's compile) and ``first_chunk_s``
+        (compile + first chunk)).
     """
     n_tasks = batch.taus.shape[1]
     chunk = n_tasks if chunk_size is None else int(chunk_size)
     if chunk <= 0 or n_tasks % chunk:
         raise ValueError(f"chunk_size must divide the {n_tasks} training tasks, got {chunk_size}")
+    n_real = batch.keys.shape[0]
+    if devices is not None:
+        batch, n_real = shard_batch(batch, select_devices(devices))
     run_chunk = jax.jit(jax.vmap(learner.run_tasks))
     t0 = time.perf_counter()
     if start is None:
@@ -92,11 +145,16 @@ def run_batch(
     else:
         done, state, history = start
         parts = [] if history is None else [history]
+        state = pad_learners(state, batch.keys.shape[0])  # resume on a padded batch
     first_chunk_s = None
+    t_compile = time.perf_counter()
+    compiled = run_chunk.lower(state, batch.taus[:, :chunk], batch.eval_taus,
+                               batch.params).compile()
+    compile_s = time.perf_counter() - t_compile
     while done < n_tasks:
         taus = batch.taus[:, done:done + chunk]
-        state, record = run_chunk(state, taus, batch.eval_taus, batch.params)
-        record = jax.tree.map(np.asarray, record)
+        state, record = compiled(state, taus, batch.eval_taus, batch.params)
+        record = jax.tree.map(lambda x: np.asarray(x)[:n_real], record)
         if first_chunk_s is None:
             first_chunk_s = time.perf_counter() - t0
         parts.append(record)
@@ -109,7 +167,9 @@ def run_batch(
                 f"{time.perf_counter() - t0:6.1f} s"
             )
         if on_chunk is not None:
-            on_chunk(done, state, _concat_history(parts))
+            on_chunk(done, _real(state, n_real), _concat_history(parts))
     history = _concat_history(parts)
-    timing = {"wall_s": time.perf_counter() - t0, "first_chunk_s": first_chunk_s}
+    state = _real(state, n_real)
+    timing = {"wall_s": time.perf_counter() - t0, "first_chunk_s": first_chunk_s,
+              "compile_s": compile_s}
     return state, history, timing

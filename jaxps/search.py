@@ -39,6 +39,19 @@ class SearchResult(NamedTuple):
     best_reward_history: jax.Array  # (G,) task reward of the best-so-far after each generation
 
 
+class SearchCarry(NamedTuple):
+    """State of one search between generations (the while-loop carry)."""
+
+    generation: jax.Array  # () int32, generations run
+    es_state: object  # evosax CMA-ES state
+    key: jax.Array
+    best_theta: jax.Array  # (F,)
+    best_objective: jax.Array  # ()
+    best_reward: jax.Array  # ()
+    history: jax.Array  # (G,) best reward after each generation
+    done: jax.Array  # () bool
+
+
 class CMASearch(NamedTuple):
     """A CMA-ES search closed over its static sizes.
 
@@ -50,11 +63,17 @@ class CMASearch(NamedTuple):
         reward_threshold: () stop once the best candidate's reward reaches it.
         start: (objective, reward) of ``mean`` itself, the initial best.
         start_done: () bool, skip the search (0 generations, 0 rollouts).
+
+    ``init(key, mean, sigma0, start, start_done) -> SearchCarry`` and
+    ``generation(carry, objective_fn, sigma0, reward_threshold) -> SearchCarry`` are the
+    two halves of ``run`` (one generation = ask, score Nλ rollouts, tell, bookkeeping).
     """
 
     num_dims: int
     pop_size: int
     max_generations: int
+    init: Callable[..., SearchCarry]
+    generation: Callable[..., SearchCarry]
     run: Callable[..., SearchResult]
 
 
@@ -82,50 +101,54 @@ def make_cma_search(num_dims: int, pop_size: int | None = None, max_generations:
     strategy = CMA_ES(population_size=pop_size, solution=jnp.zeros((num_dims,)))
     base_params = strategy.default_params
 
-    def run(
-        key, objective_fn, mean, sigma0, reward_threshold, start, start_done=False
-    ) -> SearchResult:
-        params = base_params.replace(std_init=jnp.asarray(sigma0, jnp.float32))
+    def es_params(sigma0):
+        return base_params.replace(std_init=jnp.asarray(sigma0, jnp.float32))
+
+    def init(key, mean, sigma0, start, start_done=False) -> SearchCarry:
         key, k_init = jax.random.split(key)
-        es_state = strategy.init(k_init, mean, params)
+        es_state = strategy.init(k_init, mean, es_params(sigma0))
         start_obj, start_rew = (jnp.asarray(v, jnp.float32) for v in start)
         start_obj = jnp.where(jnp.isfinite(start_obj), start_obj, -jnp.inf)
         start_rew = jnp.where(jnp.isfinite(start_rew), start_rew, -jnp.inf)
-        history0 = jnp.full((max_generations,), start_rew)
-        done0 = jnp.asarray(start_done) | (max_generations == 0)
-        carry0 = (jnp.int32(0), es_state, key, mean, start_obj, start_rew, history0, done0)
+        return SearchCarry(jnp.int32(0), es_state, key, mean, start_obj, start_rew,
+                           jnp.full((max_generations,), start_rew), jnp.asarray(start_done))
 
-        def cond(carry):
-            gen, *_, done = carry
-            return (gen < max_generations) & ~done
+    def generation(carry: SearchCarry, objective_fn, sigma0, reward_threshold) -> SearchCarry:
+        params = es_params(sigma0)
+        key, k_ask, k_tell = jax.random.split(carry.key, 3)
+        thetas, es_state = strategy.ask(k_ask, carry.es_state, params)
+        objective, reward = objective_fn(thetas)
+        objective = jnp.where(jnp.isfinite(objective), objective, -jnp.inf)
+        reward = jnp.where(jnp.isfinite(reward), reward, -jnp.inf)
+        fitness = jnp.where(jnp.isfinite(objective), -objective, WORST_FITNESS)
+        es_state, _ = strategy.tell(k_tell, thetas, fitness, es_state, params)
+        i = jnp.argmax(objective)
+        better = objective[i] > carry.best_objective
+        best_theta = jnp.where(better, thetas[i], carry.best_theta)
+        best_obj = jnp.where(better, objective[i], carry.best_objective)
+        best_rew = jnp.where(better, reward[i], carry.best_reward)
+        history = jnp.where(jnp.arange(max_generations) >= carry.generation, best_rew,
+                            carry.history)
+        return SearchCarry(carry.generation + 1, es_state, key, best_theta, best_obj, best_rew,
+                           history, best_rew >= reward_threshold)
 
-        def body(carry):
-            gen, es_state, key, best_theta, best_obj, best_rew, history, _ = carry
-            key, k_ask, k_tell = jax.random.split(key, 3)
-            thetas, es_state = strategy.ask(k_ask, es_state, params)
-            objective, reward = objective_fn(thetas)
-            objective = jnp.where(jnp.isfinite(objective), objective, -jnp.inf)
-            reward = jnp.where(jnp.isfinite(reward), reward, -jnp.inf)
-            fitness = jnp.where(jnp.isfinite(objective), -objective, WORST_FITNESS)
-            es_state, _ = strategy.tell(k_tell, thetas, fitness, es_state, params)
-            i = jnp.argmax(objective)
-            better = objective[i] > best_obj
-            best_theta = jnp.where(better, thetas[i], best_theta)
-            best_obj = jnp.where(better, objective[i], best_obj)
-            best_rew = jnp.where(better, reward[i], best_rew)
-            history = jnp.where(jnp.arange(max_generations) >= gen, best_rew, history)
-            done = best_rew >= reward_threshold
-            return gen + 1, es_state, key, best_theta, best_obj, best_rew, history, done
-
-        gen, _, _, theta, obj, rew, history, _ = jax.lax.while_loop(cond, body, carry0)
+    def run(
+        key, objective_fn, mean, sigma0, reward_threshold, start, start_done=False
+    ) -> SearchResult:
+        carry = init(key, mean, sigma0, start, start_done)
+        carry = jax.lax.while_loop(
+            lambda c: (c.generation < max_generations) & ~c.done,
+            lambda c: generation(c, objective_fn, sigma0, reward_threshold),
+            carry,
+        )
         return SearchResult(
-            theta=theta,
-            objective=obj,
-            reward=rew,
-            solved=rew >= reward_threshold,
-            n_generations=gen,
-            n_rollouts=gen * pop_size,
-            best_reward_history=history,
+            theta=carry.best_theta,
+            objective=carry.best_objective,
+            reward=carry.best_reward,
+            solved=carry.best_reward >= reward_threshold,
+            n_generations=carry.generation,
+            n_rollouts=carry.generation * pop_size,
+            best_reward_history=carry.history,
         )
 
-    return CMASearch(num_dims, pop_size, max_generations, run)
+    return CMASearch(num_dims, pop_size, max_generations, init, generation, run)

@@ -34,6 +34,8 @@ class Task(NamedTuple):
             All N rollouts in one vmapped call; non-finite rollouts must give -inf reward.
         sample_train: (key, n) -> (n, E) training tasks.
         sample_eval: (key, n) -> (n, E) held-out tasks.
+        simulate: optional (theta (F,)) -> a trace of one rollout (for plots); families
+            with a simulator (reaching) provide it.
     """
 
     name: str
@@ -45,6 +47,7 @@ class Task(NamedTuple):
     rollout_reward: Callable[[jax.Array, jax.Array], tuple[jax.Array, RolloutInfo]]
     sample_train: Callable[[jax.Array, int], jax.Array]
     sample_eval: Callable[[jax.Array, int], jax.Array]
+    simulate: Callable | None = None
 
     @property
     def task_dim(self) -> int:

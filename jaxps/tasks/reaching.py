@@ -3,12 +3,14 @@
 Model: ``assets/upper_body_grid.xml``: a fixed torso with waist yaw/pitch, a rigid head
 and left arm, and a 5-DOF right arm (shoulder pitch/roll/yaw, elbow, wrist): 7 actuated
 DOF with joint limits and position servos (kp 120/120/80/80/40/40/10). In front of the
-robot, in the plane x = 0.42 m, a grid of 3 vertical and 3 horizontal bars leaves 2 × 2
-openings of 0.17 m. Only the right forearm and hand collide, and only with the bars:
-12 candidate geom pairs (18 contact slots). Gravity is off (a gravity-compensated robot).
+robot, in the plane x = 0.40 m, a grid of 3 vertical bars in a top and bottom frame bar
+leaves two openings 0.22 m wide and 0.47 m tall. Only the right forearm and hand collide,
+and only with the bars: 10 candidate geom pairs (15 contact slots). Gravity is off (a
+gravity-compensated robot). The hand starts in front of the middle bar, so every target
+needs a sideways motion through one of the openings.
 
-Task τ = (y, z) of a target in the plane x = 0.52 m, 10 cm behind the grid, inside one
-of the openings (3 cm margin); bounds y ∈ [-0.355, -0.045], z ∈ [0.295, 0.605] m.
+Task τ = (y, z) of a target in the plane x = 0.45 m, 5 cm behind the grid, inside one
+of the openings (``margin`` from the vertical bars, default 4 cm) with z ∈ [0.3, 0.6] m.
 
 Policy: a joint-space DMP (``jaxps.dmp``, linear canonical system) with K kernels per DOF
 and learned goal offsets: goal = home + offsets, θ = (7K weights, 7 offsets). The DMP
@@ -17,7 +19,7 @@ trajectory is tracked by the position servos for T steps of 10 ms in MJX.
 Reward (the learner adds −α‖θ − θ_PS‖):
 
     R = −d² − 0.1 · (fraction of steps in contact) − 10 · (max penetration depth [m])
-        − 1e-8 · mean_t ‖q̈_des(t)‖²
+        − 1e-9 · mean_t ‖q̈_des(t)‖²
 
 with d the final hand–target distance. Success: d ≤ 3 cm and no contact at any step;
 r_th = −(0.03)², so that reaching r_th implies no contact and d < 3 cm. A simulation that
@@ -38,14 +40,14 @@ from jaxps.dmp import DMPConfig, make_dmp
 from jaxps.tasks.base import RolloutInfo, Task, finite_or_worst
 
 ASSET = "upper_body_grid.xml"
-HOME = (0.0, 0.0, 0.3, -0.15, 0.0, -1.85, 0.0)  # hand at about (0.22, -0.25, 0.18) m
-TARGET_X = 0.52
-OPENING_CENTERS_Y = (-0.3, -0.1)
-OPENING_CENTERS_Z = (0.35, 0.55)
-OPENING_HALF = 0.085  # half-width of an opening (0.2 m pitch minus a 0.03 m bar)
+HOME = (0.0, 0.0, -0.37, -0.08, 0.03, -2.25, 0.0)  # hand at about (0.25, -0.2, 0.45) m
+TARGET_X = 0.45
+OPENING_CENTERS_Y = (-0.325, -0.075)
+OPENING_HALF = 0.11  # half-width of an opening (0.25 m pitch minus a 0.03 m bar)
+TARGET_Z = (0.3, 0.6)
 CONTACT_FRACTION_WEIGHT = 0.1
 PENETRATION_WEIGHT = 10.0
-EFFORT_WEIGHT = 1e-8
+EFFORT_WEIGHT = 1e-9
 
 
 class ReachingConfig(NamedTuple):
@@ -54,7 +56,7 @@ class ReachingConfig(NamedTuple):
     n_kernels: int = 4
     n_steps: int = 100  # 10 ms each
     tolerance: float = 0.03
-    margin: float = 0.03  # targets keep this far from the bars' inner edges
+    margin: float = 0.04  # targets keep this far from the vertical bars' inner edges
     sigma0: float = 0.1
 
 
@@ -94,22 +96,22 @@ def grid_bars(mj_model) -> np.ndarray:
 
 
 def sample_targets(key, n: int, margin: float) -> jax.Array:
-    """n targets (y, z), uniformly over the 2 × 2 openings, ``margin`` from the bars."""
-    k_open, k_pos = jax.random.split(key)
+    """n targets (y, z): an opening at random, y uniform ``margin`` inside it, z in TARGET_Z."""
+    k_open, k_y, k_z = jax.random.split(key, 3)
     half = OPENING_HALF - margin
-    centers = jnp.asarray([[y, z] for y in OPENING_CENTERS_Y for z in OPENING_CENTERS_Z])
-    which = jax.random.randint(k_open, (n,), 0, centers.shape[0])
-    offset = jax.random.uniform(k_pos, (n, 2), minval=-half, maxval=half)
-    return centers[which] + offset
+    which = jax.random.randint(k_open, (n,), 0, len(OPENING_CENTERS_Y))
+    y = jnp.asarray(OPENING_CENTERS_Y)[which] + jax.random.uniform(k_y, (n,), minval=-half,
+                                                                    maxval=half)
+    z = jax.random.uniform(k_z, (n,), minval=TARGET_Z[0], maxval=TARGET_Z[1])
+    return jnp.stack([y, z], axis=1)
 
 
 def make_reaching(config: ReachingConfig = ReachingConfig()) -> Task:
     """Build the reaching task (MJX, JAX backend).
 
     Returns:
-        Task with ``rollout_reward(thetas (N, 7K + 7), tau (2,))`` and an extra
-        ``simulate(theta (F,), tau (2,)) -> Simulation`` reachable as
-        ``jaxps.tasks.reaching.simulator(config)``.
+        Task with ``rollout_reward(thetas (N, 7K + 7), tau (2,))`` and
+        ``simulate(theta (F,)) -> Simulation`` (hand path, penetration, joint angles).
     """
     return _build(config)[0]
 
@@ -179,8 +181,8 @@ def _build(config: ReachingConfig):
         return reward, RolloutInfo(error=dist, success=success)
 
     half = OPENING_HALF - margin
-    low = (min(OPENING_CENTERS_Y) - half, min(OPENING_CENTERS_Z) - half)
-    high = (max(OPENING_CENTERS_Y) + half, max(OPENING_CENTERS_Z) + half)
+    low = (min(OPENING_CENTERS_Y) - half, TARGET_Z[0])
+    high = (max(OPENING_CENTERS_Y) + half, TARGET_Z[1])
 
     def sampler(key, n):
         return sample_targets(key, n, margin)
@@ -188,6 +190,42 @@ def _build(config: ReachingConfig):
     theta_home = jnp.zeros((dmp.num_params,), jnp.float32)  # no forcing, goal = home
     task = Task("reaching", jnp.asarray(low, jnp.float32), jnp.asarray(high, jnp.float32),
                 theta_home, config.sigma0, -(config.tolerance**2), rollout_reward,
-                sampler, sampler)
+                sampler, sampler, simulate)
     _CACHE[config] = (task, simulate)
     return _CACHE[config]
+
+
+def render_frame(qpos, target, path=None, width=640, height=480):
+    """Offscreen render of the robot at ``qpos`` (7,) with the target (and hand path).
+
+    Returns:
+        (height, width, 3) uint8 image, or None with a printed reason when no OpenGL
+        backend is available (set MUJOCO_GL=egl or osmesa where one is).
+    """
+    try:
+        import mujoco
+
+        mj_model = load_model()
+        data = mujoco.MjData(mj_model)
+        data.qpos[:] = np.asarray(qpos)
+        mj_model.site_pos[mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, "target")] = (
+            np.asarray(target))
+        mujoco.mj_forward(mj_model, data)
+        with mujoco.Renderer(mj_model, height, width) as renderer:
+            cam = mujoco.MjvCamera()
+            cam.lookat[:] = (0.3, -0.15, 0.35)
+            cam.distance, cam.azimuth, cam.elevation = 1.9, -40.0, -20.0
+            renderer.update_scene(data, cam)
+            if path is not None:
+                scene = renderer.scene
+                for p in np.asarray(path)[:: max(1, len(path) // 40)]:
+                    if scene.ngeom >= scene.maxgeom:
+                        break
+                    mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_SPHERE,
+                                        np.array([0.008, 0, 0]), p, np.eye(3).ravel(),
+                                        np.array([0.1, 0.1, 0.1, 1.0], np.float32))
+                    scene.ngeom += 1
+            return renderer.render()
+    except Exception as err:  # no GL context on this machine
+        print(f"render skipped: no OpenGL backend ({type(err).__name__}: {err})")
+        return None

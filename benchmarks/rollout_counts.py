@@ -1,0 +1,124 @@
+"""How many rollouts does bootstrapping save? Rollouts per task for four ways to start CMA-ES.
+
+    python benchmarks/rollout_counts.py --task {planar-arm,reaching} [--quick] --out X.json
+
+On the same task sequence per seed, for every training-task index, the rollouts needed to
+reach the task's reward threshold (median and IQR over seeds) when CMA-ES starts from
+
+* ``scratch``: the home posture, no PS (what one does without jaxps);
+* ``nearest``: the optimized θ of the nearest task solved before (a simple warm start);
+* ``ps_alpha0``: the bootstrapped PS with α = 0;
+* ``ps_alphaX``: the bootstrapped PS with the regularization study's best α (1e-3).
+
+Every method's learners run in one jitted, vmapped call. Writes the JSON
+(``rollouts[method][task_index] = {median, q25, q75}``, ``total[method]``,
+``success_rate[method]``), a PNG of the curves (log y) next to it, and prints the totals
+with the ratios total(scratch)/total(ps) and total(nearest)/total(ps).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import matplotlib.pyplot as plt
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common  # noqa: E402
+
+from jaxps import get_experiment, make_batch, make_learner, make_params, run_batch  # noqa: E402
+
+BEST_ALPHA = 1e-3  # benchmarks/README.md, planar-arm regularization study
+
+
+def main(argv=None):
+    p = _common.parser(__doc__.splitlines()[0], "results/rollout_counts.json")
+    p.add_argument("--task", choices=["planar-arm", "reaching"], default="planar-arm")
+    p.add_argument("--seeds", type=int, default=None, help="default 8 (quick: 2)")
+    p.add_argument("--tasks", type=int, default=None, help="training tasks (default: preset)")
+    args = p.parse_args(argv)
+    exp = get_experiment(args.task)
+    config = exp.quick_config if args.quick else exp.config
+    if args.tasks:
+        config = config._replace(n_train_tasks=args.tasks)
+    task = exp.make_task()
+    n_seeds = args.seeds or (2 if args.quick else 8)
+    methods = {
+        "nearest": (config._replace(predictor="nearest"), BEST_ALPHA),
+        "ps_alpha0": (config, 0.0),
+        f"ps_alpha{BEST_ALPHA:g}": (config, BEST_ALPHA),
+    }
+    per_task, totals, success, walls = {}, {}, {}, {}
+    taus = None
+    for name, (cfg, alpha) in methods.items():
+        learner = make_learner(task, cfg)
+        batch = make_batch(learner, args.seed, n_seeds,
+                           make_params(task, alpha=jnp.asarray([alpha]), ridge=exp.ridge))
+        t0 = time.perf_counter()
+        _, hist, _ = run_batch(learner, batch, progress=None)
+        walls[name] = time.perf_counter() - t0
+        per_task[name] = np.asarray(hist.rollouts)
+        success[name] = float(np.mean(hist.r_opt >= batch.params.reward_threshold[:, None]))
+        taus = batch.taus
+        print(f"  {name}: {walls[name]:.1f} s", flush=True)
+    learner = make_learner(task, config)
+    params = make_params(task, alpha=jnp.zeros(n_seeds), ridge=exp.ridge)
+    t0 = time.perf_counter()
+    scratch = jax.jit(jax.vmap(learner.scratch))(
+        jax.random.split(jax.random.key(args.seed + 10_000), n_seeds), taus, params)
+    walls["scratch"] = time.perf_counter() - t0
+    per_task = {"scratch": np.asarray(scratch.n_rollouts), **per_task}
+    success["scratch"] = float(np.mean(scratch.solved))
+    totals = {m: float(np.median(r.sum(axis=1))) for m, r in per_task.items()}
+    best = f"ps_alpha{BEST_ALPHA:g}"
+
+    def curve(r):
+        q25, med, q75 = np.percentile(r, [25, 50, 75], axis=0)
+        return [{"median": float(a), "q25": float(b), "q75": float(c)}
+                for a, b, c in zip(med, q25, q75, strict=True)]
+
+    payload = {
+        **_common.provenance(args),
+        "task": args.task,
+        "n_seeds": n_seeds,
+        "n_train_tasks": int(config.n_train_tasks),
+        "pop_size": int(learner.pop_size),
+        "max_generations": int(config.max_generations),
+        "wall_s": walls,
+        "rollouts": {m: curve(r) for m, r in per_task.items()},
+        "total": totals,
+        "success_rate": success,
+        "ratio_scratch_over_ps": totals["scratch"] / totals[best],
+        "ratio_nearest_over_ps": totals["nearest"] / totals[best],
+    }
+    out = _common.write_json(args.out, payload)
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    x = np.arange(1, config.n_train_tasks + 1)
+    for m, r in per_task.items():
+        q25, med, q75 = np.percentile(r, [25, 50, 75], axis=0)
+        (line,) = ax.plot(x, med, label=m)
+        ax.fill_between(x, q25, q75, color=line.get_color(), alpha=0.2, lw=0)
+    ax.set_yscale("log")
+    ax.set_xlabel("training task")
+    ax.set_ylabel("rollouts to reach r_th")
+    ax.set_title(f"{args.task}: median and IQR over {n_seeds} seeds")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out.with_suffix(".png"), dpi=120)
+    plt.close(fig)
+
+    rows = [[m, totals[m], success[m], totals[m] / totals[best]] for m in per_task]
+    print(_common.table(rows, ["method", "total rollouts (median)", "success rate",
+                               f"total / total({best})"]))
+    print(f"scratch/ps = {payload['ratio_scratch_over_ps']:.1f}, "
+          f"nearest/ps = {payload['ratio_nearest_over_ps']:.1f}; wrote {out}")
+
+
+if __name__ == "__main__":
+    main()

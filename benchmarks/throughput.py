@@ -1,0 +1,146 @@
+"""Rollouts per second on the reaching model: jaxps (DMP + MJX, one vmapped call) against
+MuJoCo's C engine through ``mujoco.rollout``, and a full CMA-ES generation against its
+rollouts alone.
+
+    python benchmarks/throughput.py [--quick] --out results/throughput.json
+
+Same model, same horizon T and the same controls (the DMP trajectories of random θ) for
+every implementation. Timings are the median of ``--repeats`` runs after one warm-up call
+(whose time, compile included, is reported as ``compile_s``). Writes the JSON
+(``rollouts_per_s[impl][batch]``, ``steps_per_s[impl][batch]``, ``compile_s``, ``device``,
+``cpu_threads``) and prints the table and the ratio jaxps / mujoco.rollout (all threads)
+at the largest batch.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common  # noqa: E402
+
+from jaxps import make_cma_search  # noqa: E402
+from jaxps.bootstrap import regularized_objective  # noqa: E402
+from jaxps.dmp import DMPConfig, make_dmp  # noqa: E402
+from jaxps.tasks import reaching  # noqa: E402
+
+
+def timed(fn, repeats):
+    """(compile-and-first-call seconds, median of ``repeats`` further calls)."""
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn())
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t0)
+    return first, statistics.median(times)
+
+
+def main(argv=None):
+    p = _common.parser(__doc__.splitlines()[0], "results/throughput.json")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--batches", type=int, nargs="*", default=None)
+    args = p.parse_args(argv)
+    n_steps = 20 if args.quick else 60
+    batches = args.batches or ([16, 64] if args.quick else [64, 1024, 16384])
+    config = reaching.ReachingConfig(n_kernels=3, n_steps=n_steps)
+    task = reaching.make_reaching(config)
+    tau = jnp.asarray([-0.3, 0.45])
+    dmp = make_dmp(DMPConfig(n_dof=7, n_kernels=3, n_steps=n_steps, duration=n_steps * 0.01,
+                             learn_goal=True))
+    home = jnp.asarray(reaching.HOME, jnp.float32)
+    cpu_threads = os.cpu_count()
+    search = make_cma_search(task.num_params)
+    pop = search.pop_size
+    reward_fn = jax.jit(lambda th: task.rollout_reward(th, tau)[0])
+    q_des_fn = jax.jit(jax.vmap(lambda th: dmp.rollout(th, home, home).pos))
+
+    import mujoco
+    from mujoco import rollout as mj_rollout
+
+    mj_model = reaching.load_model()
+    mj_data = mujoco.MjData(mj_model)
+    mj_data.qpos[:] = reaching.HOME
+    mujoco.mj_forward(mj_model, mj_data)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state0 = np.empty(mujoco.mj_stateSize(mj_model, spec))
+    mujoco.mj_getState(mj_model, mj_data, state0, spec)
+    datas = {1: [mujoco.MjData(mj_model)],
+             cpu_threads: [mujoco.MjData(mj_model) for _ in range(cpu_threads)]}
+
+    def generation_fn(n_learners):
+        """One CMA-ES generation for n_learners searches (ask, DMP, MJX, tell, bookkeeping)."""
+        objective = regularized_objective(task, tau, task.theta_home, 1e-3)
+
+        def one(key):
+            carry = search.init(key, task.theta_home, 0.1, (-1.0, -1.0))
+            return search.generation(carry, objective, 0.1, task.reward_threshold)
+
+        keys = jax.random.split(jax.random.key(1), n_learners)
+        f = jax.jit(jax.vmap(one))
+        return lambda: f(keys).best_reward
+
+    rps, sps, compile_s = {}, {}, {}
+    impls = ["jaxps", "mujoco.rollout (1 thread)", f"mujoco.rollout ({cpu_threads} threads)",
+             "jaxps CMA-ES generation"]
+    for impl in impls:
+        rps[impl], sps[impl], compile_s[impl] = {}, {}, {}
+    for b in batches:
+        thetas = 0.1 * jax.random.normal(jax.random.key(b), (b, task.num_params))
+        first, t = timed(lambda th=thetas: reward_fn(th), args.repeats)
+        rps["jaxps"][b], compile_s["jaxps"][b] = b / t, first
+        controls = np.asarray(q_des_fn(thetas), np.float64)
+        for n_thr in (1, cpu_threads):
+            impl = f"mujoco.rollout ({n_thr} thread{'s' if n_thr > 1 else ''})"
+            if n_thr == 1 and b > 4096:
+                continue  # minutes on one thread; the trend is clear by then
+
+            def mj(controls=controls, n_thr=n_thr):
+                return mj_rollout.rollout(mj_model, datas[n_thr], state0, controls,
+                                          nstep=n_steps)
+
+            first, t = timed(mj, args.repeats)
+            rps[impl][b], compile_s[impl][b] = b / t, first
+        n_learners = max(1, b // pop)
+        first, t = timed(generation_fn(n_learners), args.repeats)
+        rps["jaxps CMA-ES generation"][b] = n_learners * pop / t
+        compile_s["jaxps CMA-ES generation"][b] = first
+        print(f"  batch {b}: done", flush=True)
+    for impl in impls:
+        sps[impl] = {b: v * n_steps for b, v in rps[impl].items()}
+    largest = max(batches)
+    all_threads = f"mujoco.rollout ({cpu_threads} threads)"
+    ratio = rps["jaxps"][largest] / rps[all_threads][largest]
+    overhead = {b: 1 - rps["jaxps CMA-ES generation"][b] / rps["jaxps"][b] for b in batches}
+    payload = {
+        **_common.provenance(args),
+        "n_steps": n_steps,
+        "pop_size": pop,
+        "cpu_threads": cpu_threads,
+        "batches": batches,
+        "rollouts_per_s": rps,
+        "steps_per_s": sps,
+        "compile_s": compile_s,
+        "ratio_jaxps_over_mujoco_rollout_all_threads": ratio,
+        "generation_overhead": overhead,
+    }
+    out = _common.write_json(args.out, payload)
+    rows = [[b, *[rps[i].get(b, float("nan")) for i in impls], overhead[b]] for b in batches]
+    print(_common.table(rows, ["batch", *[f"{i} [rollouts/s]" for i in impls],
+                               "learner overhead"]))
+    print(f"jaxps / {all_threads} at batch {largest}: {ratio:.2f}x "
+          f"(T = {n_steps} steps); wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
