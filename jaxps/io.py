@@ -90,12 +90,16 @@ def load_skill(path, task=None) -> tuple[Learner, LearnerState, dict]:
     try:
         with np.load(path, allow_pickle=False) as data:
             meta = json.loads(str(data["meta"]))
-            if meta.get("format") != SKILL_FORMAT:
-                found = meta.get("format")
-                raise ValueError(f"{path}: not a {SKILL_FORMAT} file (format {found!r})")
-            state = _state_from_arrays(data)
-    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError, EOFError) as err:
+            arrays = {k: data[k] for k in data.files}
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError) as err:
         raise ValueError(f"{path}: cannot read skill file ({type(err).__name__}: {err})") from None
+    if not isinstance(meta, dict) or meta.get("format") != SKILL_FORMAT:
+        found = meta.get("format") if isinstance(meta, dict) else None
+        raise ValueError(f"{path}: not a {SKILL_FORMAT} file (format {found!r})")
+    try:
+        state = _state_from_arrays(arrays)
+    except KeyError as err:
+        raise ValueError(f"{path}: skill file lacks array {err}") from None
     if task is None:
         task = get_experiment(meta["experiment"]).make_task()
     if (task.num_params, task.task_dim) != (meta["num_params"], meta["task_dim"]):

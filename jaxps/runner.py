@@ -79,6 +79,11 @@ def pad_learners(tree, n_total: int):
     return jax.tree.map(pad, tree)
 
 
+def learner_sharding(devices) -> NamedSharding:
+    """Sharding of the leading (learner) axis over ``devices``."""
+    return NamedSharding(Mesh(np.asarray(devices), ("learners",)), PartitionSpec("learners"))
+
+
 def shard_batch(batch: Batch, devices) -> tuple[Batch, int]:
     """Pad the learner axis to a multiple of the device count and shard it over devices.
 
@@ -87,8 +92,7 @@ def shard_batch(batch: Batch, devices) -> tuple[Batch, int]:
     """
     n_real = batch.keys.shape[0]
     n_total = n_real + (-n_real) % len(devices)
-    mesh = Mesh(np.asarray(devices), ("learners",))
-    sharding = NamedSharding(mesh, PartitionSpec("learners"))
+    sharding = learner_sharding(devices)
     padded = pad_learners(batch, n_total)
     keys = jax.random.wrap_key_data(jax.device_put(jax.random.key_data(padded.keys), sharding))
     rest = jax.device_put((padded.taus, padded.eval_taus, padded.params), sharding)
@@ -136,16 +140,26 @@ def run_batch(
     if chunk <= 0 or n_tasks % chunk:
         raise ValueError(f"chunk_size must divide the {n_tasks} training tasks, got {chunk_size}")
     n_real = batch.keys.shape[0]
+    sharding = None
     if devices is not None:
-        batch, n_real = shard_batch(batch, select_devices(devices))
-    run_chunk = jax.jit(jax.vmap(learner.run_tasks))
+        chosen = select_devices(devices)
+        batch, n_real = shard_batch(batch, chosen)
+        sharding = learner_sharding(chosen)
+    # Fixed output shardings keep every chunk's inputs laid out like the first one's, so
+    # the chunk compiled ahead of time (to time the compile) runs for all chunks.
+    run_chunk = jax.jit(jax.vmap(learner.run_tasks), out_shardings=sharding)
     t0 = time.perf_counter()
     if start is None:
-        done, state, parts = 0, jax.jit(jax.vmap(learner.init))(batch.keys, batch.params), []
+        init = jax.jit(jax.vmap(learner.init), out_shardings=sharding)
+        done, state, parts = 0, init(batch.keys, batch.params), []
     else:
         done, state, history = start
         parts = [] if history is None else [history]
         state = pad_learners(state, batch.keys.shape[0])  # resume on a padded batch
+        if sharding is not None:
+            state = state._replace(ps=jax.device_put(state.ps, sharding),
+                                   key=jax.random.wrap_key_data(jax.device_put(
+                                       jax.random.key_data(state.key), sharding)))
     first_chunk_s = None
     t_compile = time.perf_counter()
     compiled = run_chunk.lower(state, batch.taus[:, :chunk], batch.eval_taus,

@@ -1,0 +1,153 @@
+"""Reliability: malformed input, injected numerical faults, long OS-ELM runs, determinism."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxps import (DMPConfig, LearnerConfig, make_cma_search, make_dmp, make_elm, make_learner,
+                   make_params, make_planar_arm)
+from jaxps.tasks.base import RolloutInfo, Task
+
+BAD_INTS = [0, -3, 2.5, float("nan"), "3", None, True, [4]]
+BAD_FLOATS = [0.0, -1.0, float("nan"), float("inf"), "0.1", None, [0.1]]
+
+
+def _entry_points():
+    """(name of the argument, callable taking the bad value) for every public boundary."""
+    task = make_planar_arm()
+    dmp_base = DMPConfig(n_dof=2, n_kernels=3, n_steps=10)
+    cases = []
+    for field in ("n_dof", "n_kernels", "n_steps"):
+        cases.append((field, BAD_INTS, lambda v, f=field: make_dmp(dmp_base._replace(**{f: v}))))
+    for field in ("duration", "alpha_z", "beta_z", "width"):
+        cases.append((field, BAD_FLOATS,
+                      lambda v, f=field: make_dmp(dmp_base._replace(**{f: v}))))
+    cases.append(("n_hidden", BAD_INTS, lambda v: make_elm([0.0], [1.0], v, 2)))
+    cases.append(("n_out", BAD_INTS, lambda v: make_elm([0.0], [1.0], 4, v)))
+    cases.append(("task bounds", [[0.5], [0.1], [[0.0]], "x", [float("nan")], [], [2.0, 3.0]],
+                  lambda v: make_elm([0.5], v, 4, 2)))
+    cases.append(("num_dims", BAD_INTS, lambda v: make_cma_search(v)))
+    cases.append(("pop_size", [v for v in BAD_INTS if v is not None] + [1],
+                  lambda v: make_cma_search(3, pop_size=v)))
+    cases.append(("max_generations", BAD_INTS,
+                  lambda v: make_cma_search(3, max_generations=v)))
+    cases.append(("n_links", BAD_INTS, lambda v: make_planar_arm(n_links=v)))
+    cases.append(("tolerance", BAD_FLOATS, lambda v: make_planar_arm(tolerance=v)))
+    cases.append(("sigma0", BAD_FLOATS, lambda v: make_planar_arm(sigma0=v)))
+    cases.append(("target bounds", [(0.5,), (0.4, 0.3), (float("inf"), 0.0), "ab"],
+                  lambda v: make_planar_arm(target_high=v)))
+    for field in ("ridge", "sigma0"):
+        cases.append((field, [0.0, -1.0, float("nan"), float("inf")],
+                      lambda v, f=field: make_params(task, **{f: v})))
+    cases.append(("alpha", [-1.0, float("nan"), float("-inf")],
+                  lambda v: make_params(task, alpha=v)))
+    cases.append(("forgetting", [0.0, 1.5, -0.1, float("nan")],
+                  lambda v: make_params(task, forgetting=v)))
+    cases.append(("reward_threshold", [float("nan"), float("inf")],
+                  lambda v: make_params(task, reward_threshold=v)))
+    for field in ("n_train_tasks", "n_eval_tasks", "n_hidden"):
+        cases.append((field, BAD_INTS,
+                      lambda v, f=field: make_learner(task, LearnerConfig(**{f: v}))))
+    cases.append(("mode", ["never", None, 3], lambda v: make_learner(task, LearnerConfig(mode=v))))
+    cases.append(("thetas", [jnp.zeros((3, 9)), jnp.zeros(10), jnp.zeros((2, 2, 10))],
+                  lambda v: task.rollout_reward(v, jnp.zeros(2))))
+    cases.append(("tau", [jnp.zeros(3), jnp.zeros((1, 2)), jnp.zeros(())],
+                  lambda v: task.rollout_reward(jnp.zeros((2, 10)), v)))
+    dmp = make_dmp(dmp_base)
+    cases.append(("theta", [jnp.zeros(5), jnp.zeros((6, 1))],
+                  lambda v: dmp.rollout(v, jnp.zeros(2), jnp.zeros(2))))
+    return cases
+
+
+def test_fuzz_public_entry_points_raise_clear_errors():
+    rng = np.random.default_rng(1234)
+    cases = _entry_points()
+    n_calls = 0
+    for _ in range(240):
+        name, values, call = cases[rng.integers(len(cases))]
+        value = values[rng.integers(len(values))]
+        with pytest.raises((ValueError, TypeError)) as info:
+            call(value)
+        assert name in str(info.value), (name, value, str(info.value))
+        n_calls += 1
+    assert n_calls >= 200
+
+
+def faulty_arm() -> Task:
+    """The planar arm, except that rollouts 'blow up' (NaN or inf) in part of θ space."""
+    arm = make_planar_arm(n_links=4, tolerance=0.03, target_low=(0.4, 0.1),
+                          target_high=(0.6, 0.3))
+
+    def rollout_reward(thetas, tau):
+        reward, info = arm.rollout_reward(thetas, tau)
+        blown = thetas[:, 0] > arm.theta_home[0] + 0.05
+        reward = jnp.where(blown, jnp.nan, reward)
+        reward = jnp.where(thetas[:, 1] > arm.theta_home[1] + 0.1, jnp.inf, reward)
+        return reward, RolloutInfo(jnp.where(blown, jnp.nan, info.error), info.success & ~blown)
+
+    return arm._replace(rollout_reward=rollout_reward)
+
+
+def test_injected_nan_and_inf_rollouts_do_not_poison_learning(key):
+    task = faulty_arm()
+    learner = make_learner(task, LearnerConfig(n_train_tasks=8, n_eval_tasks=4, n_hidden=8,
+                                               pop_size=6, max_generations=30))
+    params = make_params(task, alpha=1e-3, ridge=1e-4, sigma0=0.2)
+    state, hist = jax.jit(learner.run)(key, params)
+    assert np.all(np.isfinite(np.asarray(state.ps.w_out)))
+    assert np.all(np.isfinite(np.asarray(state.ps.p)))
+    assert np.all(np.isfinite(hist.w_out_norm))
+    # nothing that failed is consolidated; +inf "rewards" never count as success
+    np.testing.assert_array_equal(hist.consolidated, hist.r_opt >= params.reward_threshold)
+    assert np.all(np.isfinite(hist.r_opt[hist.consolidated]))
+    # the search state stays finite even when a generation is all NaN
+    search = make_cma_search(4, pop_size=6, max_generations=5)
+
+    def all_nan(thetas):
+        r = jnp.full((thetas.shape[0],), jnp.nan)
+        return r, r
+
+    res = jax.jit(lambda k: search.run(k, all_nan, jnp.zeros(4), 0.1, 0.0,
+                                       (jnp.nan, jnp.nan)))(key)
+    assert np.all(np.isfinite(res.theta)) and int(res.n_generations) == 5
+    assert not bool(res.solved) and res.reward == -jnp.inf
+
+
+@pytest.mark.parametrize("dtype,gamma,pred_tol", [(jnp.float32, 1e-3, 2e-3),
+                                                  (jnp.float64, 1e-5, 1e-6)])
+def test_os_elm_stays_stable_over_10000_updates(dtype, gamma, pred_tol):
+    with jax.enable_x64(dtype == jnp.float64):
+        elm = make_elm([0.0, 0.0], [1.0, 1.0], 30, 4, 2.0, 1.0, dtype=dtype)
+        s0 = elm.init(jax.random.key(0), gamma)
+        taus = jax.random.uniform(jax.random.key(1), (10_000, 2), dtype)
+        ys = jnp.concatenate([jnp.sin(3 * taus), taus**2], axis=1)
+        step = jax.jit(lambda s: jax.lax.scan(lambda c, xy: (elm.update(c, *xy), None), s,
+                                              (taus, ys))[0])
+        state = step(s0)
+        h = np.asarray(jax.vmap(lambda t: elm.features(s0, t))(taus), np.float64)
+    p = np.asarray(state.p, np.float64)
+    np.testing.assert_array_equal(p, p.T)  # symmetric by construction
+    assert np.linalg.eigvalsh(p).min() > 0  # positive definite
+    w = np.linalg.solve(h.T @ h + gamma * np.eye(30), h.T @ np.asarray(ys, np.float64)).T
+    w_got = np.asarray(state.w_out, np.float64)
+    assert np.max(np.abs(h @ w_got.T - h @ w.T)) < pred_tol  # same predictions as batch ridge
+    assert np.max(np.abs(w_got - w)) < 1e-2 * np.max(np.abs(w))
+
+
+def test_same_key_same_history_other_key_other_history():
+    task = make_planar_arm(n_links=4, tolerance=0.03, target_low=(0.4, 0.1),
+                           target_high=(0.6, 0.3))
+    learner = make_learner(task, LearnerConfig(n_train_tasks=5, n_eval_tasks=4, n_hidden=8,
+                                               pop_size=6, max_generations=40))
+    params = make_params(task, alpha=1e-3, ridge=1e-4, sigma0=0.1)
+    run = jax.jit(learner.run)
+    _, a = run(jax.random.key(3), params)
+    _, b = run(jax.random.key(3), params)
+    _, c = run(jax.random.key(4), params)
+    for f in a._fields:
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+    assert not np.array_equal(a.tau, c.tau) and not np.array_equal(a.theta_opt, c.theta_opt)
+    assert math.isfinite(float(np.sum(a.r_opt)))

@@ -1,0 +1,48 @@
+"""Learners sharded over 4 simulated CPU devices equal the 1-device run (subprocess)."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+SCRIPT = textwrap.dedent("""
+    import os
+    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
+    import jax, jax.numpy as jnp, numpy as np
+    from jaxps import LearnerConfig, make_batch, make_learner, make_params, run_batch
+    from jaxps.tasks.planar_arm import make_planar_arm
+    assert jax.device_count() == 4
+    task = make_planar_arm(n_links=4, tolerance=0.03, target_low=(0.4, 0.1),
+                           target_high=(0.6, 0.3))
+    learner = make_learner(task, LearnerConfig(n_train_tasks=6, n_eval_tasks=4, n_hidden=8,
+                                               pop_size=6, max_generations=40))
+    batch = make_batch(learner, 0, 3, make_params(task, alpha=jnp.array([0.0, 1e-3]),
+                                                 ridge=1e-4, sigma0=0.1))  # 6 learners
+    batch = jax.tree.map(lambda x: x[:5], batch)  # 5 learners: not a multiple of 4 devices
+    s1, h1, _ = run_batch(learner, batch, 3, progress=None)
+    s4, h4, _ = run_batch(learner, batch, 3, progress=None, devices="all")
+    s2, h2, _ = run_batch(learner, batch, 3, progress=None, devices=2)
+    for h in (h4, h2):
+        assert h.rollouts.shape == (5, 6), h.rollouts.shape
+        np.testing.assert_array_equal(h.rollouts, h1.rollouts)
+        np.testing.assert_array_equal(h.consolidated, h1.consolidated)
+        np.testing.assert_allclose(h.r_opt, h1.r_opt, rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(h.eval_error, h1.eval_error, rtol=1e-3, atol=1e-5)
+    w1, w4 = np.asarray(s1.ps.w_out), np.asarray(s4.ps.w_out)
+    assert w4.shape == w1.shape == (5, 4, 8)
+    assert np.max(np.abs(w4 - w1)) <= 1e-2 * max(1.0, np.max(np.abs(w1)))
+    try:
+        run_batch(learner, batch, 3, progress=None, devices=8)
+    except ValueError as err:
+        assert "devices=8" in str(err)
+    else:
+        raise AssertionError("8 devices should not be accepted")
+    print("SHARDING OK")
+""")
+
+
+def test_sharded_batch_equals_single_device():
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    proc = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True,
+                          timeout=600, env=env)
+    assert "SHARDING OK" in proc.stdout, proc.stderr[-3000:]
