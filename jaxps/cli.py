@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 
@@ -26,6 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="tasks per chunk, checkpointed to OUT/checkpoint.npz after each")
     run.add_argument("--resume", action="store_true",
                      help="continue from OUT/checkpoint.npz (error if it is missing)")
+    run.add_argument("--devices", default=None, metavar="all|N",
+                     help="shard the learners over all (or the first N) devices")
     return parser
 
 
@@ -44,12 +47,22 @@ def main(argv=None) -> int:
     if args.seeds is not None and args.seeds <= 0:
         print(f"jaxps: error: --seeds must be positive, got {args.seeds}", file=sys.stderr)
         return 2
+    devices = args.devices
+    if devices is not None and devices != "all":
+        if not devices.isdigit() or int(devices) <= 0:
+            print(f"jaxps: error: --devices must be 'all' or a positive integer, got {devices!r}",
+                  file=sys.stderr)
+            return 2
+        devices = int(devices)
     out = args.out or f"results/{args.name}{'-quick' if args.quick else ''}"
     try:
         experiments.run_experiment(args.name, quick=args.quick, n_seeds=args.seeds,
                                    out_dir=out, seed=args.seed, progress=not args.quiet,
-                                   checkpoint_every=args.checkpoint_every, resume=args.resume)
+                                   checkpoint_every=args.checkpoint_every, resume=args.resume,
+                                   devices=devices)
     except (ValueError, TypeError) as err:
+        if os.environ.get("JAXPS_DEBUG"):
+            raise
         print(f"jaxps: error: {err}", file=sys.stderr)
         return 2
     return 0

@@ -200,6 +200,7 @@ def run_experiment(
     progress: bool = True,
     checkpoint_every: int | None = None,
     resume: bool = False,
+    devices=None,
 ) -> dict:
     """Run a named experiment and (if ``out_dir``) write its outputs.
 
@@ -214,6 +215,7 @@ def run_experiment(
             (must divide the number of training tasks); default the experiment's chunk.
         resume: continue from ``out_dir/checkpoint.npz``; a missing, corrupt or
             incompatible checkpoint is an error, never a silent restart.
+        devices: None, "all" or N: shard the learners over devices (``run_batch``).
 
     Returns:
         The summary dictionary (also written as ``out_dir/summary.json``).
@@ -242,7 +244,7 @@ def run_experiment(
 
     out = None if out_dir is None else Path(out_dir)
     run_id = {"experiment": name, "quick": bool(quick), "n_seeds": int(n_seeds),
-              "seed": int(seed), "chunk": int(chunk)}
+              "seed": int(seed), "chunk": int(chunk), "n_learners": int(n_learners)}
     on_chunk, start = None, None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -256,7 +258,7 @@ def run_experiment(
             start = io.load_checkpoint(ckpt, template, run_id)
             say(f"  resuming after task {start[0]} from {ckpt}")
     state, history, timing = run_batch(learner, batch, chunk, progress=say if progress else None,
-                                       on_chunk=on_chunk, start=start)
+                                       on_chunk=on_chunk, start=start, devices=devices)
 
     say("  CMA-ES from scratch on the same tasks (reference) ...")
     t0 = time.perf_counter()
