@@ -7,8 +7,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxps import (DMPConfig, LearnerConfig, make_cma_search, make_dmp, make_elm, make_learner,
-                   make_params, make_planar_arm)
+from jaxps import (
+    DMPConfig,
+    LearnerConfig,
+    make_cma_search,
+    make_dmp,
+    make_elm,
+    make_learner,
+    make_params,
+    make_planar_arm,
+)
 from jaxps.tasks.base import RolloutInfo, Task
 
 BAD_INTS = [0, -3, 2.5, float("nan"), "3", None, True, [4]]
