@@ -7,10 +7,14 @@ back into PS by a regularized OS-ELM update, so that rollouts per task fall towa
 Public API (benchmarks and notebooks use only this):
 """
 
+import ctypes.util as _ctypes_util
 import os as _os
 
-if not _os.environ.get("DISPLAY"):  # headless: MuJoCo's offscreen renderer through EGL
-    _os.environ.setdefault("MUJOCO_GL", "egl")
+# Headless with an EGL library: MuJoCo's offscreen renderer through EGL. Without one,
+# leave MuJoCo's default (importing mujoco with MUJOCO_GL=egl and no libEGL fails).
+if not _os.environ.get("DISPLAY") and "MUJOCO_GL" not in _os.environ:
+    if _ctypes_util.find_library("EGL"):
+        _os.environ["MUJOCO_GL"] = "egl"
 
 from jaxps.bootstrap import (
     Learner,
