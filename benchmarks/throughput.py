@@ -93,8 +93,32 @@ def main(argv=None):
     rps, sps, compile_s = {}, {}, {}
     impls = ["jaxps", "mujoco.rollout (1 thread)", f"mujoco.rollout ({cpu_threads} threads)",
              "jaxps CMA-ES generation"]
+    all_threads = f"mujoco.rollout ({cpu_threads} threads)"
     for impl in impls:
         rps[impl], sps[impl], compile_s[impl] = {}, {}, {}
+
+    def write(done):
+        """Write what is measured so far (a run cut short still leaves its numbers)."""
+        for impl in impls:
+            sps[impl] = {b: v * n_steps for b, v in rps[impl].items()}
+        largest = max(done)
+        payload = {
+            **_common.provenance(args),
+            "n_steps": n_steps,
+            "pop_size": pop,
+            "cpu_threads": cpu_threads,
+            "batches": done,
+            "rollouts_per_s": rps,
+            "steps_per_s": sps,
+            "compile_s": compile_s,
+            "ratio_jaxps_over_mujoco_rollout_all_threads":
+                rps["jaxps"][largest] / rps[all_threads][largest],
+            "generation_overhead": {b: 1 - rps["jaxps CMA-ES generation"][b] / rps["jaxps"][b]
+                                    for b in done},
+        }
+        return _common.write_json(args.out, payload), payload
+
+    done = []
     for b in batches:
         thetas = 0.1 * jax.random.normal(jax.random.key(b), (b, task.num_params))
         first, t = timed(lambda th=thetas: reward_fn(th), args.repeats)
@@ -115,26 +139,12 @@ def main(argv=None):
         first, t = timed(generation_fn(n_learners), args.repeats)
         rps["jaxps CMA-ES generation"][b] = n_learners * pop / t
         compile_s["jaxps CMA-ES generation"][b] = first
+        done.append(b)
+        out, payload = write(done)
         print(f"  batch {b}: done", flush=True)
-    for impl in impls:
-        sps[impl] = {b: v * n_steps for b, v in rps[impl].items()}
+    overhead = payload["generation_overhead"]
+    ratio = payload["ratio_jaxps_over_mujoco_rollout_all_threads"]
     largest = max(batches)
-    all_threads = f"mujoco.rollout ({cpu_threads} threads)"
-    ratio = rps["jaxps"][largest] / rps[all_threads][largest]
-    overhead = {b: 1 - rps["jaxps CMA-ES generation"][b] / rps["jaxps"][b] for b in batches}
-    payload = {
-        **_common.provenance(args),
-        "n_steps": n_steps,
-        "pop_size": pop,
-        "cpu_threads": cpu_threads,
-        "batches": batches,
-        "rollouts_per_s": rps,
-        "steps_per_s": sps,
-        "compile_s": compile_s,
-        "ratio_jaxps_over_mujoco_rollout_all_threads": ratio,
-        "generation_overhead": overhead,
-    }
-    out = _common.write_json(args.out, payload)
     rows = [[b, *[rps[i].get(b, float("nan")) for i in impls], overhead[b]] for b in batches]
     print(_common.table(rows, ["batch", *[f"{i} [rollouts/s]" for i in impls],
                                "learner overhead"]))
