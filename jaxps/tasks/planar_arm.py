@@ -12,7 +12,7 @@ Reward (seed Eq. 3.3a; the learner adds the regularization −α‖θ − θ_PS�
 A posture succeeds when ‖p(θ) − v‖ ≤ ``tolerance`` (default 1 cm), i.e. the reward
 threshold is r_th = −tolerance². Default targets lie in the box x ∈ [0.45, 0.75] m,
 y ∈ [0.0, 0.3] m in front of the curled home posture (every joint at 0.15 rad, which puts
-the hand near (0.66, 0.53) m).
+the hand at about (0.62, 0.67) m).
 """
 
 from __future__ import annotations
