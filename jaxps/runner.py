@@ -93,10 +93,7 @@ def shard_batch(batch: Batch, devices) -> tuple[Batch, int]:
     n_real = batch.keys.shape[0]
     n_total = n_real + (-n_real) % len(devices)
     sharding = learner_sharding(devices)
-    padded = pad_learners(batch, n_total)
-    keys = jax.random.wrap_key_data(jax.device_put(jax.random.key_data(padded.keys), sharding))
-    rest = jax.device_put((padded.taus, padded.eval_taus, padded.params), sharding)
-    return Batch(keys, *rest), n_real
+    return jax.device_put(pad_learners(batch, n_total), sharding), n_real
 
 
 def _real(state: LearnerState, n_real: int) -> LearnerState:
@@ -157,9 +154,7 @@ def run_batch(
         parts = [] if history is None else [history]
         state = pad_learners(state, batch.keys.shape[0])  # resume on a padded batch
         if sharding is not None:
-            state = state._replace(ps=jax.device_put(state.ps, sharding),
-                                   key=jax.random.wrap_key_data(jax.device_put(
-                                       jax.random.key_data(state.key), sharding)))
+            state = jax.device_put(state, sharding)
     first_chunk_s = None
     t_compile = time.perf_counter()
     compiled = run_chunk.lower(state, batch.taus[:, :chunk], batch.eval_taus,

@@ -147,20 +147,24 @@ def _build(config: ReachingConfig):
     d0 = mjx.make_data(mx, impl="jax").replace(qpos=home)
     d0 = mjx.forward(mx, d0)
 
-    def simulate(theta) -> Simulation:
-        traj = dmp.rollout(theta, home, home)
+    def track(q_des) -> Simulation:
+        """Servo-track a joint trajectory (T, 7) in MJX from the home state."""
 
-        def step(d, q_des):
-            d = mjx.step(mx, d.replace(ctrl=q_des))
+        def step(d, q):
+            d = mjx.step(mx, d.replace(ctrl=q))
             pen = jnp.max(jnp.maximum(-d._impl.contact.dist, 0.0))
             return d, (d.site_xpos[hand_site], pen, d.qpos)
 
-        _, (hand, pen, qpos) = jax.lax.scan(step, d0, traj.pos)
-        return Simulation(hand, pen, qpos, traj.pos)
+        _, (hand, pen, qpos) = jax.lax.scan(step, d0, q_des)
+        return Simulation(hand, pen, qpos, q_des)
+
+    def simulate(theta) -> Simulation:
+        return track(dmp.rollout(theta, home, home).pos)
 
     def score(theta, tau):
-        sim = simulate(theta)
-        effort = jnp.mean(jnp.sum(dmp.rollout(theta, home, home).acc ** 2, axis=-1))
+        traj = dmp.rollout(theta, home, home)  # integrated once: tracked and scored
+        sim = track(traj.pos)
+        effort = jnp.mean(jnp.sum(traj.acc**2, axis=-1))
         target = jnp.concatenate([jnp.asarray([TARGET_X], tau.dtype), tau])
         dist = jnp.linalg.norm(sim.hand[-1] - target)
         in_contact = sim.penetration > 0
