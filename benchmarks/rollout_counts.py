@@ -10,7 +10,8 @@ reach the task's reward threshold (median and IQR over seeds) when CMA-ES starts
 * ``ps_alpha0``: the bootstrapped PS with α = 0;
 * ``ps_alphaX``: the bootstrapped PS with the regularization study's best α (1e-3).
 
-Every method's learners run in one jitted, vmapped call. Writes the JSON
+Every method's learners run in one jitted, vmapped call (PS with both α values in one
+batch; ``wall_s`` is that call's time for both). Writes the JSON
 (``rollouts[method][task_index] = {median, q25, q75}``, ``total[method]``,
 ``success_rate[method]``), a PNG of the curves (log y) next to it, and prints the totals
 with the ratios total(scratch)/total(ps) and total(nearest)/total(ps).
@@ -47,24 +48,30 @@ def main(argv=None):
         config = config._replace(n_train_tasks=args.tasks)
     task = exp.make_task()
     n_seeds = args.seeds or (2 if args.quick else 8)
-    methods = {
-        "nearest": (config._replace(predictor="nearest"), BEST_ALPHA),
-        "ps_alpha0": (config, 0.0),
-        f"ps_alpha{BEST_ALPHA:g}": (config, BEST_ALPHA),
+    # Learners that share a config share one call: PS with both α values is one batch.
+    runs = {
+        "nearest": (config._replace(predictor="nearest"), (BEST_ALPHA,)),
+        "ps": (config, (0.0, BEST_ALPHA)),
     }
+    chunk = 10 if config.n_train_tasks % 10 == 0 else None
     per_task, totals, success, walls = {}, {}, {}, {}
     taus = None
-    for name, (cfg, alpha) in methods.items():
+    for run_name, (cfg, alphas) in runs.items():
         learner = make_learner(task, cfg)
         batch = make_batch(learner, args.seed, n_seeds,
-                           make_params(task, alpha=jnp.asarray([alpha]), ridge=exp.ridge))
+                           make_params(task, alpha=jnp.asarray(alphas), ridge=exp.ridge))
         t0 = time.perf_counter()
-        _, hist, _ = run_batch(learner, batch, progress=None)
-        walls[name] = time.perf_counter() - t0
-        per_task[name] = np.asarray(hist.rollouts)
-        success[name] = float(np.mean(hist.r_opt >= batch.params.reward_threshold[:, None]))
-        taus = batch.taus
-        print(f"  {name}: {walls[name]:.1f} s", flush=True)
+        _, hist, _ = run_batch(learner, batch, chunk,
+                               progress=lambda m, n=run_name: print(f"  {n}: {m}", flush=True))
+        wall = time.perf_counter() - t0
+        solved = np.asarray(hist.r_opt >= batch.params.reward_threshold[:, None])
+        for c, alpha in enumerate(alphas):  # learner b = seed * C + condition
+            name = "nearest" if run_name == "nearest" else f"ps_alpha{alpha:g}"
+            per_task[name] = np.asarray(hist.rollouts)[c :: len(alphas)]
+            success[name] = float(np.mean(solved[c :: len(alphas)]))
+            walls[name] = wall
+        taus = batch.taus[:: len(alphas)]
+        print(f"  {run_name}: {wall:.1f} s for {batch.keys.shape[0]} learners", flush=True)
     learner = make_learner(task, config)
     params = make_params(task, alpha=jnp.zeros(n_seeds), ridge=exp.ridge)
     t0 = time.perf_counter()

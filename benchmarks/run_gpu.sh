@@ -1,16 +1,29 @@
 #!/usr/bin/env bash
 # The GPU runs that benchmarks/README.md still needs, one step per device call (each fits
 # the 10-minute limit of a call). On the device machine, in the repo root, with .whl
-# carried:   bash benchmarks/run_gpu.sh STEP [OUT]
+# carried (and .gl, the GL loader .debs of the device README, for the rendered frame):
+#   bash benchmarks/run_gpu.sh STEP [OUT]
 #   reaching    jaxps run reaching (full setting; --resume continues a cut run)
-#   throughput  benchmarks/throughput.py (batches 64, 1024, 16384)
+#   throughput  benchmarks/throughput.py (batches 16, 1024, 16384)
 #   rollouts    benchmarks/rollout_counts.py --task reaching --tasks 50
 #   scaling     benchmarks/scaling.py on the planar arm (learners up to 16384)
 set -euo pipefail
 step=${1:?step: reaching|throughput|rollouts|scaling}
 out=${2:-${OUT:-results/gpu}}
-export MUJOCO_GL=${MUJOCO_GL:-glfw} PYTHONUNBUFFERED=1
+export PYTHONUNBUFFERED=1
 source "$(dirname "$0")/gpu_setup.sh" > /dev/null
+# Offscreen rendering through EGL where the carried loaders make it work, else no GL (the
+# rendered frame is then skipped with a message; everything else runs unchanged).
+if [ -z "${MUJOCO_GL:-}" ]; then
+  if compgen -G ".gl/*.deb" > /dev/null; then
+    for f in .gl/*.deb; do dpkg -x "$f" /; done; ldconfig
+  fi
+  nv=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json
+  [ -f "$nv" ] && export __EGL_VENDOR_LIBRARY_FILENAMES=$nv
+  if MUJOCO_GL=egl python3 -c "import mujoco; mujoco.GLContext(8, 8).make_current()" \
+      2>/dev/null; then export MUJOCO_GL=egl; else export MUJOCO_GL=glfw; fi
+fi
+echo "MUJOCO_GL=$MUJOCO_GL"
 mkdir -p "$out"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
 case "$step" in
@@ -20,7 +33,7 @@ case "$step" in
   throughput) python3 benchmarks/throughput.py --out "$out/throughput.json" ;;
   rollouts) python3 benchmarks/rollout_counts.py --task reaching --tasks 50 \
               --out "$out/rollout_counts_reaching.json" ;;
-  scaling) python3 benchmarks/scaling.py --task planar-arm --sizes 8 64 512 4096 16384 \
+  scaling) python3 benchmarks/scaling.py --task planar-arm --sizes 8 64 512 4096 16384 65536 \
              --out "$out/scaling.json" ;;
   *) echo "unknown step $step" >&2; exit 2 ;;
 esac 2>&1 | grep -v "warp"

@@ -82,12 +82,19 @@ def main(argv=None):
     counts = args.device_counts or ([1, 2, 4] if (args.quick or on_cpu) else
                                     sorted({1, 2, 4, 8, jax.device_count()} &
                                            set(range(1, jax.device_count() + 1))))
-    learners = {}
+    learners, devices = {}, {}
+
+    def write():  # after every measurement, so a cut run keeps what it measured
+        return _common.write_json(args.out, {
+            **_common.provenance(args), "task": args.task, "tasks_per_learner": args.tasks,
+            "simulated_devices": on_cpu, "learners_per_s": learners,
+            "devices_sweep_learners": args.learners, "devices": devices})
+
     for b in sizes:
         learners[b] = measure(args.task, b, args.tasks, "all", args.quick, args.seed)[0]
         print(f"  {b} learners: {learners[b]:.1f} learners/s", flush=True)
+        write()
 
-    devices = {}
     base = None
     for n in counts:
         env = dict(os.environ)
@@ -118,10 +125,7 @@ def main(argv=None):
         }
         print(f"  {n} devices: {res['learners_per_s']:.1f} learners/s", flush=True)
 
-    payload = {**_common.provenance(args), "task": args.task, "tasks_per_learner": args.tasks,
-               "simulated_devices": on_cpu, "learners_per_s": learners,
-               "devices_sweep_learners": args.learners, "devices": devices}
-    out = _common.write_json(args.out, payload)
+    out = write()
     print(_common.table([[b, v] for b, v in learners.items()], ["learners", "learners/s"]))
     print(_common.table([[n, d["learners_per_s"], d["parallel_efficiency"],
                           d["rollouts_identical_to_1_device"], d["max_abs_diff_r_opt"]]

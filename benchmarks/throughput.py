@@ -52,7 +52,7 @@ def main(argv=None):
     p.add_argument("--batches", type=int, nargs="*", default=None)
     args = p.parse_args(argv)
     n_steps = 20 if args.quick else 60
-    batches = args.batches or ([16, 64] if args.quick else [64, 1024, 16384])
+    batches = args.batches or ([16, 64] if args.quick else [16, 1024, 16384])
     config = reaching.ReachingConfig(n_kernels=3, n_steps=n_steps)
     task = reaching.make_reaching(config)
     tau = jnp.asarray([-0.3, 0.45])
