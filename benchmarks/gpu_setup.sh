@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Set up a bare GPU machine that has JAX but lacks some of our dependencies: install the
 # carried wheels in .whl/ whose module is not importable there, into /tmp/site.
+# Sets MUJOCO_GL (egl where the GL loaders carried in .gl/ make it work). Idempotent: a
+# second source (a parallel job, say) finds /tmp/site/.jaxps-setup and installs nothing.
 # Usage (in the repo root):  source benchmarks/gpu_setup.sh
 declare -A module=( [mujoco]=mujoco [mujoco_mjx]=mujoco.mjx [evosax]=evosax [trimesh]=trimesh
   [dotmap]=dotmap [flax]=flax [msgpack]=msgpack [rich]=rich [markdown_it_py]=markdown_it
@@ -11,14 +13,28 @@ declare -A module=( [mujoco]=mujoco [mujoco_mjx]=mujoco.mjx [evosax]=evosax [tri
 # the pinned MuJoCo/MJX pair and evosax always come from .whl; the rest only if missing
 need=(.whl/mujoco-[0-9]*.whl .whl/mujoco_mjx-*.whl .whl/evosax-*.whl)
 for whl in .whl/*.whl; do
+  [ -f /tmp/site/.jaxps-setup ] && break
   name=$(basename "$whl" | cut -d- -f1 | tr 'A-Z' 'a-z')
   mod=${module[$name]:-$name}
   python3 -c "import importlib.util as u, sys; sys.exit(0 if u.find_spec('${mod%%.*}') else 1)" \
     2>/dev/null || need+=("$whl")
 done
-if [ ${#need[@]} -gt 0 ]; then
+if [ ! -f /tmp/site/.jaxps-setup ]; then
   printf 'installing %s\n' "${need[@]}" | sort -u
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
     --target /tmp/site $(printf '%s\n' "${need[@]}" | sort -u)
+  touch /tmp/site/.jaxps-setup
 fi
 export PYTHONPATH=/tmp/site:$PWD${PYTHONPATH:+:$PYTHONPATH}
+# Offscreen rendering through EGL where the carried loaders make it work, else no GL (the
+# rendered frame is then skipped with a message; everything else runs unchanged).
+if [ -z "${MUJOCO_GL:-}" ]; then
+  if compgen -G ".gl/*.deb" > /dev/null; then
+    for f in .gl/*.deb; do dpkg -x "$f" /; done; ldconfig
+  fi
+  nv=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json
+  if [ -f "$nv" ]; then export __EGL_VENDOR_LIBRARY_FILENAMES=$nv; fi
+  if MUJOCO_GL=egl python3 -c "import mujoco; mujoco.GLContext(8, 8).make_current()" \
+      2>/dev/null; then export MUJOCO_GL=egl; else export MUJOCO_GL=glfw; fi
+fi
+echo "MUJOCO_GL=$MUJOCO_GL"

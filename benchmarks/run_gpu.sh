@@ -12,18 +12,6 @@ step=${1:?step: reaching|throughput|rollouts|scaling}
 out=${2:-${OUT:-results/gpu}}
 export PYTHONUNBUFFERED=1
 source "$(dirname "$0")/gpu_setup.sh" > /dev/null
-# Offscreen rendering through EGL where the carried loaders make it work, else no GL (the
-# rendered frame is then skipped with a message; everything else runs unchanged).
-if [ -z "${MUJOCO_GL:-}" ]; then
-  if compgen -G ".gl/*.deb" > /dev/null; then
-    for f in .gl/*.deb; do dpkg -x "$f" /; done; ldconfig
-  fi
-  nv=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json
-  [ -f "$nv" ] && export __EGL_VENDOR_LIBRARY_FILENAMES=$nv
-  if MUJOCO_GL=egl python3 -c "import mujoco; mujoco.GLContext(8, 8).make_current()" \
-      2>/dev/null; then export MUJOCO_GL=egl; else export MUJOCO_GL=glfw; fi
-fi
-echo "MUJOCO_GL=$MUJOCO_GL"
 mkdir -p "$out"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
 case "$step" in
