@@ -9,7 +9,9 @@ every implementation. Timings are the median of ``--repeats`` runs after one war
 (whose time, compile included, is reported as ``compile_s``). Writes the JSON
 (``rollouts_per_s[impl][batch]``, ``steps_per_s[impl][batch]``, ``compile_s``, ``device``,
 ``cpu_threads``) and prints the table and the ratio jaxps / mujoco.rollout (all threads)
-at the largest batch.
+at the largest batch. At the largest batch it also profiles where a rollout's time goes
+(``profile_s``: the DMP alone, the MJX steps alone, and the MJX steps with contacts or all
+constraints switched off), so a missed target can be explained (``--no-profile`` skips it).
 """
 
 from __future__ import annotations
@@ -50,6 +52,8 @@ def main(argv=None):
     p = _common.parser(__doc__.splitlines()[0], "results/throughput.json")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--batches", type=int, nargs="*", default=None)
+    p.add_argument("--no-profile", dest="profile", action="store_false",
+                   help="skip the breakdown of a rollout's time at the largest batch")
     args = p.parse_args(argv)
     n_steps = 20 if args.quick else 60
     batches = args.batches or ([16, 64] if args.quick else [16, 1024, 16384])
@@ -90,6 +94,39 @@ def main(argv=None):
         f = jax.jit(jax.vmap(one))
         return lambda: f(keys).best_reward
 
+    def mjx_steps_fn(thetas, disable=0):
+        """Only the T MJX steps of a batch (controls precomputed), optionally with
+        ``mjtDisableBit`` flags set: (B, T, 7) controls -> final qpos."""
+        from mujoco import mjx
+
+        model = reaching.load_model()
+        model.opt.disableflags |= disable
+        mx = mjx.put_model(model, impl="jax")
+        d0 = mjx.forward(mx, mjx.make_data(mx, impl="jax").replace(qpos=home))
+
+        def one(q_des):
+            return jax.lax.scan(lambda d, q: (mjx.step(mx, d.replace(ctrl=q)), None),
+                                d0, q_des)[0].qpos
+
+        f = jax.jit(jax.vmap(one))
+        q = q_des_fn(thetas)
+        return lambda: f(q)
+
+    profile_s = {}
+
+    def profile(b):
+        """Seconds per call at batch b for the parts of a jaxps rollout."""
+        thetas = 0.1 * jax.random.normal(jax.random.key(b), (b, task.num_params))
+        flags = mujoco.mjtDisableBit
+        parts = {
+            "DMP integration": lambda: q_des_fn(thetas),
+            "MJX steps": mjx_steps_fn(thetas),
+            "MJX steps, contacts off": mjx_steps_fn(thetas, flags.mjDSBL_CONTACT),
+            "MJX steps, constraints off": mjx_steps_fn(thetas, flags.mjDSBL_CONSTRAINT),
+            "whole rollout (DMP + MJX + reward)": lambda: reward_fn(thetas),
+        }
+        profile_s[b] = {name: timed(fn, args.repeats)[1] for name, fn in parts.items()}
+
     rps, sps, compile_s = {}, {}, {}
     impls = ["jaxps", "mujoco.rollout (1 thread)", f"mujoco.rollout ({cpu_threads} threads)",
              "jaxps CMA-ES generation"]
@@ -115,6 +152,7 @@ def main(argv=None):
                 rps["jaxps"][largest] / rps[all_threads][largest],
             "generation_overhead": {b: 1 - rps["jaxps CMA-ES generation"][b] / rps["jaxps"][b]
                                     for b in done},
+            "profile_s": profile_s,
         }
         return _common.write_json(args.out, payload), payload
 
@@ -142,6 +180,11 @@ def main(argv=None):
         done.append(b)
         out, payload = write(done)
         print(f"  batch {b}: done", flush=True)
+    if args.profile:
+        profile(max(batches))
+        out, payload = write(done)
+        print(_common.table([[k, v] for k, v in profile_s[max(batches)].items()],
+                            [f"part of a rollout, batch {max(batches)}", "s per call"]))
     overhead = payload["generation_overhead"]
     ratio = payload["ratio_jaxps_over_mujoco_rollout_all_threads"]
     largest = max(batches)
