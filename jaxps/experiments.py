@@ -149,7 +149,7 @@ def _median_curve(x: np.ndarray) -> list[float]:
     return [float(v) for v in np.median(x, axis=0)]
 
 
-def _tail_comparison(rollouts, scratch, n_tail=20) -> dict:
+def tail_comparison(rollouts, scratch, n_tail=20) -> dict:
     """Median rollouts per task over the last ``n_tail`` tasks, with PS and from scratch.
 
     rollouts (B, N) of the learners, scratch (S, N) of CMA-ES from home on the same tasks.
@@ -198,7 +198,7 @@ def summarize(exp_name, learner, params, history, scratch, timing, n_seeds) -> d
         "total_rollouts": float(np.median(rollouts.sum(axis=1))),
         "scratch_rollouts_per_task": _median_curve(np.asarray(scratch.n_rollouts)),
         "scratch_success_rate": float(np.mean(scratch.solved)),
-        **_tail_comparison(rollouts, np.asarray(scratch.n_rollouts)),
+        **tail_comparison(rollouts, np.asarray(scratch.n_rollouts)),
         "conditions": conditions,
     }
 
@@ -308,7 +308,7 @@ def format_summary(summary: dict) -> str:
         f"{'rollouts/task, scratch':28s}{np.median(s):12.1f}",
         f"{'total rollouts (median)':28s}{summary['total_rollouts']:12.0f}",
         f"{'scratch total (median)':28s}{np.sum(s):12.0f}",
-        f"{'last %d tasks: PS / scratch' % summary['tail_tasks']:28s}"
+        f"{'last {} tasks: PS / scratch'.format(summary['tail_tasks']):28s}"
         f"{summary['tail_ratio_ps_over_scratch']:12.3f}",
         f"{'final held-out success':28s}{summary['final_eval_success_rate']:12.2f}",
         f"{'wall time [s]':28s}{summary['wall_s']:12.1f}",
