@@ -217,8 +217,8 @@ def render_frame(qpos, target, path=None, width=640, height=480):
         mujoco.mj_forward(mj_model, data)
         with mujoco.Renderer(mj_model, height, width) as renderer:
             cam = mujoco.MjvCamera()
-            cam.lookat[:] = (0.3, -0.15, 0.35)
-            cam.distance, cam.azimuth, cam.elevation = 1.9, -40.0, -20.0
+            cam.lookat[:] = (0.3, -0.15, 0.45)  # from the front right, through the grid
+            cam.distance, cam.azimuth, cam.elevation = 1.6, 125.0, -20.0
             renderer.update_scene(data, cam)
             if path is not None:
                 scene = renderer.scene
