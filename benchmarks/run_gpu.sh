@@ -6,7 +6,11 @@
 #   reaching    jaxps run reaching (full setting; --resume continues a cut run)
 #   throughput  benchmarks/throughput.py (batches 16, 1024, 16384)
 #   rollouts    benchmarks/rollout_counts.py --task reaching --tasks 50
-#   scaling     benchmarks/scaling.py on the planar arm (learners up to 16384)
+#   scaling     benchmarks/scaling.py on the planar arm (learners up to 65536)
+# reaching and rollouts only count rollouts, so they may share one GPU as two processes:
+#   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.4; source benchmarks/gpu_setup.sh
+#   bash benchmarks/run_gpu.sh reaching R & bash benchmarks/run_gpu.sh rollouts R; wait
+# throughput and scaling time things: run each alone.
 set -euo pipefail
 step=${1:?step: reaching|throughput|rollouts|scaling}
 out=${2:-${OUT:-results/gpu}}
