@@ -33,7 +33,8 @@ from jaxps import (  # noqa: E402
     make_batch,
     make_learner,
     make_params,
-    run_batch,  # noqa: E402
+    run_batch,
+    run_scratch,
 )
 from jaxps.experiments import reaching_outputs, tail_comparison  # noqa: E402
 
@@ -78,11 +79,10 @@ def main(argv=None):
                                               "max_generations": args.max_generations})
     if args.scratch:
         t0 = time.perf_counter()
-        keys = jax.random.split(jax.random.key(args.seed + 10_000), args.seeds)
-        scratch = jax.jit(jax.vmap(learner.scratch))(keys, batch.taus, batch.params)
-        ref = np.asarray(scratch.n_rollouts)
+        scratch = run_scratch(learner, batch, len(exp.alphas), args.seed)
+        ref = scratch.n_rollouts
         payload.update(scratch_wall_s=time.perf_counter() - t0, scratch_rollouts=ref.tolist(),
-                       scratch_solved=np.asarray(scratch.solved).tolist(),
+                       scratch_solved=scratch.solved.tolist(),
                        **tail_comparison(rollouts, ref))
     out = _common.write_json(args.out, payload)
     reaching_outputs(out.parent, learner, state, batch)

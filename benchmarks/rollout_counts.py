@@ -23,7 +23,6 @@ import sys
 import time
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
@@ -31,7 +30,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common  # noqa: E402
 
-from jaxps import get_experiment, make_batch, make_learner, make_params, run_batch  # noqa: E402
+from jaxps import (  # noqa: E402
+    get_experiment,
+    make_batch,
+    make_learner,
+    make_params,
+    run_batch,
+    run_scratch,
+)
 
 BEST_ALPHA = 1e-3  # benchmarks/README.md, planar-arm regularization study
 
@@ -55,7 +61,6 @@ def main(argv=None):
     }
     chunk = 10 if config.n_train_tasks % 10 == 0 else None
     per_task, totals, success, walls = {}, {}, {}, {}
-    taus = None
     for run_name, (cfg, alphas) in runs.items():
         learner = make_learner(task, cfg)
         batch = make_batch(learner, args.seed, n_seeds,
@@ -70,13 +75,9 @@ def main(argv=None):
             per_task[name] = np.asarray(hist.rollouts)[c :: len(alphas)]
             success[name] = float(np.mean(solved[c :: len(alphas)]))
             walls[name] = wall
-        taus = batch.taus[:: len(alphas)]
         print(f"  {run_name}: {wall:.1f} s for {batch.keys.shape[0]} learners", flush=True)
-    learner = make_learner(task, config)
-    params = make_params(task, alpha=jnp.zeros(n_seeds), ridge=exp.ridge)
-    t0 = time.perf_counter()
-    scratch = jax.jit(jax.vmap(learner.scratch))(
-        jax.random.split(jax.random.key(args.seed + 10_000), n_seeds), taus, params)
+    t0 = time.perf_counter()  # the last run is PS: its learner and batch (same tasks)
+    scratch = run_scratch(learner, batch, len(alphas), args.seed)
     walls["scratch"] = time.perf_counter() - t0
     per_task = {"scratch": np.asarray(scratch.n_rollouts), **per_task}
     success["scratch"] = float(np.mean(scratch.solved))

@@ -29,7 +29,7 @@ from jaxps.dmp import DMP, DMPConfig, Trajectory, make_dmp
 from jaxps.elm import ELM, ELMState, make_elm, readout_norm
 from jaxps.experiments import EXPERIMENTS, get_experiment, run_experiment
 from jaxps.io import load_history, load_skill, save_history, save_skill
-from jaxps.runner import Batch, make_batch, run_batch
+from jaxps.runner import Batch, make_batch, run_batch, run_scratch
 from jaxps.search import CMASearch, SearchResult, default_pop_size, make_cma_search
 from jaxps.tasks.base import RolloutInfo, Task
 from jaxps.tasks.planar_arm import make_planar_arm
@@ -43,7 +43,7 @@ __all__ = [
     "Task", "RolloutInfo", "make_planar_arm",
     "Learner", "LearnerConfig", "LearnerParams", "LearnerState", "TaskRecord",
     "make_learner", "make_params",
-    "Batch", "make_batch", "run_batch",
+    "Batch", "make_batch", "run_batch", "run_scratch",
     "EXPERIMENTS", "get_experiment", "run_experiment",
     "save_skill", "load_skill", "save_history", "load_history",
 ]

@@ -20,7 +20,7 @@ import numpy as np
 
 from jaxps import io, plot, validation
 from jaxps.bootstrap import LearnerConfig, make_learner, make_params
-from jaxps.runner import make_batch, run_batch
+from jaxps.runner import make_batch, run_batch, run_scratch
 from jaxps.tasks.base import Task
 from jaxps.tasks.planar_arm import make_planar_arm
 
@@ -274,11 +274,7 @@ def run_experiment(
 
     say("  CMA-ES from scratch on the same tasks (reference) ...")
     t0 = time.perf_counter()
-    seed_taus = batch.taus[:: len(exp.alphas)]  # one task sequence per seed
-    seed_params = jax.tree.map(lambda p: p[:: len(exp.alphas)], batch.params)
-    scratch_keys = jax.random.split(jax.random.key(seed + 10_000), n_seeds)
-    scratch = jax.jit(jax.vmap(learner.scratch))(scratch_keys, seed_taus, seed_params)
-    scratch = jax.tree.map(np.asarray, scratch)
+    scratch = run_scratch(learner, batch, len(exp.alphas), seed)
     timing["scratch_wall_s"] = time.perf_counter() - t0
 
     summary = summarize(name, learner, batch.params, history, scratch, timing, n_seeds)

@@ -159,7 +159,7 @@ def load_checkpoint(path, template: LearnerState, meta: dict):
             header = json.loads(str(data["header"]))
             if header.get("format") != CHECKPOINT_FORMAT:
                 raise ValueError(f"{path}: not a {CHECKPOINT_FORMAT} file")
-            leaves = [data[f"state_{i}"] for i in range(len(jax.tree.leaves(template)) )]
+            leaves = [data[f"state_{i}"] for i in range(len(jax.tree.leaves(template)))]
             history = TaskRecord(**{f: data[f"history_{f}"] for f in TaskRecord._fields})
     except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError, EOFError,
             ValueError) as err:

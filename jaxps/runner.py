@@ -8,6 +8,7 @@ a chunked run gives the same history as one scan over all tasks.
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from typing import NamedTuple
@@ -19,6 +20,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxps import validation
 from jaxps.bootstrap import Learner, LearnerParams, LearnerState, TaskRecord
+from jaxps.search import SearchResult
 
 
 class Batch(NamedTuple):
@@ -100,6 +102,13 @@ def _real(state: LearnerState, n_real: int) -> LearnerState:
     return jax.tree.map(lambda x: x[:n_real], state)
 
 
+@functools.lru_cache(maxsize=32)
+def _batched(fn: Callable, sharding: NamedSharding | None):
+    """jit(vmap(fn)) with fixed output shardings, one per (function, sharding): a second
+    ``run_batch`` of the same learner and shapes reuses the first one's compile."""
+    return jax.jit(jax.vmap(fn), out_shardings=sharding)
+
+
 def _concat_history(parts: list[TaskRecord]) -> TaskRecord:
     return jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *parts)
 
@@ -144,11 +153,10 @@ def run_batch(
         sharding = learner_sharding(chosen)
     # Fixed output shardings keep every chunk's inputs laid out like the first one's, so
     # the chunk compiled ahead of time (to time the compile) runs for all chunks.
-    run_chunk = jax.jit(jax.vmap(learner.run_tasks), out_shardings=sharding)
+    run_chunk = _batched(learner.run_tasks, sharding)
     t0 = time.perf_counter()
     if start is None:
-        init = jax.jit(jax.vmap(learner.init), out_shardings=sharding)
-        done, state, parts = 0, init(batch.keys, batch.params), []
+        done, state, parts = 0, _batched(learner.init, sharding)(batch.keys, batch.params), []
     else:
         done, state, history = start
         parts = [] if history is None else [history]
@@ -182,3 +190,20 @@ def run_batch(
     timing = {"wall_s": time.perf_counter() - t0, "first_chunk_s": first_chunk_s,
               "compile_s": compile_s}
     return state, history, timing
+
+
+def run_scratch(learner: Learner, batch: Batch, n_conditions: int, seed: int) -> SearchResult:
+    """The reference: CMA-ES from the home posture on every task of every seed, one call.
+
+    ``batch`` from ``make_batch`` with ``n_conditions`` conditions per seed (they share the
+    seed's tasks, so each seed's sequence is run once). The keys come from ``seed + 10000``,
+    apart from the learners' keys. Returns a SearchResult as NumPy with fields (S, N, ...).
+    """
+    def per_seed(x):
+        return x[::n_conditions]
+
+    n_seeds = batch.keys.shape[0] // n_conditions
+    keys = jax.random.split(jax.random.key(seed + 10_000), n_seeds)
+    result = _batched(learner.scratch, None)(keys, per_seed(batch.taus),
+                                             jax.tree.map(per_seed, batch.params))
+    return jax.tree.map(np.asarray, result)

@@ -113,20 +113,15 @@ def make_reaching(config: ReachingConfig = ReachingConfig()) -> Task:
         Task with ``rollout_reward(thetas (N, 7K + 7), tau (2,))`` and
         ``simulate(theta (F,)) -> Simulation`` (hand path, penetration, joint angles).
     """
-    return _build(config)[0]
-
-
-def simulator(config: ReachingConfig = ReachingConfig()):
-    """``simulate(theta (F,)) -> Simulation`` for the reaching model (one rollout)."""
-    return _build(config)[1]
+    if config not in _CACHE:  # one Task per config: its functions are jit cache keys
+        _CACHE[config] = _build(config)
+    return _CACHE[config]
 
 
 _CACHE: dict = {}
 
 
-def _build(config: ReachingConfig):
-    if config in _CACHE:
-        return _CACHE[config]
+def _build(config: ReachingConfig) -> Task:
     validation.positive_int("n_kernels", config.n_kernels)
     validation.positive_int("n_steps", config.n_steps)
     validation.positive_float("tolerance", config.tolerance)
@@ -195,8 +190,7 @@ def _build(config: ReachingConfig):
     task = Task("reaching", jnp.asarray(low, jnp.float32), jnp.asarray(high, jnp.float32),
                 theta_home, config.sigma0, -(config.tolerance**2), rollout_reward,
                 sampler, sampler, simulate)
-    _CACHE[config] = (task, simulate)
-    return _CACHE[config]
+    return task
 
 
 def render_frame(qpos, target, path=None, width=640, height=480):
