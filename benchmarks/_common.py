@@ -20,7 +20,7 @@ def parser(description: str, default_out: str) -> argparse.ArgumentParser:
 
 
 def provenance(args) -> dict:
-    from jaxps.experiments import device_description
+    from jaxps import device_description
 
     return {
         "device": device_description(),

@@ -19,6 +19,7 @@ with the ratios total(scratch)/total(ps) and total(nearest)/total(ps).
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -33,7 +34,6 @@ import _common  # noqa: E402
 from jaxps import (  # noqa: E402
     get_experiment,
     make_batch,
-    make_learner,
     make_params,
     run_batch,
     run_scratch,
@@ -49,22 +49,26 @@ def main(argv=None):
     p.add_argument("--tasks", type=int, default=None, help="training tasks (default: preset)")
     args = p.parse_args(argv)
     exp = get_experiment(args.task)
-    config = exp.quick_config if args.quick else exp.config
+    setting = exp.setting(args.quick)
     if args.tasks:
-        config = config._replace(n_train_tasks=args.tasks)
-    task = exp.make_task()
+        setting = dataclasses.replace(
+            setting, config=setting.config._replace(n_train_tasks=args.tasks))
+    config = setting.config
     n_seeds = args.seeds or (2 if args.quick else 8)
-    # Learners that share a config share one call: PS with both α values is one batch.
+    # Learners that share a setting share one call: PS with both α values is one batch.
     runs = {
-        "nearest": (config._replace(predictor="nearest"), (BEST_ALPHA,)),
-        "ps": (config, (0.0, BEST_ALPHA)),
+        "nearest": (dataclasses.replace(setting, skill={"name": "nearest",
+                                                         "capacity": config.n_train_tasks}),
+                    (BEST_ALPHA,)),
+        "ps": (setting, (0.0, BEST_ALPHA)),
     }
     chunk = 10 if config.n_train_tasks % 10 == 0 else None
     per_task, totals, success, walls = {}, {}, {}, {}
-    for run_name, (cfg, alphas) in runs.items():
-        learner = make_learner(task, cfg)
+    for run_name, (run_setting, alphas) in runs.items():
+        learner = run_setting.build()
+        extra = {} if run_name == "nearest" else exp.params  # the ELM's ridge
         batch = make_batch(learner, args.seed, n_seeds,
-                           make_params(task, alpha=jnp.asarray(alphas), ridge=exp.ridge))
+                           make_params(learner, alpha=jnp.asarray(alphas), **extra))
         t0 = time.perf_counter()
         _, hist, _ = run_batch(learner, batch, chunk,
                                progress=lambda m, n=run_name: print(f"  {n}: {m}", flush=True))
@@ -95,7 +99,7 @@ def main(argv=None):
         "n_seeds": n_seeds,
         "n_train_tasks": int(config.n_train_tasks),
         "pop_size": int(learner.pop_size),
-        "max_generations": int(config.max_generations),
+        "max_generations": int(learner.search.max_generations),
         "wall_s": walls,
         "rollouts": {m: curve(r) for m, r in per_task.items()},
         "total": totals,

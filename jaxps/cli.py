@@ -34,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    from jaxps import experiments
+    from jaxps import experiments, workflow
 
     if args.command == "list":
         for name, exp in sorted(experiments.EXPERIMENTS.items()):
@@ -56,7 +56,7 @@ def main(argv=None) -> int:
         devices = int(devices)
     out = args.out or f"results/{args.name}{'-quick' if args.quick else ''}"
     try:
-        experiments.run_experiment(args.name, quick=args.quick, n_seeds=args.seeds,
+        workflow.run_experiment(args.name, quick=args.quick, n_seeds=args.seeds,
                                    out_dir=out, seed=args.seed, progress=not args.quiet,
                                    checkpoint_every=args.checkpoint_every, resume=args.resume,
                                    devices=devices)

@@ -19,7 +19,14 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxps import validation
-from jaxps.bootstrap import Learner, LearnerParams, LearnerState, TaskRecord
+from jaxps.bootstrap import (
+    Learner,
+    LearnerParams,
+    LearnerState,
+    TaskRecord,
+    sample_tasks,
+    scratch,
+)
 from jaxps.search import SearchResult
 
 
@@ -43,7 +50,7 @@ def make_batch(learner: Learner, seed: int, n_seeds: int, params: LearnerParams)
     root = jax.random.key(seed)
     seed_keys = jax.random.split(root, n_seeds)
     task_keys = jax.vmap(lambda k: jax.random.fold_in(k, 0))(seed_keys)
-    taus, eval_taus = jax.vmap(learner.sample_tasks)(task_keys)  # (S, N, E), (S, M, E)
+    taus, eval_taus = jax.vmap(lambda k: sample_tasks(learner, k))(task_keys)  # (S, N/M, E)
     learner_keys = jax.vmap(
         lambda k: jax.random.split(jax.random.fold_in(k, 1), n_cond))(seed_keys)  # (S, C)
 
@@ -100,6 +107,16 @@ def shard_batch(batch: Batch, devices) -> tuple[Batch, int]:
 
 def _real(state: LearnerState, n_real: int) -> LearnerState:
     return jax.tree.map(lambda x: x[:n_real], state)
+
+
+_SCRATCH: dict[Callable, Callable] = {}
+
+
+def _scratch_fn(learner: Learner) -> Callable:
+    """One ``scratch`` closure per learner (so that its jit is reused across calls)."""
+    if learner.run_tasks not in _SCRATCH:
+        _SCRATCH[learner.run_tasks] = functools.partial(scratch, learner)
+    return _SCRATCH[learner.run_tasks]
 
 
 @functools.lru_cache(maxsize=32)
@@ -193,7 +210,7 @@ def run_batch(
 
 
 def run_scratch(learner: Learner, batch: Batch, n_conditions: int, seed: int) -> SearchResult:
-    """The reference: CMA-ES from the home posture on every task of every seed, one call.
+    """The reference: the learner's search from home on every task of every seed, one call.
 
     ``batch`` from ``make_batch`` with ``n_conditions`` conditions per seed (they share the
     seed's tasks, so each seed's sequence is run once). The keys come from ``seed + 10000``,
@@ -204,6 +221,6 @@ def run_scratch(learner: Learner, batch: Batch, n_conditions: int, seed: int) ->
 
     n_seeds = batch.keys.shape[0] // n_conditions
     keys = jax.random.split(jax.random.key(seed + 10_000), n_seeds)
-    result = _batched(learner.scratch, None)(keys, per_seed(batch.taus),
+    result = _batched(_scratch_fn(learner), None)(keys, per_seed(batch.taus),
                                              jax.tree.map(per_seed, batch.params))
     return jax.tree.map(np.asarray, result)

@@ -69,3 +69,20 @@ def array_shape(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite")
     return arr
+
+
+# Ranges of the learner's hyperparameters that every part shares (by field name).
+PARAM_RULES = {
+    "alpha": (lambda a: a >= 0, ">= 0"),
+    "ridge": (lambda a: a > 0, "> 0"),
+    "sigma0": (lambda a: a > 0, "> 0"),
+    "forgetting": (lambda a: (a > 0) & (a <= 1), "in (0, 1]"),
+}
+
+
+def check_params(arrays: dict[str, np.ndarray]) -> None:
+    """Check learner hyperparameters (NumPy arrays by field name) against ``PARAM_RULES``."""
+    for name, arr in arrays.items():
+        rule = PARAM_RULES.get(name)
+        if rule is not None and not np.all(rule[0](arr)):
+            raise ValueError(f"{name} must be {rule[1]}, got {arr.tolist()!r}")

@@ -5,19 +5,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxps.bootstrap import LearnerConfig, make_learner, make_params
-from jaxps.tasks.planar_arm import make_planar_arm
+from _tiny import CONFIG, LEARNER, PARAMS, SEARCH, SKILL, TASK
 
-TASK = make_planar_arm(n_links=4, tolerance=0.03, target_low=(0.4, 0.1),
-                       target_high=(0.6, 0.3))
-CONFIG = LearnerConfig(n_train_tasks=6, n_eval_tasks=4, n_hidden=8, pop_size=6,
-                       max_generations=40)
-LEARNER = make_learner(TASK, CONFIG)
-PARAMS = make_params(TASK, alpha=1e-3, ridge=1e-4, sigma0=0.1)
+from jaxps import es_search, make_learner, make_params, sample_tasks
 
 
 def test_python_loop_and_scan_agree(key):
-    taus, eval_taus = LEARNER.sample_tasks(jax.random.key(1))
+    taus, eval_taus = sample_tasks(LEARNER, jax.random.key(1))
     state0 = LEARNER.init(key, PARAMS)
     scanned_state, scanned = jax.jit(LEARNER.run_tasks)(state0, taus, eval_taus, PARAMS)
     step = jax.jit(LEARNER.step)
@@ -49,7 +43,7 @@ def test_only_successful_results_are_consolidated(key):
 
 
 def test_mode_always_optimizes_every_task(key):
-    learner = make_learner(TASK, CONFIG._replace(mode="always"))
+    learner = make_learner(TASK, CONFIG._replace(mode="always"), SKILL, SEARCH)
     _, hist = jax.jit(learner.run)(key, PARAMS)
     assert np.all(hist.generations >= 1)
     _, hist_default = jax.jit(LEARNER.run)(key, PARAMS)
@@ -66,8 +60,8 @@ def test_many_learners_in_one_call_without_recompiling(key):
 
     batched = jax.jit(jax.vmap(run))
     keys = jax.random.split(key, 4)
-    p1 = make_params(TASK, alpha=jnp.array([0.0, 1e-3, 1e-2, 0.0]), ridge=1e-4, sigma0=0.1)
-    p2 = make_params(TASK, alpha=jnp.array([1e-1, 0.0, 0.0, 0.0]), ridge=1e-3, sigma0=0.2)
+    p1 = make_params(LEARNER, alpha=jnp.array([0.0, 1e-3, 1e-2, 0.0]), ridge=1e-4, sigma0=0.1)
+    p2 = make_params(LEARNER, alpha=jnp.array([1e-1, 0.0, 0.0, 0.0]), ridge=1e-3, sigma0=0.2)
     _, h1 = batched(keys, p1)
     _, h2 = batched(keys, p2)
     assert len(traces) == 1
@@ -84,11 +78,13 @@ def test_many_learners_in_one_call_without_recompiling(key):
                                            "reward_threshold")])
 def test_bad_params(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        make_params(TASK, **kwargs)
+        make_params(LEARNER, **kwargs)
 
 
 def test_bad_config():
     with pytest.raises(ValueError, match="mode"):
-        make_learner(TASK, CONFIG._replace(mode="sometimes"))
-    with pytest.raises(ValueError, match="n_hidden"):
-        make_learner(TASK, CONFIG._replace(n_hidden=0))
+        make_learner(TASK, CONFIG._replace(mode="sometimes"), SKILL, SEARCH)
+    with pytest.raises(ValueError, match="F=5"):
+        make_learner(TASK, CONFIG, SKILL, es_search(5))
+    with pytest.raises(ValueError, match="unknown params"):
+        make_params(LEARNER, learning_rate=0.1)

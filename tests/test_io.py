@@ -10,35 +10,39 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxps import io
-from jaxps.bootstrap import LearnerConfig, make_learner, make_params
+from _tiny import CONFIG, LEARNER, PARAMS, SEARCH, TASK
+
+from jaxps import io, make_learner, make_params, nearest_skill, sample_tasks
 from jaxps.runner import make_batch, run_batch
 from jaxps.tasks.planar_arm import make_planar_arm
 
-TASK = make_planar_arm(n_links=4, tolerance=0.03, target_low=(0.4, 0.1), target_high=(0.6, 0.3))
-CONFIG = LearnerConfig(n_train_tasks=6, n_eval_tasks=4, n_hidden=8, pop_size=6,
-                       max_generations=40)
-LEARNER = make_learner(TASK, CONFIG)
-PARAMS = make_params(TASK, alpha=1e-3, ridge=1e-4, sigma0=0.1)
+
+NEAREST = make_learner(TASK, CONFIG, nearest_skill(TASK, capacity=6), SEARCH)
 
 
-def test_skill_round_trip_and_resume_learning(tmp_path, key):
-    taus, eval_taus = LEARNER.sample_tasks(jax.random.key(5))
-    run = jax.jit(LEARNER.run_tasks)
-    state0 = LEARNER.init(key, PARAMS)
-    full_state, full = run(state0, taus, eval_taus, PARAMS)
-    half_state, first = run(state0, taus[:3], eval_taus, PARAMS)
-    io.save_skill(tmp_path / "s.npz", LEARNER, half_state, name="planar-arm")
-    learner2, loaded, meta = io.load_skill(tmp_path / "s.npz", task=TASK)
-    assert meta["experiment"] == "planar-arm" and learner2.config == CONFIG
+@pytest.mark.parametrize("learner", [LEARNER, NEAREST], ids=["elm", "nearest"])
+def test_skill_round_trip_and_resume_learning(tmp_path, key, learner):
+    params = make_params(learner, alpha=1e-3, sigma0=0.1)
+    taus, eval_taus = sample_tasks(learner, jax.random.key(5))
+    run = jax.jit(learner.run_tasks)
+    state0 = learner.init(key, params)
+    full_state, full = run(state0, taus, eval_taus, params)
+    half_state, first = run(state0, taus[:3], eval_taus, params)
+    io.save_skill(tmp_path / "s.npz", learner, half_state, extra={"experiment": "tiny"})
+    # the task is rebuilt from the file (a registered family), the skill and search too
+    learner2, loaded, meta = io.load_skill(tmp_path / "s.npz")
+    assert meta["extra"]["experiment"] == "tiny" and learner2.config == CONFIG
+    assert learner2.skill.name == learner.skill.name and learner2.search.config == SEARCH.config
     for tau in taus:
-        np.testing.assert_array_equal(LEARNER.predict(half_state, tau),
+        np.testing.assert_array_equal(learner.predict(half_state, tau),
                                       learner2.predict(loaded, tau))
-    resumed_state, second = jax.jit(learner2.run_tasks)(loaded, taus[3:], eval_taus, PARAMS)
+    resumed_state, second = jax.jit(learner2.run_tasks)(loaded, taus[3:], eval_taus, params)
     for f in ("rollouts", "r_opt", "r_ps", "consolidated", "eval_error"):
         np.testing.assert_array_equal(np.concatenate([getattr(first, f), getattr(second, f)]),
                                       getattr(full, f), err_msg=f)
-    np.testing.assert_array_equal(resumed_state.ps.w_out, full_state.ps.w_out)
+    for a, b in zip(jax.tree.leaves(resumed_state.ps), jax.tree.leaves(full_state.ps),
+                    strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_bad_skill_files(tmp_path):
@@ -50,7 +54,7 @@ def test_bad_skill_files(tmp_path):
     with pytest.raises(ValueError, match="not a jaxps-skill"):
         io.load_skill(tmp_path / "other.npz", task=TASK)
     state = LEARNER.init(jax.random.key(0), PARAMS)
-    io.save_skill(tmp_path / "s.npz", LEARNER, state, name="planar-arm")
+    io.save_skill(tmp_path / "s.npz", LEARNER, state)
     with pytest.raises(ValueError, match="F=4"):
         io.load_skill(tmp_path / "s.npz", task=make_planar_arm())  # 10 links
 

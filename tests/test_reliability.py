@@ -7,14 +7,18 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from _tiny import CONFIG, LEARNER, PARAMS, SEARCH, SKILL
+
 from jaxps import (
     DMPConfig,
     LearnerConfig,
-    make_cma_search,
+    SearchParams,
+    es_search,
     make_dmp,
     make_elm,
     make_learner,
     make_params,
+    elm_skill,
     make_planar_arm,
 )
 from jaxps.tasks.base import RolloutInfo, Task
@@ -37,11 +41,11 @@ def _entry_points():
     cases.append(("n_out", BAD_INTS, lambda v: make_elm([0.0], [1.0], 4, v)))
     cases.append(("task bounds", [[0.5], [0.1], [[0.0]], "x", [float("nan")], [], [2.0, 3.0]],
                   lambda v: make_elm([0.5], v, 4, 2)))
-    cases.append(("num_dims", BAD_INTS, lambda v: make_cma_search(v)))
+    cases.append(("num_dims", BAD_INTS, lambda v: es_search(v)))
     cases.append(("pop_size", [v for v in BAD_INTS if v is not None] + [1],
-                  lambda v: make_cma_search(3, pop_size=v)))
+                  lambda v: es_search(3, pop_size=v)))
     cases.append(("max_generations", BAD_INTS,
-                  lambda v: make_cma_search(3, max_generations=v)))
+                  lambda v: es_search(3, max_generations=v)))
     cases.append(("n_links", BAD_INTS, lambda v: make_planar_arm(n_links=v)))
     cases.append(("tolerance", BAD_FLOATS, lambda v: make_planar_arm(tolerance=v)))
     cases.append(("sigma0", BAD_FLOATS, lambda v: make_planar_arm(sigma0=v)))
@@ -49,17 +53,19 @@ def _entry_points():
                   lambda v: make_planar_arm(target_high=v)))
     for field in ("ridge", "sigma0"):
         cases.append((field, [0.0, -1.0, float("nan"), float("inf")],
-                      lambda v, f=field: make_params(task, **{f: v})))
+                      lambda v, f=field: make_params(LEARNER, **{f: v})))
     cases.append(("alpha", [-1.0, float("nan"), float("-inf")],
-                  lambda v: make_params(task, alpha=v)))
+                  lambda v: make_params(LEARNER, alpha=v)))
     cases.append(("forgetting", [0.0, 1.5, -0.1, float("nan")],
-                  lambda v: make_params(task, forgetting=v)))
+                  lambda v: make_params(LEARNER, forgetting=v)))
     cases.append(("reward_threshold", [float("nan"), float("inf")],
-                  lambda v: make_params(task, reward_threshold=v)))
-    for field in ("n_train_tasks", "n_eval_tasks", "n_hidden"):
-        cases.append((field, BAD_INTS,
-                      lambda v, f=field: make_learner(task, LearnerConfig(**{f: v}))))
-    cases.append(("mode", ["never", None, 3], lambda v: make_learner(task, LearnerConfig(mode=v))))
+                  lambda v: make_params(LEARNER, reward_threshold=v)))
+    for field in ("n_train_tasks", "n_eval_tasks"):
+        cases.append((field, BAD_INTS, lambda v, f=field: make_learner(
+            task, LearnerConfig(**{f: v}), elm_skill(task), es_search(task.num_params))))
+    cases.append(("n_hidden", BAD_INTS, lambda v: elm_skill(task, n_hidden=v)))
+    cases.append(("mode", ["never", None, 3], lambda v: make_learner(
+        task, LearnerConfig(mode=v), elm_skill(task), es_search(task.num_params))))
     cases.append(("thetas", [jnp.zeros((3, 9)), jnp.zeros(10), jnp.zeros((2, 2, 10))],
                   lambda v: task.rollout_reward(v, jnp.zeros(2))))
     cases.append(("tau", [jnp.zeros(3), jnp.zeros((1, 2)), jnp.zeros(())],
@@ -101,9 +107,8 @@ def faulty_arm() -> Task:
 
 def test_injected_nan_and_inf_rollouts_do_not_poison_learning(key):
     task = faulty_arm()
-    learner = make_learner(task, LearnerConfig(n_train_tasks=8, n_eval_tasks=4, n_hidden=8,
-                                               pop_size=6, max_generations=30))
-    params = make_params(task, alpha=1e-3, ridge=1e-4, sigma0=0.2)
+    learner = make_learner(task, CONFIG, SKILL, SEARCH)
+    params = make_params(learner, alpha=1e-3, ridge=1e-4, sigma0=0.2)
     state, hist = jax.jit(learner.run)(key, params)
     assert np.all(np.isfinite(np.asarray(state.ps.w_out)))
     assert np.all(np.isfinite(np.asarray(state.ps.p)))
@@ -112,13 +117,13 @@ def test_injected_nan_and_inf_rollouts_do_not_poison_learning(key):
     np.testing.assert_array_equal(hist.consolidated, hist.r_opt >= params.reward_threshold)
     assert np.all(np.isfinite(hist.r_opt[hist.consolidated]))
     # the search state stays finite even when a generation is all NaN
-    search = make_cma_search(4, pop_size=6, max_generations=5)
+    search = es_search(4, pop_size=6, max_generations=5)
 
     def all_nan(thetas):
         r = jnp.full((thetas.shape[0],), jnp.nan)
         return r, r
 
-    res = jax.jit(lambda k: search.run(k, all_nan, jnp.zeros(4), 0.1, 0.0,
+    res = jax.jit(lambda k: search.run(k, all_nan, jnp.zeros(4), SearchParams(0.1), 0.0,
                                        (jnp.nan, jnp.nan)))(key)
     assert np.all(np.isfinite(res.theta)) and int(res.n_generations) == 5
     assert not bool(res.solved) and res.reward == -jnp.inf
@@ -146,15 +151,10 @@ def test_os_elm_stays_stable_over_10000_updates(dtype, gamma, pred_tol):
 
 
 def test_same_key_same_history_other_key_other_history():
-    task = make_planar_arm(n_links=4, tolerance=0.03, target_low=(0.4, 0.1),
-                           target_high=(0.6, 0.3))
-    learner = make_learner(task, LearnerConfig(n_train_tasks=5, n_eval_tasks=4, n_hidden=8,
-                                               pop_size=6, max_generations=40))
-    params = make_params(task, alpha=1e-3, ridge=1e-4, sigma0=0.1)
-    run = jax.jit(learner.run)
-    _, a = run(jax.random.key(3), params)
-    _, b = run(jax.random.key(3), params)
-    _, c = run(jax.random.key(4), params)
+    run = jax.jit(LEARNER.run)
+    _, a = run(jax.random.key(3), PARAMS)
+    _, b = run(jax.random.key(3), PARAMS)
+    _, c = run(jax.random.key(4), PARAMS)
     for f in a._fields:
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
     assert not np.array_equal(a.tau, c.tau) and not np.array_equal(a.theta_opt, c.theta_opt)

@@ -1,14 +1,17 @@
-"""CMA-ES policy search: thresholds, masking under vmap, bookkeeping, non-finite rewards."""
+"""Policy searches: thresholds, masking under vmap, bookkeeping, non-finite rewards, every
+search on a shifted sphere and a rotated ellipsoid, restarts and polishing."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxps.search import default_pop_size, make_cma_search
+from jaxps import search as searches
+from jaxps.search import SearchParams, default_pop_size, es_search, pg_search
 
 F = 5
-SEARCH = make_cma_search(F, pop_size=8, max_generations=150)
+SEARCH = es_search(F, pop_size=8, max_generations=150)
+HALF = SearchParams(jnp.float32(0.5))
 
 
 def sphere_objective(center):
@@ -19,14 +22,17 @@ def sphere_objective(center):
     return fn
 
 
-def run_sphere(key, center, start, threshold, start_done=False):
+def run_sphere(key, center, start, threshold, start_done=False, search=SEARCH, params=HALF):
     fn = sphere_objective(center)
     r0 = fn(start[None])[0][0]
-    return SEARCH.run(key, fn, start, 0.5, threshold, (r0, r0), start_done)
+    return search.run(key, fn, start, params, threshold, (r0, r0), start_done)
 
 
 def test_default_pop_size():
     assert default_pop_size(10) == 4 + int(np.floor(3 * np.log(10))) == 10
+    assert es_search(28, "pgpe").pop_size == 14  # 13 rounded up to even
+    with pytest.raises(ValueError, match="even"):
+        es_search(3, "open_es", pop_size=7)
 
 
 def test_reaches_threshold_on_shifted_sphere_under_jit_vmap(key):
@@ -81,14 +87,97 @@ def test_non_finite_rewards_rank_worst(key):
         return r, r
 
     r0 = fn(jnp.zeros((2, F)))[0][1]
-    res = jax.jit(lambda k: SEARCH.run(k, fn, jnp.zeros(F), 0.3, -1e-3, (r0, r0)))(key)
+    params = SearchParams(jnp.float32(0.3))
+    res = jax.jit(lambda k: SEARCH.run(k, fn, jnp.zeros(F), params, -1e-3, (r0, r0)))(key)
     assert bool(res.solved) and np.isfinite(res.reward) and np.all(np.isfinite(res.theta))
+
+
+# Every search, 4 seeds each under jit(vmap), F = 6, from 0 with σ₀ = 0.5 (threshold, cap).
+ALL_SEARCHES = {
+    "cma_es": (-1e-4, 150), "sep_cma_es": (-1e-4, 150), "snes": (-1e-4, 200),
+    "xnes": (-1e-4, 300), "cr_fm_nes": (-1e-4, 150), "pg": (-1e-4, 300),
+    "open_es": (-2e-2, 400), "pgpe": (-2e-2, 400),  # fixed-rate gradient methods: slower
+}
+ROTATION = np.linalg.qr(np.random.default_rng(0).normal(size=(6, 6)))[0]
+SCALES = np.logspace(0, 1, 6)  # condition number 100 of the quadratic form
+
+
+def ellipsoid_objective(center):
+    def fn(thetas):
+        z = (thetas - center) @ jnp.asarray(ROTATION.T, jnp.float32)
+        r = -jnp.sum((jnp.asarray(SCALES, jnp.float32) * z) ** 2, axis=-1) / 10.0
+        return r, r
+
+    return fn
+
+
+@pytest.mark.parametrize("name", sorted(ALL_SEARCHES))
+def test_every_search_solves_shifted_sphere_and_rotated_ellipsoid(name):
+    threshold, cap = ALL_SEARCHES[name]
+    search = searches.make(name, 6, pop_size=16, max_generations=cap, sigma0=0.5)
+    centers = jax.random.uniform(jax.random.key(2), (4, 6), minval=-1, maxval=1)
+    keys = jax.random.split(jax.random.key(3), 4)
+
+    def solve(key, center, objective):
+        fn = objective(center)
+        r0 = fn(jnp.zeros((1, 6)))[0][0]
+        return search.run(key, fn, jnp.zeros(6), search.default_params, threshold, (r0, r0))
+
+    for objective in (sphere_objective, ellipsoid_objective):
+        res = jax.jit(jax.vmap(lambda k, c, o=objective: solve(k, c, o)))(keys, centers)
+        assert np.all(res.solved), (name, objective.__name__, res.reward, res.n_generations)
+        np.testing.assert_array_equal(res.n_rollouts, res.n_generations * 16)
+
+
+def test_pg_search_with_adam_reaches_1e6_on_a_10d_sphere():
+    search = pg_search(10, pop_size=16, max_generations=1000, sigma0=0.5)
+    centers = jax.random.uniform(jax.random.key(5), (3, 10), minval=-1, maxval=1)
+    keys = jax.random.split(jax.random.key(6), 3)
+    run = jax.vmap(lambda k, c: run_sphere(k, c, jnp.zeros(10), -1e-6, search=search,
+                                           params=search.default_params))
+    res = jax.jit(run)(keys, centers)
+    assert np.all(res.solved) and np.all(-res.reward <= 1e-6), res.reward
+
+
+def test_restarts_leave_a_stuck_start_and_polish_goes_on(key):
+    # A flat plateau around the start (reward 0 below the threshold everywhere there):
+    # without restarts CMA-ES from the start is stuck; restarting near the goal solves it.
+    goal = jnp.full((F,), 3.0)
+
+    def fn(thetas):
+        d2 = jnp.sum((thetas - goal) ** 2, axis=-1)
+        r = jnp.where(d2 < 1.0, -d2, -1.0)
+        return r, r
+
+    params = SearchParams(jnp.float32(0.05))
+    stuck = es_search(F, pop_size=8, max_generations=100)
+    restarting = es_search(F, pop_size=8, max_generations=100, restart_after=10)
+    restart = (goal + 0.3, SearchParams(jnp.float32(0.3)))
+    start = (jnp.float32(-1.0), jnp.float32(-1.0))
+    res0 = jax.jit(lambda k: stuck.run(k, fn, jnp.zeros(F), params, -1e-3, start))(key)
+    res1 = jax.jit(lambda k: restarting.run(k, fn, jnp.zeros(F), params, -1e-3, start,
+                                            restart=restart))(key)
+    assert not bool(res0.solved) and int(res0.n_restarts) == 0
+    assert bool(res1.solved) and int(res1.n_restarts) >= 1
+    assert int(res1.n_rollouts) == 8 * int(res1.n_generations) <= 8 * 100
+    # polishing: 5 more generations after r_th, counted, and never a worse result
+    plain = es_search(F, pop_size=8, max_generations=150)
+    polished = es_search(F, pop_size=8, max_generations=150, polish_generations=5)
+    center = jnp.ones(F)
+    a = jax.jit(lambda k: run_sphere(k, center, jnp.zeros(F), -1e-2, search=plain))(key)
+    b = jax.jit(lambda k: run_sphere(k, center, jnp.zeros(F), -1e-2, search=polished))(key)
+    assert int(b.n_generations) == int(a.n_generations) + 5 and float(b.reward) >= float(a.reward)
 
 
 @pytest.mark.parametrize("kwargs,match", [({"num_dims": 0}, "num_dims"),
                                           ({"num_dims": 3, "pop_size": 1}, "pop_size"),
                                           ({"num_dims": 3, "max_generations": 0},
-                                           "max_generations")])
+                                           "max_generations"),
+                                          ({"num_dims": 3, "strategy": "bogus"}, "strategy"),
+                                          ({"num_dims": 3, "restart_after": 0},
+                                           "restart_after")])
 def test_bad_sizes(kwargs, match):
     with pytest.raises((ValueError, TypeError), match=match):
-        make_cma_search(**kwargs)
+        es_search(**kwargs)
+    with pytest.raises(ValueError, match="unknown search"):
+        searches.make("bogus", 3)

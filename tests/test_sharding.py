@@ -9,14 +9,12 @@ SCRIPT = textwrap.dedent("""
     import os
     os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
     import jax, jax.numpy as jnp, numpy as np
-    from jaxps import LearnerConfig, make_batch, make_learner, make_params, run_batch
-    from jaxps.tasks.planar_arm import make_planar_arm
+    import sys
+    sys.path.insert(0, {tests!r})
+    from _tiny import LEARNER as learner
+    from jaxps import make_batch, make_params, run_batch
     assert jax.device_count() == 4
-    task = make_planar_arm(n_links=4, tolerance=0.03, target_low=(0.4, 0.1),
-                           target_high=(0.6, 0.3))
-    learner = make_learner(task, LearnerConfig(n_train_tasks=6, n_eval_tasks=4, n_hidden=8,
-                                               pop_size=6, max_generations=40))
-    batch = make_batch(learner, 0, 3, make_params(task, alpha=jnp.array([0.0, 1e-3]),
+    batch = make_batch(learner, 0, 3, make_params(learner, alpha=jnp.array([0.0, 1e-3]),
                                                  ridge=1e-4, sigma0=0.1))  # 6 learners
     batch = jax.tree.map(lambda x: x[:5], batch)  # 5 learners: not a multiple of 4 devices
     s1, h1, _ = run_batch(learner, batch, 3, progress=None)
@@ -43,6 +41,7 @@ SCRIPT = textwrap.dedent("""
 
 def test_sharded_batch_equals_single_device():
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    proc = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True,
+    script = SCRIPT.replace("{tests!r}", repr(os.path.dirname(__file__)))
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                           timeout=600, env=env)
     assert "SHARDING OK" in proc.stdout, proc.stderr[-3000:]

@@ -24,7 +24,7 @@ import numpy as np
 from jaxps import validation
 from jaxps.bootstrap import regularized_objective
 from jaxps.elm import make_elm, readout_norm
-from jaxps.search import make_cma_search
+from jaxps.search import SearchParams, es_search
 from jaxps.tasks.planar_arm import forward_kinematics, make_planar_arm
 
 ALPHAS = (0.0, 1e-3, 1e-2, 1e-1, 1.0)
@@ -57,7 +57,8 @@ class ArmStudyResult(NamedTuple):
 def _study_fn(config: ArmStudyConfig):
     task = make_planar_arm()
     home = task.theta_home
-    search = make_cma_search(task.num_params, None, config.generations)
+    search = es_search(task.num_params, max_generations=config.generations)
+    search_params = SearchParams(jnp.float32(config.sigma0))
     elm = make_elm(task.task_low, task.task_high, config.n_hidden, task.num_params, 2.0, 1.0)
     lengths = jnp.full((task.num_params,), 1.0 / task.num_params)
     spread_target = jnp.asarray(SPREAD_TARGET, jnp.float32)
@@ -68,7 +69,7 @@ def _study_fn(config: ArmStudyConfig):
         objective_fn = regularized_objective(task, tau, home, alpha)
         obj, rew = objective_fn(start[None])
         # threshold +inf: run the full generation budget (converge on R_α)
-        res = search.run(k_search, objective_fn, start, config.sigma0, jnp.inf,
+        res = search.run(k_search, objective_fn, start, search_params, jnp.inf,
                          (obj[0], rew[0]))
         return res.theta
 

@@ -1,17 +1,23 @@
-"""The task protocol every task family implements.
+"""The task protocol, and ``make_task``, which turns the reward of ONE θ into a Task.
 
 A task family fixes the task space (bounds of τ), the policy space (θ of size F, a home
-θ and an initial CMA-ES step size) and how a batch of policies is scored on one task.
-Everything is a pure function of arrays so that learners can ``jit`` and ``vmap`` it.
+θ and a natural exploration scale σ₀) and how a batch of policies is scored on one task.
+A user writes the reward of one θ for one τ; ``make_task`` vmaps it over the batch, maps
+NaN/±inf rewards to −inf (the worst) and checks shapes at the boundary. Simulators that
+want the whole batch at once (MJX, MuJoCo's C engine, a Python callback) pass
+``batch_reward`` instead.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+
+from jaxps import validation
 
 
 class RolloutInfo(NamedTuple):
@@ -25,17 +31,18 @@ class Task(NamedTuple):
     """A family of tasks τ and the policies θ that solve them.
 
     Attributes:
-        name: short identifier.
+        name: short identifier (the registry name for built-in families).
         task_low, task_high: (E,) declared bounds of τ (the ELM scales τ from them).
-        theta_home: (F,) the home policy (CMA-ES start without a skill; PS offset).
-        sigma0: default initial CMA-ES step size.
+        theta_home: (F,) the home policy (search start without a skill; PS offset).
+        sigma0: the task's exploration scale: default initial step size of a search.
         reward_threshold: r_th; a search stops, and a result is consolidated, at reward >= r_th.
         rollout_reward: (thetas (N, F), tau (E,)) -> (reward (N,), RolloutInfo).
-            All N rollouts in one vmapped call; non-finite rollouts must give -inf reward.
+            All N rollouts in one call; non-finite rollouts give reward -inf.
         sample_train: (key, n) -> (n, E) training tasks.
         sample_eval: (key, n) -> (n, E) held-out tasks.
-        simulate: optional (theta (F,)) -> a trace of one rollout (for plots); families
-            with a simulator (reaching) provide it.
+        simulate: optional (theta (F,)) -> a trace of one rollout (for plots).
+        config: JSON-able keyword arguments that rebuild the task with
+            ``jaxps.tasks.make(name, **config)`` (empty for a user's own task).
     """
 
     name: str
@@ -48,6 +55,7 @@ class Task(NamedTuple):
     sample_train: Callable[[jax.Array, int], jax.Array]
     sample_eval: Callable[[jax.Array, int], jax.Array]
     simulate: Callable | None = None
+    config: dict = {}
 
     @property
     def task_dim(self) -> int:
@@ -72,3 +80,95 @@ def uniform_box_sampler(low, high) -> Callable[[jax.Array, int], jax.Array]:
 def finite_or_worst(reward: jax.Array) -> jax.Array:
     """Map NaN / ±inf rewards to -inf, the worst reward."""
     return jnp.where(jnp.isfinite(reward), reward, -jnp.inf)
+
+
+def _per_theta(reward_fn, reward_threshold):
+    """Batch a reward of one θ: (θ (F,), τ) -> reward () or (reward (), RolloutInfo)."""
+
+    def one(theta, tau):
+        out = reward_fn(theta, tau)
+        if isinstance(out, tuple):
+            reward, info = out
+            return reward, RolloutInfo(*info)
+        reward = jnp.asarray(out)
+        return reward, RolloutInfo(error=-reward, success=reward >= reward_threshold)
+
+    def batch(thetas, tau):
+        return jax.vmap(one, in_axes=(0, None))(thetas, tau)
+
+    return batch
+
+
+def checked_batch_reward(batch_reward, num_params: int, task_dim: int):
+    """Wrap a batched reward with shape checks and the non-finite → worst rule."""
+
+    def rollout_reward(thetas, tau):
+        thetas, tau = jnp.asarray(thetas), jnp.asarray(tau)
+        if thetas.ndim != 2 or thetas.shape[1] != num_params:
+            raise ValueError(f"thetas must have shape (N, {num_params}), got {thetas.shape}")
+        if tau.shape != (task_dim,):
+            raise ValueError(f"tau must have shape ({task_dim},), got {tau.shape}")
+        reward, info = batch_reward(thetas, tau)
+        reward = finite_or_worst(reward)
+        error = jnp.where(jnp.isfinite(info.error), info.error, jnp.inf)
+        return reward, RolloutInfo(error, info.success & jnp.isfinite(reward))
+
+    return rollout_reward
+
+
+def make_task(
+    name: str,
+    task_low,
+    task_high,
+    theta_home,
+    reward_threshold: float,
+    sigma0: float,
+    reward: Callable | None = None,
+    batch_reward: Callable | None = None,
+    sample_train: Callable | None = None,
+    sample_eval: Callable | None = None,
+    simulate: Callable | None = None,
+    config: dict[str, Any] | None = None,
+) -> Task:
+    """Build a Task from the reward of one θ (or a batched reward).
+
+    Args:
+        name: identifier.
+        task_low, task_high: (E,) bounds of τ, low < high.
+        theta_home: (F,) home policy.
+        reward_threshold: r_th.
+        sigma0: exploration scale (default initial step size of searches), > 0.
+        reward: (theta (F,), tau (E,)) -> reward () or (reward (), (error (), success ()));
+            with a bare reward, error = −reward and success = reward >= r_th. Vmapped here.
+        batch_reward: instead of ``reward``: (thetas (N, F), tau (E,)) -> (reward (N,),
+            RolloutInfo), for simulators that take the whole batch.
+        sample_train, sample_eval: (key, n) -> (n, E); default uniform in the bounds.
+        simulate: optional (theta (F,)) -> trace of one rollout.
+        config: keyword arguments that rebuild a registered task.
+
+    Returns:
+        Task whose ``rollout_reward`` checks shapes and maps non-finite rewards to −inf.
+    """
+    low, high = validation.bounds(f"{name} task bounds", task_low, task_high)
+    home = np.asarray(theta_home)
+    if home.ndim != 1 or home.size == 0 or not np.all(np.isfinite(home)):
+        raise ValueError(f"theta_home must be a finite 1-D array, got shape {home.shape}")
+    threshold = validation.finite_float("reward_threshold", reward_threshold)
+    sigma0 = validation.positive_float("sigma0", sigma0)
+    if (reward is None) == (batch_reward is None):
+        raise ValueError("give exactly one of reward (one θ) and batch_reward (a batch)")
+    batched = batch_reward if reward is None else _per_theta(reward, threshold)
+    sampler = uniform_box_sampler(low, high)
+    return Task(
+        name=name,
+        task_low=jnp.asarray(low, jnp.float32),
+        task_high=jnp.asarray(high, jnp.float32),
+        theta_home=jnp.asarray(home, jnp.float32),
+        sigma0=sigma0,
+        reward_threshold=threshold,
+        rollout_reward=checked_batch_reward(batched, home.size, low.size),
+        sample_train=sample_train or sampler,
+        sample_eval=sample_eval or sample_train or sampler,
+        simulate=simulate,
+        config=dict(config or {}),
+    )

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxps import validation
-from jaxps.tasks.base import RolloutInfo, Task, finite_or_worst, uniform_box_sampler
+from jaxps.tasks.base import Task, make_task
 
 DEFAULT_TARGET_LOW = (0.45, 0.0)
 DEFAULT_TARGET_HIGH = (0.75, 0.3)
@@ -77,26 +77,13 @@ def make_planar_arm(
     home_angle = validation.finite_float("home_angle", home_angle)
     lengths_j = jnp.asarray(lengths, jnp.float32)
 
-    def rollout_reward(thetas: jax.Array, tau: jax.Array):
-        if thetas.ndim != 2 or thetas.shape[1] != n_links:
-            raise ValueError(f"thetas must have shape (N, {n_links}), got {thetas.shape}")
-        if tau.shape != (2,):
-            raise ValueError(f"tau must have shape (2,), got {tau.shape}")
-        hands = jax.vmap(lambda th: forward_kinematics(th, lengths_j))(thetas)
-        error = jnp.linalg.norm(hands - tau, axis=-1)
-        reward = finite_or_worst(-jnp.sum((hands - tau) ** 2, axis=-1))  # Eq. (3.3a)
-        error = jnp.where(jnp.isfinite(error), error, jnp.inf)
-        return reward, RolloutInfo(error=error, success=error <= tolerance)
+    def reward(theta: jax.Array, tau: jax.Array):
+        hand = forward_kinematics(theta, lengths_j)
+        error = jnp.linalg.norm(hand - tau)
+        return -jnp.sum((hand - tau) ** 2), (error, error <= tolerance)  # Eq. (3.3a)
 
-    sampler = uniform_box_sampler(low, high)
-    return Task(
-        name="planar-arm",
-        task_low=jnp.asarray(low, jnp.float32),
-        task_high=jnp.asarray(high, jnp.float32),
-        theta_home=jnp.full((n_links,), home_angle, jnp.float32),
-        sigma0=sigma0,
-        reward_threshold=-(tolerance**2),
-        rollout_reward=rollout_reward,
-        sample_train=sampler,
-        sample_eval=sampler,
-    )
+    config = dict(n_links=n_links, link_lengths=[float(x) for x in lengths],
+                  target_low=[float(x) for x in low], target_high=[float(x) for x in high],
+                  home_angle=home_angle, tolerance=tolerance, sigma0=sigma0)
+    return make_task("planar-arm", low, high, np.full(n_links, home_angle), -(tolerance**2),
+                     sigma0, reward=reward, config=config)

@@ -37,7 +37,7 @@ import numpy as np
 
 from jaxps import validation
 from jaxps.dmp import DMPConfig, make_dmp
-from jaxps.tasks.base import RolloutInfo, Task, finite_or_worst
+from jaxps.tasks.base import Task, finite_or_worst, make_task
 
 ASSET = "upper_body_grid.xml"
 HOME = (0.0, 0.0, -0.37, -0.08, 0.03, -2.25, 0.0)  # hand at about (0.25, -0.2, 0.45) m
@@ -53,8 +53,8 @@ EFFORT_WEIGHT = 1e-9
 class ReachingConfig(NamedTuple):
     """Static settings of the reaching task."""
 
-    n_kernels: int = 4
-    n_steps: int = 100  # 10 ms each
+    n_kernels: int = 3
+    n_steps: int = 60  # 10 ms each
     tolerance: float = 0.03
     margin: float = 0.04  # targets keep this far from the vertical bars' inner edges
     sigma0: float = 0.1
@@ -106,13 +106,20 @@ def sample_targets(key, n: int, margin: float) -> jax.Array:
     return jnp.stack([y, z], axis=1)
 
 
-def make_reaching(config: ReachingConfig = ReachingConfig()) -> Task:
+def make_reaching(config: ReachingConfig | None = None, **kwargs) -> Task:
     """Build the reaching task (MJX, JAX backend).
+
+    Args:
+        config: a ReachingConfig, or its fields as keyword arguments.
 
     Returns:
         Task with ``rollout_reward(thetas (N, 7K + 7), tau (2,))`` and
         ``simulate(theta (F,)) -> Simulation`` (hand path, penetration, joint angles).
     """
+    if config is None:
+        config = ReachingConfig(**kwargs)
+    elif kwargs:
+        raise TypeError("give a ReachingConfig or keyword arguments, not both")
     if config not in _CACHE:  # one Task per config: its functions are jit cache keys
         _CACHE[config] = _build(config)
     return _CACHE[config]
@@ -171,14 +178,6 @@ def _build(config: ReachingConfig) -> Task:
         success = finite & (dist <= config.tolerance) & ~jnp.any(in_contact)
         return finite_or_worst(reward), dist, success
 
-    def rollout_reward(thetas, tau):
-        if thetas.ndim != 2 or thetas.shape[1] != dmp.num_params:
-            raise ValueError(f"thetas must have shape (N, {dmp.num_params}), got {thetas.shape}")
-        if tau.shape != (2,):
-            raise ValueError(f"tau must have shape (2,), got {tau.shape}")
-        reward, dist, success = jax.vmap(score, in_axes=(0, None))(thetas, tau)
-        return reward, RolloutInfo(error=dist, success=success)
-
     half = OPENING_HALF - margin
     low = (min(OPENING_CENTERS_Y) - half, TARGET_Z[0])
     high = (max(OPENING_CENTERS_Y) + half, TARGET_Z[1])
@@ -186,11 +185,13 @@ def _build(config: ReachingConfig) -> Task:
     def sampler(key, n):
         return sample_targets(key, n, margin)
 
-    theta_home = jnp.zeros((dmp.num_params,), jnp.float32)  # no forcing, goal = home
-    task = Task("reaching", jnp.asarray(low, jnp.float32), jnp.asarray(high, jnp.float32),
-                theta_home, config.sigma0, -(config.tolerance**2), rollout_reward,
-                sampler, sampler, simulate)
-    return task
+    def reward(theta, tau):
+        r, dist, success = score(theta, tau)
+        return r, (dist, success)
+
+    return make_task("reaching", low, high, np.zeros(dmp.num_params),  # goal = home
+                     -(config.tolerance**2), config.sigma0, reward=reward,
+                     sample_train=sampler, simulate=simulate, config=config._asdict())
 
 
 def render_frame(qpos, target, path=None, width=640, height=480):

@@ -13,9 +13,10 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxps import validation
-from jaxps.tasks.base import RolloutInfo, Task, finite_or_worst, uniform_box_sampler
+from jaxps.tasks.base import Task, make_task
 
 FREQUENCY = 40.0
 TAU_LOW, TAU_HIGH = 0.0, 1.0
@@ -47,14 +48,9 @@ def make_sine_tube(omega: float = 0.1, sigma0: float = 0.3) -> Task:
     omega = validation.positive_float("omega", omega)
     sigma0 = validation.positive_float("sigma0", sigma0)
 
-    def rollout_reward(thetas, tau):
-        if thetas.ndim != 2 or thetas.shape[1] != 1:
-            raise ValueError(f"thetas must have shape (N, 1), got {thetas.shape}")
-        if tau.shape != (1,):
-            raise ValueError(f"tau must have shape (1,), got {tau.shape}")
-        err = tube_error(thetas[:, 0], tau[0], omega)
-        return finite_or_worst(-(err**2)), RolloutInfo(error=err, success=err <= 0.0)
+    def reward(theta, tau):
+        err = tube_error(theta[0], tau[0], omega)
+        return -(err**2), (err, err <= 0.0)
 
-    sampler = uniform_box_sampler([TAU_LOW], [TAU_HIGH])
-    return Task("sine-tube", jnp.array([TAU_LOW]), jnp.array([TAU_HIGH]), jnp.zeros(1),
-                sigma0, 0.0, rollout_reward, sampler, sampler)
+    return make_task("sine-tube", [TAU_LOW], [TAU_HIGH], np.zeros(1), 0.0, sigma0,
+                     reward=reward, config=dict(omega=omega, sigma0=sigma0))

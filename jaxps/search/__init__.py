@@ -1,0 +1,56 @@
+"""Policy searches and their registry.
+
+Every search is a ``Search`` (``jaxps.search.base``): evosax's distribution-based
+strategies (``es_search``; CMA-ES by default) and a likelihood-ratio policy gradient with
+an optax optimizer (``pg_search``). ``make(name, num_dims, **config)`` rebuilds one from
+its name and config; ``register(name, factory)`` adds one
+(``factory(num_dims, **config) -> Search``).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+
+from jaxps.search.base import (
+    Optimizer,
+    Search,
+    SearchCarry,
+    SearchParams,
+    SearchResult,
+    make_search,
+)
+from jaxps.search.es import STRATEGIES, default_pop_size, es_search
+from jaxps.search.pg import pg_search
+
+_REGISTRY: dict[str, Callable[..., Search]] = {
+    "pg": pg_search,
+    **{name: functools.partial(es_search, strategy=name) for name in STRATEGIES},
+}
+
+
+def register(name: str, factory: Callable[..., Search]) -> None:
+    """Add a search: ``make(name, num_dims, **config)`` calls ``factory(num_dims, **config)``."""
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"search name must be a non-empty string, got {name!r}")
+    _REGISTRY[name] = factory
+
+
+def names() -> list[str]:
+    """The registered searches."""
+    return sorted(_REGISTRY)
+
+
+def make(name: str, num_dims: int, **config) -> Search:
+    """Build the registered search ``name`` for F = ``num_dims``."""
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown search {name!r}; known: {', '.join(names())}")
+    if config.get("optimizer") == "custom":
+        raise ValueError(f"search {name!r} was built with a custom optimizer; rebuild it "
+                         "yourself and pass it in")
+    return _REGISTRY[name](num_dims, **config)
+
+
+__all__ = ["Optimizer", "STRATEGIES", "Search", "SearchCarry", "SearchParams", "SearchResult",
+           "default_pop_size", "es_search", "make", "make_search", "names", "pg_search",
+           "register"]

@@ -1,0 +1,198 @@
+"""The policy-search protocol and the loop every search shares.
+
+A search maximizes an objective over θ (F,) with a distribution-based optimizer, one
+generation at a time: ask Nλ candidates, score all of them in ONE call of
+``objective_fn``, tell the optimizer. ``make_search`` wraps an ask-tell ``Optimizer`` in
+the bookkeeping every search needs, so that any optimizer gets the same accounting:
+
+* it stops when the best candidate's *task reward* reaches r_th (after
+  ``polish_generations`` more, if set) or after ``max_generations``;
+* rollouts = generations × Nλ; non-finite objectives rank worst (−inf);
+* under ``vmap`` the ``lax.while_loop`` runs until every search of the batch stopped and
+  keeps the carry of a stopped one unchanged, so it neither changes nor counts rollouts;
+* optionally, a search whose best objective has not improved for ``restart_after``
+  generations restarts its optimizer from a given mean and params (e.g. home, the task's
+  σ₀) within the same generation cap, keeping the best found so far.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxps import validation
+
+
+class SearchParams(NamedTuple):
+    """Hyperparameters every search takes (vmappable)."""
+
+    sigma0: jax.Array  # () initial step size (exploration scale)
+
+
+class Optimizer(NamedTuple):
+    """Ask-tell core of a distribution-based search; it maximizes the objective.
+
+    Attributes:
+        init: (key, mean (F,), params) -> opt_state.
+        ask: (key, opt_state, params) -> (thetas (N, F), opt_state).
+        tell: (key, thetas (N, F), objective (N,), opt_state, params) -> opt_state;
+            the objective is finite or −inf (the worst).
+    """
+
+    init: Callable[..., Any]
+    ask: Callable[..., tuple[jax.Array, Any]]
+    tell: Callable[..., Any]
+
+
+class SearchResult(NamedTuple):
+    """Outcome of one search."""
+
+    theta: jax.Array  # (F,) best candidate by objective (the start point if none beat it)
+    objective: jax.Array  # () its objective (regularized reward)
+    reward: jax.Array  # () its task reward
+    solved: jax.Array  # () bool, reward >= threshold
+    n_generations: jax.Array  # () int32
+    n_rollouts: jax.Array  # () int32, n_generations * pop_size
+    n_restarts: jax.Array  # () int32
+    best_reward_history: jax.Array  # (G,) task reward of the best-so-far after each generation
+
+
+class SearchCarry(NamedTuple):
+    """State of one search between generations (the while-loop carry)."""
+
+    generation: jax.Array  # () int32, generations run
+    opt_state: Any  # the optimizer's state
+    key: jax.Array
+    best_theta: jax.Array  # (F,)
+    best_objective: jax.Array  # ()
+    best_reward: jax.Array  # ()
+    history: jax.Array  # (G,) best reward after each generation
+    done: jax.Array  # () bool
+    solved_at: jax.Array  # () int32, generation at which r_th was first reached (-1: not yet)
+    stall: jax.Array  # () int32, generations since the best objective last improved
+    n_restarts: jax.Array  # () int32
+    restart_mean: jax.Array  # (F,) where a restart starts
+    restart_params: Any  # params a restart starts with
+
+
+class Search(NamedTuple):
+    """A policy search closed over its static sizes.
+
+    ``run(key, objective_fn, mean, params, reward_threshold, start, start_done=False,
+    restart=None) -> SearchResult``:
+        objective_fn: thetas (N, F) -> (objective (N,), reward (N,)); maximized.
+        mean: (F,) initial mean (θ_PS, or the home posture).
+        params: SearchParams (σ₀).
+        reward_threshold: () stop once the best candidate's task reward reaches it.
+        start: (objective, reward) of ``mean`` itself, the initial best.
+        start_done: () bool, skip the search (0 generations, 0 rollouts).
+        restart: optional (mean (F,), params) a stalled search restarts from.
+
+    ``init(key, mean, params, start, start_done, restart) -> SearchCarry`` and
+    ``generation(carry, objective_fn, params, reward_threshold) -> SearchCarry`` are the
+    two halves of ``run``.
+    """
+
+    name: str
+    config: dict
+    num_dims: int
+    pop_size: int
+    max_generations: int
+    default_params: SearchParams
+    init: Callable[..., SearchCarry]
+    generation: Callable[..., SearchCarry]
+    run: Callable[..., SearchResult]
+
+
+def _finite_or_worst(x):
+    return jnp.where(jnp.isfinite(x), x, -jnp.inf)
+
+
+def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, pop_size: int,
+                max_generations: int, sigma0: float = 0.1, restart_after: int | None = None,
+                polish_generations: int = 0) -> Search:
+    """Wrap an ask-tell optimizer in the shared search loop.
+
+    Args:
+        name, config: registry name and JSON-able settings (``jaxps.search.make``).
+        optimizer: the ask-tell core.
+        num_dims: F. pop_size: Nλ (candidates per ask). max_generations: the cap G.
+        sigma0: default σ₀ of ``default_params``.
+        restart_after: restart after this many generations without improvement (None: never).
+        polish_generations: generations to go on after r_th is reached (0: stop at once).
+
+    Returns:
+        Search; its ``run`` works under ``jit`` and ``vmap``.
+    """
+    max_generations = validation.positive_int("search max_generations", max_generations)
+    if restart_after is not None:
+        restart_after = validation.positive_int("search restart_after", restart_after)
+    polish = validation.positive_int("search polish_generations", polish_generations, minimum=0)
+
+    def init(key, mean, params, start, start_done=False, restart=None) -> SearchCarry:
+        key, k_init = jax.random.split(key)
+        opt_state = optimizer.init(k_init, mean, params)
+        start_obj, start_rew = (_finite_or_worst(jnp.asarray(v, jnp.float32)) for v in start)
+        restart_mean, restart_params = (mean, params) if restart is None else restart
+        return SearchCarry(jnp.int32(0), opt_state, key, mean, start_obj, start_rew,
+                           jnp.full((max_generations,), start_rew), jnp.asarray(start_done),
+                           jnp.int32(-1), jnp.int32(0), jnp.int32(0), restart_mean,
+                           restart_params)
+
+    def maybe_restart(carry: SearchCarry, key) -> SearchCarry:
+        restart = carry.stall >= restart_after
+        fresh = optimizer.init(key, carry.restart_mean, carry.restart_params)
+        opt_state = jax.tree.map(lambda a, b: jnp.where(restart, a, b), fresh, carry.opt_state)
+        return carry._replace(opt_state=opt_state, stall=jnp.where(restart, 0, carry.stall),
+                              n_restarts=carry.n_restarts + restart)
+
+    def generation(carry: SearchCarry, objective_fn, params, reward_threshold) -> SearchCarry:
+        key, k_ask, k_tell = jax.random.split(carry.key, 3)
+        thetas, opt_state = optimizer.ask(k_ask, carry.opt_state, params)
+        objective, reward = objective_fn(thetas)
+        objective, reward = _finite_or_worst(objective), _finite_or_worst(reward)
+        opt_state = optimizer.tell(k_tell, thetas, objective, opt_state, params)
+        i = jnp.argmax(objective)
+        better = objective[i] > carry.best_objective
+        best_rew = jnp.where(better, reward[i], carry.best_reward)
+        g = carry.generation + 1
+        history = jnp.where(jnp.arange(max_generations) >= carry.generation, best_rew,
+                            carry.history)
+        solved_at = jnp.where((carry.solved_at < 0) & (best_rew >= reward_threshold), g,
+                              carry.solved_at)
+        carry = carry._replace(
+            generation=g, opt_state=opt_state, key=key,
+            best_theta=jnp.where(better, thetas[i], carry.best_theta),
+            best_objective=jnp.where(better, objective[i], carry.best_objective),
+            best_reward=best_rew, history=history,
+            done=(solved_at >= 0) & (g - solved_at >= polish), solved_at=solved_at,
+            stall=jnp.where(better, 0, carry.stall + 1))
+        if restart_after is not None:
+            carry = maybe_restart(carry, jax.random.fold_in(k_tell, 1))
+        return carry
+
+    def run(key, objective_fn, mean, params, reward_threshold, start, start_done=False,
+            restart=None) -> SearchResult:
+        carry = init(key, mean, params, start, start_done, restart)
+        carry = jax.lax.while_loop(
+            lambda c: (c.generation < max_generations) & ~c.done,
+            lambda c: generation(c, objective_fn, params, reward_threshold),
+            carry,
+        )
+        return SearchResult(
+            theta=carry.best_theta,
+            objective=carry.best_objective,
+            reward=carry.best_reward,
+            solved=carry.best_reward >= reward_threshold,
+            n_generations=carry.generation,
+            n_rollouts=carry.generation * pop_size,
+            n_restarts=carry.n_restarts,
+            best_reward_history=carry.history,
+        )
+
+    default = SearchParams(jnp.float32(validation.positive_float("sigma0", sigma0)))
+    return Search(name, dict(config), num_dims, pop_size, max_generations, default, init,
+                  generation, run)

@@ -1,0 +1,40 @@
+"""The skill protocol: a parameterized skill PS as a NamedTuple of pure functions.
+
+A skill maps a task τ (E,) to an offset of the policy parameters from the task's home θ
+(F,), and learns from (τ, θ* − θ_home) pairs. Like optax's ``GradientTransformation`` it
+is data in, data out: the state is an explicit pytree (the scan carry), the
+hyperparameters ``params`` a pytree of arrays (vmappable, ``default_params`` gives them),
+and every shape-fixing setting lives in the factory's closure.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+
+
+class Skill(NamedTuple):
+    """A parameterized skill.
+
+    Attributes:
+        name: registry name (``jaxps.skills.make(name, task, **config)`` rebuilds it).
+        config: JSON-able settings of the factory (saved with a skill file).
+        default_params: hyperparameters (a NamedTuple of () arrays), e.g. ridge γ.
+        init: (key, params) -> state, the empty skill (predicts offset 0: home).
+        predict: (state, tau (E,)) -> (F,) offset PS(τ) from home.
+        update: (state, tau (E,), offset (F,), params) -> state, consolidate one pair.
+        uncertainty: (state, tau (E,)) -> () how little the skill knows about τ
+            (larger = less known; e.g. the ELM's predictive variance factor hᵀPh).
+        complexity: (state) -> () model complexity (‖W_out‖ for the ELM).
+    """
+
+    name: str
+    config: dict
+    default_params: Any
+    init: Callable[[jax.Array, Any], Any]
+    predict: Callable[[Any, jax.Array], jax.Array]
+    update: Callable[[Any, jax.Array, jax.Array, Any], Any]
+    uncertainty: Callable[[Any, jax.Array], jax.Array]
+    complexity: Callable[[Any], jax.Array]

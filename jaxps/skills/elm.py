@@ -1,0 +1,63 @@
+"""The ELM skill (seed Eq. 3.2): PS(τ) = W_out σ(W_inp τ̂ + b), learned by regularized OS-ELM.
+
+Uncertainty is the predictive variance factor hᵀPh of the recursive least squares it
+keeps (P = (γI + Σ h hᵀ)⁻¹ with forgetting 1): 1/γ·‖h‖² for an empty skill, falling as
+tasks near τ are consolidated. The equations are in ``jaxps.elm``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxps.elm import ELMState, make_elm, readout_norm
+from jaxps.skills.base import Skill
+from jaxps.tasks.base import Task
+
+DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
+
+
+class ELMParams(NamedTuple):
+    """Hyperparameters of the ELM skill (vmappable)."""
+
+    ridge: jax.Array  # () γ of the ridge regression; P₀ = I/γ
+    forgetting: jax.Array  # () OS-ELM forgetting factor λ in (0, 1]
+
+
+def elm_skill(task: Task, n_hidden: int = 30, input_scale: float = 2.0,
+              bias_scale: float = 1.0, dtype: str = "float32", ridge: float = 1e-5,
+              forgetting: float = 1.0) -> Skill:
+    """An ELM readout over ``task``'s task space, F = ``task.num_params`` outputs.
+
+    Args:
+        task: the Task (its bounds scale τ to [-1, 1]; its F sizes the readout).
+        n_hidden: hidden units N_H.
+        input_scale, bias_scale: W_inp ~ U(±input_scale), b ~ U(±bias_scale).
+        dtype: "float32", or "float64" (inside ``jax.enable_x64``) for tiny γ or very
+            many updates.
+        ridge, forgetting: the default params (γ > 0, λ in (0, 1]).
+
+    Returns:
+        Skill ``elm`` with state ``ELMState`` and params ``ELMParams``.
+    """
+    if dtype not in DTYPES:
+        raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
+    elm = make_elm(task.task_low, task.task_high, n_hidden, task.num_params, input_scale,
+                   bias_scale, dtype=DTYPES[dtype])
+    config = dict(n_hidden=n_hidden, input_scale=input_scale, bias_scale=bias_scale,
+                  dtype=dtype, ridge=ridge, forgetting=forgetting)
+
+    def init(key, params: ELMParams) -> ELMState:
+        return elm.init(key, params.ridge)
+
+    def update(state: ELMState, tau, offset, params: ELMParams) -> ELMState:
+        return elm.update(state, tau, offset, params.forgetting)
+
+    def uncertainty(state: ELMState, tau):
+        h = elm.features(state, tau)
+        return h @ state.p @ h
+
+    default = ELMParams(jnp.float32(ridge), jnp.float32(forgetting))
+    return Skill("elm", config, default, init, elm.predict, update, uncertainty, readout_norm)
