@@ -14,6 +14,7 @@ the rollout counts are identical).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -31,16 +32,16 @@ def measure(task_name: str, n_learners: int, n_tasks: int, devices, quick: bool,
     import jax.numpy as jnp
     import numpy as np
 
-    from jaxps import get_experiment, make_batch, make_learner, make_params, run_batch
+    from jaxps import get_experiment, make_batch, make_params, run_batch
 
     exp = get_experiment(task_name)
-    task = exp.make_task()
-    config = (exp.quick_config if quick else exp.config)._replace(n_train_tasks=n_tasks)
-    learner = make_learner(task, config)
+    setting = exp.setting(quick)
+    learner = dataclasses.replace(
+        setting, config=setting.config._replace(n_train_tasks=n_tasks)).build()
     n_alpha = len(exp.alphas)
     n_seeds = -(-n_learners // n_alpha)
-    batch = make_batch(learner, seed, n_seeds, make_params(task, alpha=jnp.asarray(exp.alphas),
-                                                           ridge=exp.ridge))
+    batch = make_batch(learner, seed, n_seeds, make_params(learner, alpha=jnp.asarray(exp.alphas),
+                                                           **exp.params))
     batch = jax.tree.map(lambda x: x[:n_learners], batch)
     run_batch(learner, batch, progress=None, devices=devices)  # compile
     t0 = time.perf_counter()

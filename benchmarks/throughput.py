@@ -29,9 +29,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common  # noqa: E402
 
-from jaxps import make_cma_search  # noqa: E402
-from jaxps.bootstrap import regularized_objective  # noqa: E402
-from jaxps.dmp import DMPConfig, make_dmp  # noqa: E402
+from jaxps import DMPConfig, SearchParams, es_search, make_dmp, regularized_objective  # noqa: E402
 from jaxps.tasks import reaching  # noqa: E402
 
 
@@ -64,7 +62,7 @@ def main(argv=None):
                              learn_goal=True))
     home = jnp.asarray(reaching.HOME, jnp.float32)
     cpu_threads = os.cpu_count()
-    search = make_cma_search(task.num_params)
+    search = es_search(task.num_params)
     pop = search.pop_size
     reward_fn = jax.jit(lambda th: task.rollout_reward(th, tau)[0])
     q_des_fn = jax.jit(jax.vmap(lambda th: dmp.rollout(th, home, home).pos))
@@ -87,8 +85,8 @@ def main(argv=None):
         objective = regularized_objective(task, tau, task.theta_home, 1e-3)
 
         def one(key):
-            carry = search.init(key, task.theta_home, 0.1, (-1.0, -1.0))
-            return search.generation(carry, objective, 0.1, task.reward_threshold)
+            carry = search.init(key, task.theta_home, SearchParams(0.1), (-1.0, -1.0))
+            return search.generation(carry, objective, SearchParams(0.1), task.reward_threshold)
 
         keys = jax.random.split(jax.random.key(1), n_learners)
         f = jax.jit(jax.vmap(one))

@@ -4,7 +4,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from _tiny import CONFIG, LEARNER, PARAMS, SEARCH, SKILL, TASK
 
 from jaxps import es_search, make_learner, make_params, sample_tasks

@@ -9,13 +9,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from _tiny import CONFIG, LEARNER, PARAMS, SEARCH, TASK
 
 from jaxps import io, make_learner, make_params, nearest_skill, sample_tasks
 from jaxps.runner import make_batch, run_batch
 from jaxps.tasks.planar_arm import make_planar_arm
-
 
 NEAREST = make_learner(TASK, CONFIG, nearest_skill(TASK, capacity=6), SEARCH)
 

@@ -2,6 +2,8 @@
 
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -13,7 +15,7 @@ def test_ci_runs_the_readme_test_command():
 
 
 def test_readme_main_job_command_names_a_registered_experiment():
-    from jaxps.experiments import EXPERIMENTS
+    from jaxps import EXPERIMENTS
 
     readme = (ROOT / "README.md").read_text()
     line = next(ln for ln in readme.splitlines() if "jaxps run" in ln and "pip install" in ln)
@@ -21,11 +23,24 @@ def test_readme_main_job_command_names_a_registered_experiment():
     assert name in EXPERIMENTS
 
 
+def readme_code(section: str) -> str:
+    text = (ROOT / "README.md").read_text().split(f"## {section}", 1)[1]
+    return text.split("```python", 1)[1].split("```", 1)[0]
+
+
 def test_readme_library_example_runs():
-    readme = (ROOT / "README.md").read_text()
-    section = readme.split("## As a library", 1)[1]
-    code = section.split("```python", 1)[1].split("```", 1)[0]
     namespace: dict = {}
-    exec(compile(code, "README.md", "exec"), namespace)  # noqa: S102
+    exec(compile(readme_code("As a library"), "README.md", "exec"), namespace)  # noqa: S102
     assert namespace["history"].rollouts.shape == (3, 60)
     assert namespace["theta"].shape == (10,)
+
+
+def test_readme_own_task_example_runs_and_learns():
+    code = readme_code("Your own task")
+    assert len(code.strip().splitlines()) <= 25
+    namespace: dict = {}
+    exec(compile(code, "README.md", "exec"), namespace)  # noqa: S102
+    rollouts = namespace["history"].rollouts
+    assert rollouts.shape == (40,)
+    assert np.median(rollouts[-10:]) <= 0.1 * np.median(rollouts[:10])  # PS takes over
+    assert float(namespace["history"].eval_success_rate[-1]) >= 0.7

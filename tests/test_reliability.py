@@ -6,19 +6,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from _tiny import CONFIG, LEARNER, PARAMS, SEARCH, SKILL
 
 from jaxps import (
     DMPConfig,
     LearnerConfig,
     SearchParams,
+    elm_skill,
     es_search,
     make_dmp,
     make_elm,
     make_learner,
     make_params,
-    elm_skill,
     make_planar_arm,
 )
 from jaxps.tasks.base import RolloutInfo, Task

@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable
 
+from jaxps.registry import Registry
 from jaxps.search.base import (
     Optimizer,
     Search,
@@ -23,32 +24,28 @@ from jaxps.search.base import (
 from jaxps.search.es import STRATEGIES, default_pop_size, es_search
 from jaxps.search.pg import pg_search
 
-_REGISTRY: dict[str, Callable[..., Search]] = {
+_REGISTRY = Registry("search", {
     "pg": pg_search,
     **{name: functools.partial(es_search, strategy=name) for name in STRATEGIES},
-}
+})
 
 
 def register(name: str, factory: Callable[..., Search]) -> None:
     """Add a search: ``make(name, num_dims, **config)`` calls ``factory(num_dims, **config)``."""
-    if not isinstance(name, str) or not name:
-        raise ValueError(f"search name must be a non-empty string, got {name!r}")
-    _REGISTRY[name] = factory
+    _REGISTRY.register(name, factory)
 
 
 def names() -> list[str]:
     """The registered searches."""
-    return sorted(_REGISTRY)
+    return _REGISTRY.names()
 
 
 def make(name: str, num_dims: int, **config) -> Search:
     """Build the registered search ``name`` for F = ``num_dims``."""
-    if name not in _REGISTRY:
-        raise ValueError(f"unknown search {name!r}; known: {', '.join(names())}")
     if config.get("optimizer") == "custom":
         raise ValueError(f"search {name!r} was built with a custom optimizer; rebuild it "
                          "yourself and pass it in")
-    return _REGISTRY[name](num_dims, **config)
+    return _REGISTRY.make(name, num_dims, **config)
 
 
 __all__ = ["Optimizer", "STRATEGIES", "Search", "SearchCarry", "SearchParams", "SearchResult",

@@ -111,6 +111,19 @@ def _finite_or_worst(x):
     return jnp.where(jnp.isfinite(x), x, -jnp.inf)
 
 
+def _result(carry: SearchCarry, pop_size: int, reward_threshold) -> SearchResult:
+    return SearchResult(
+        theta=carry.best_theta,
+        objective=carry.best_objective,
+        reward=carry.best_reward,
+        solved=carry.best_reward >= reward_threshold,
+        n_generations=carry.generation,
+        n_rollouts=carry.generation * pop_size,
+        n_restarts=carry.n_restarts,
+        best_reward_history=carry.history,
+    )
+
+
 def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, pop_size: int,
                 max_generations: int, sigma0: float = 0.1, restart_after: int | None = None,
                 polish_generations: int = 0) -> Search:
@@ -182,16 +195,7 @@ def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, po
             lambda c: generation(c, objective_fn, params, reward_threshold),
             carry,
         )
-        return SearchResult(
-            theta=carry.best_theta,
-            objective=carry.best_objective,
-            reward=carry.best_reward,
-            solved=carry.best_reward >= reward_threshold,
-            n_generations=carry.generation,
-            n_rollouts=carry.generation * pop_size,
-            n_restarts=carry.n_restarts,
-            best_reward_history=carry.history,
-        )
+        return _result(carry, pop_size, reward_threshold)
 
     default = SearchParams(jnp.float32(validation.positive_float("sigma0", sigma0)))
     return Search(name, dict(config), num_dims, pop_size, max_generations, default, init,

@@ -11,8 +11,9 @@ handled here:
   functions with a schedule that closes over the (traced) σ₀.
 * Open_ES, PGPE and CR_FM_NES need an even population (mirrored sampling): the default
   population is rounded up to even for them; an odd one given explicitly is an error.
-* Open_ES and PGPE follow a gradient with an optax optimizer; their default learning
-  rates are set relative to the default σ₀ (steps in units of the exploration scale).
+* Open_ES and PGPE follow a gradient with adam; its learning rate defaults to a fixed
+  fraction of the default σ₀ (steps in units of the exploration scale). The others
+  ignore ``learning_rate``.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ STRATEGIES = {
 }
 EVEN_POPULATION = ("open_es", "pgpe", "cr_fm_nes")
 OPEN_ES_DECAY = 0.985  # σ_t = σ₀ · decay^t, floored at 1e-3 σ₀
+LEARNING_RATE_PER_SIGMA = 0.3  # open_es / pgpe: adam steps of 0.3 σ₀
 
 
 def default_pop_size(num_dims: int) -> int:
@@ -47,12 +49,12 @@ def default_pop_size(num_dims: int) -> int:
     return 4 + int(math.floor(3 * math.log(num_dims)))
 
 
-def _strategy_builder(strategy: str, pop_size: int, num_dims: int, sigma0: float):
+def _strategy_builder(strategy: str, pop_size: int, num_dims: int, learning_rate: float):
     """(build(sigma0) -> evosax strategy, params(strategy, sigma0) -> evosax params)."""
     cls = getattr(algorithms, STRATEGIES[strategy])
     solution = jnp.zeros((num_dims,))
     if strategy == "open_es":
-        adam = optax.adam(0.02 * sigma0)
+        adam = optax.adam(learning_rate)
 
         def build(sig):
             schedule = optax.exponential_decay(sig, 1, OPEN_ES_DECAY, end_value=1e-3 * sig)
@@ -60,7 +62,7 @@ def _strategy_builder(strategy: str, pop_size: int, num_dims: int, sigma0: float
                        std_schedule=schedule)
 
         return build, lambda es, sig: es.default_params
-    kwargs = {"optimizer": optax.adam(0.1 * sigma0)} if strategy == "pgpe" else {}
+    kwargs = {"optimizer": optax.adam(learning_rate)} if strategy == "pgpe" else {}
     fixed = cls(population_size=pop_size, solution=solution, **kwargs)
     base = fixed.default_params  # computed once: constants of the compiled program
 
@@ -71,9 +73,10 @@ def _strategy_builder(strategy: str, pop_size: int, num_dims: int, sigma0: float
     return (lambda sig: fixed), params
 
 
-def evosax_optimizer(strategy: str, pop_size: int, num_dims: int, sigma0: float) -> Optimizer:
+def evosax_optimizer(strategy: str, pop_size: int, num_dims: int,
+                     learning_rate: float) -> Optimizer:
     """The ask-tell core for an evosax strategy (its state is the evosax state)."""
-    build, es_params = _strategy_builder(strategy, pop_size, num_dims, sigma0)
+    build, es_params = _strategy_builder(strategy, pop_size, num_dims, learning_rate)
 
     def init(key, mean, params):
         es = build(params.sigma0)
@@ -93,7 +96,8 @@ def evosax_optimizer(strategy: str, pop_size: int, num_dims: int, sigma0: float)
 
 def es_search(num_dims: int, strategy: str = "cma_es", pop_size: int | None = None,
               max_generations: int = 100, sigma0: float = 0.1,
-              restart_after: int | None = None, polish_generations: int = 0) -> Search:
+              learning_rate: float | None = None, restart_after: int | None = None,
+              polish_generations: int = 0) -> Search:
     """An evosax evolution strategy as a Search.
 
     Args:
@@ -102,6 +106,8 @@ def es_search(num_dims: int, strategy: str = "cma_es", pop_size: int | None = No
         pop_size: Nλ; default 4 + floor(3 ln F) (rounded up to even where required).
         max_generations: generation cap G.
         sigma0: default σ₀ (``SearchParams.sigma0``; learners pass the task's).
+        learning_rate: adam's step of the gradient-following strategies (open_es, pgpe);
+            default ``LEARNING_RATE_PER_SIGMA`` × ``sigma0``.
         restart_after, polish_generations: see ``jaxps.search.base.make_search``.
 
     Returns:
@@ -118,9 +124,12 @@ def es_search(num_dims: int, strategy: str = "cma_es", pop_size: int | None = No
     pop_size = validation.positive_int("search pop_size", pop_size, minimum=2)
     if even and pop_size % 2:
         raise ValueError(f"pop_size must be even for {strategy}, got {pop_size}")
-    config = dict(pop_size=pop_size, max_generations=max_generations,
-                  sigma0=sigma0, restart_after=restart_after,
+    if learning_rate is None:
+        learning_rate = LEARNING_RATE_PER_SIGMA * sigma0
+    learning_rate = validation.positive_float("learning_rate", learning_rate)
+    config = dict(pop_size=pop_size, max_generations=max_generations, sigma0=sigma0,
+                  learning_rate=learning_rate, restart_after=restart_after,
                   polish_generations=polish_generations)
-    core = evosax_optimizer(strategy, pop_size, num_dims, sigma0)
+    core = evosax_optimizer(strategy, pop_size, num_dims, learning_rate)
     return make_search(strategy, config, core, num_dims, pop_size, max_generations, sigma0,
                        restart_after, polish_generations)

@@ -8,30 +8,27 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from jaxps.registry import Registry
 from jaxps.skills.base import Skill
 from jaxps.skills.elm import ELMParams, elm_skill
 from jaxps.skills.nearest import NearestState, nearest_skill
 
-_REGISTRY: dict[str, Callable[..., Skill]] = {"elm": elm_skill, "nearest": nearest_skill}
+_REGISTRY = Registry("skill", {"elm": elm_skill, "nearest": nearest_skill})
 
 
 def register(name: str, factory: Callable[..., Skill]) -> None:
     """Add a skill: ``make(name, task, **config)`` then calls ``factory(task, **config)``."""
-    if not isinstance(name, str) or not name:
-        raise ValueError(f"skill name must be a non-empty string, got {name!r}")
-    _REGISTRY[name] = factory
+    _REGISTRY.register(name, factory)
 
 
 def names() -> list[str]:
     """The registered skills."""
-    return sorted(_REGISTRY)
+    return _REGISTRY.names()
 
 
 def make(name: str, task, **config) -> Skill:
     """Build the registered skill ``name`` for ``task``."""
-    if name not in _REGISTRY:
-        raise ValueError(f"unknown skill {name!r}; known: {', '.join(names())}")
-    return _REGISTRY[name](task, **config)
+    return _REGISTRY.make(name, task, **config)
 
 
 __all__ = ["ELMParams", "NearestState", "Skill", "elm_skill", "make", "names",

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from jaxps.registry import Registry
 from jaxps.tasks.base import (
     RolloutInfo,
     Task,
@@ -16,12 +17,7 @@ from jaxps.tasks.base import (
     make_task,
     uniform_box_sampler,
 )
-
-
-def _planar_arm(**config) -> Task:
-    from jaxps.tasks.planar_arm import make_planar_arm
-
-    return make_planar_arm(**config)
+from jaxps.tasks.planar_arm import joint_positions, make_planar_arm
 
 
 def _sine_tube(**config) -> Task:
@@ -36,35 +32,29 @@ def _reaching(**config) -> Task:
     return make_reaching(**config)
 
 
-_REGISTRY: dict[str, Callable[..., Task]] = {
-    "planar-arm": _planar_arm,
+_REGISTRY = Registry("task", {
+    "planar-arm": make_planar_arm,
     "reaching": _reaching,
     "sine-tube": _sine_tube,
-}
+})
 
 
 def register(name: str, factory: Callable[..., Task]) -> None:
     """Add a task family: ``make(name, **config)`` then calls ``factory(**config)``."""
-    if not isinstance(name, str) or not name:
-        raise ValueError(f"task name must be a non-empty string, got {name!r}")
-    if not callable(factory):
-        raise TypeError(f"factory for task {name!r} must be callable")
-    _REGISTRY[name] = factory
+    _REGISTRY.register(name, factory)
 
 
 def names() -> list[str]:
     """The registered task families."""
-    return sorted(_REGISTRY)
+    return _REGISTRY.names()
 
 
 def make(name: str, **config) -> Task:
     """Build the registered task family ``name`` with ``config``."""
-    if name not in _REGISTRY:
-        raise ValueError(f"unknown task {name!r}; known: {', '.join(names())}")
-    return _REGISTRY[name](**config)
+    return _REGISTRY.make(name, **config)
 
 
 __all__ = [
-    "RolloutInfo", "Task", "finite_or_worst", "make", "make_task", "names", "register",
-    "uniform_box_sampler",
+    "RolloutInfo", "Task", "finite_or_worst", "joint_positions", "make", "make_planar_arm",
+    "make_task", "names", "register", "uniform_box_sampler",
 ]
