@@ -1,17 +1,26 @@
-"""Rollouts per second on the reaching model: jaxps (DMP + MJX, one vmapped call) against
-MuJoCo's C engine through ``mujoco.rollout``, and a full CMA-ES generation against its
-rollouts alone.
+"""Rollouts per second on the reaching model: jaxps's two backends (MJX; MuJoCo's C engine
+through a host callback) against the raw ``mujoco.rollout`` call, and a whole search
+generation against its rollouts alone.
 
-    python benchmarks/throughput.py [--quick] --out results/throughput.json
+    python benchmarks/throughput.py [--quick] [--backends c mjx] [--batches ...] --out X.json
 
-Same model, same horizon T and the same controls (the DMP trajectories of random θ) for
-every implementation. Timings are the median of ``--repeats`` runs after one warm-up call
-(whose time, compile included, is reported as ``compile_s``). Writes the JSON
-(``rollouts_per_s[impl][batch]``, ``steps_per_s[impl][batch]``, ``compile_s``, ``device``,
-``cpu_threads``) and prints the table and the ratio jaxps / mujoco.rollout (all threads)
-at the largest batch. At the largest batch it also profiles where a rollout's time goes
-(``profile_s``: the DMP alone, the MJX steps alone, and the MJX steps with contacts or all
-constraints switched off), so a missed target can be explained (``--no-profile`` skips it).
+Same model, horizon T and controls (the DMP trajectories of random θ) everywhere:
+
+* ``jaxps c``: ``task.rollout_reward`` of ``make_reaching(backend="c")``, jitted: DMP in
+  JAX, one ``mujoco.rollout`` call (persistent pool, all cores) through
+  ``jax.pure_callback``, reward in JAX;
+* ``mujoco.rollout``: the same C call alone on precomputed controls (the same model with
+  its sensors, T + 1 steps, all cores): ``jaxps c`` / this = 1 − the callback's overhead;
+* ``jaxps mjx``: ``make_reaching(backend="mjx")`` (on a CPU only at small batches);
+* ``generation <backend>``: one CMA-ES generation of B/Nλ learners (ask, DMP, rollouts,
+  tell, bookkeeping) on that backend; 1 − its rollouts/s over the backend's = the
+  learner's overhead.
+
+Timings are medians of ``--repeats`` calls after one warm-up call, whose time (compile
+included) is ``compile_s``. With ``--profile`` the MJX rollout at the largest batch is
+split into its parts (DMP alone, MJX steps alone, steps with contacts or all
+constraints switched off). Writes JSON after every batch (a run cut short keeps its
+numbers) and prints the table last.
 """
 
 from __future__ import annotations
@@ -30,7 +39,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common  # noqa: E402
 
 from jaxps import DMPConfig, SearchParams, es_search, make_dmp, regularized_objective  # noqa: E402
-from jaxps.tasks import reaching  # noqa: E402
+from jaxps.tasks import mujoco_sim, reaching  # noqa: E402
+
+TAU = (-0.3, 0.45)
 
 
 def timed(fn, repeats):
@@ -46,151 +57,144 @@ def timed(fn, repeats):
     return first, statistics.median(times)
 
 
-def main(argv=None):
-    p = _common.parser(__doc__.splitlines()[0], "results/throughput.json")
-    p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--batches", type=int, nargs="*", default=None)
-    p.add_argument("--no-profile", dest="profile", action="store_false",
-                   help="skip the breakdown of a rollout's time at the largest batch")
-    args = p.parse_args(argv)
-    n_steps = 20 if args.quick else 60
-    batches = args.batches or ([16, 64] if args.quick else [16, 1024, 16384])
-    config = reaching.ReachingConfig(n_kernels=3, n_steps=n_steps)
-    task = reaching.make_reaching(config)
-    tau = jnp.asarray([-0.3, 0.45])
-    dmp = make_dmp(DMPConfig(n_dof=7, n_kernels=3, n_steps=n_steps, duration=n_steps * 0.01,
-                             learn_goal=True))
-    home = jnp.asarray(reaching.HOME, jnp.float32)
-    cpu_threads = os.cpu_count()
-    search = es_search(task.num_params)
-    pop = search.pop_size
-    reward_fn = jax.jit(lambda th: task.rollout_reward(th, tau)[0])
-    q_des_fn = jax.jit(jax.vmap(lambda th: dmp.rollout(th, home, home).pos))
-
+def raw_c_rollout(n_steps: int):
+    """(controls (B, T, 7) -> results) of the bare ``mujoco.rollout`` call jaxps makes."""
     import mujoco
-    from mujoco import rollout as mj_rollout
 
-    mj_model = reaching.load_model()
-    mj_data = mujoco.MjData(mj_model)
-    mj_data.qpos[:] = reaching.HOME
-    mujoco.mj_forward(mj_model, mj_data)
+    xml = Path(reaching.model_path()).read_text()
+    model = mujoco.MjModel.from_xml_string(
+        xml.replace("</mujoco>", mujoco_sim.SENSORS.format(site="hand") + "</mujoco>"))
+    pool = mujoco_sim._Pool(model, 0)
+    data = mujoco.MjData(model)
+    data.qpos[:] = reaching.HOME
+    mujoco.mj_forward(model, data)
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    state0 = np.empty(mujoco.mj_stateSize(mj_model, spec))
-    mujoco.mj_getState(mj_model, mj_data, state0, spec)
-    datas = {1: [mujoco.MjData(mj_model)],
-             cpu_threads: [mujoco.MjData(mj_model) for _ in range(cpu_threads)]}
+    state0 = np.empty((1, mujoco.mj_stateSize(model, spec)))
+    mujoco.mj_getState(model, data, state0[0], spec)
 
-    def generation_fn(n_learners):
-        """One CMA-ES generation for n_learners searches (ask, DMP, MJX, tell, bookkeeping)."""
-        objective = regularized_objective(task, tau, task.theta_home, 1e-3)
+    def run(controls):
+        controls = np.concatenate([controls, controls[:, -1:]], axis=1)
+        return pool.run(state0, np.ascontiguousarray(controls, np.float64))
 
-        def one(key):
-            carry = search.init(key, task.theta_home, SearchParams(0.1), (-1.0, -1.0))
-            return search.generation(carry, objective, SearchParams(0.1), task.reward_threshold)
+    return run, pool.threads
 
-        keys = jax.random.split(jax.random.key(1), n_learners)
-        f = jax.jit(jax.vmap(one))
-        return lambda: f(keys).best_reward
 
-    def mjx_steps_fn(thetas, disable=0):
-        """Only the T MJX steps of a batch (controls precomputed), optionally with
-        ``mjtDisableBit`` flags set: (B, T, 7) controls -> final qpos."""
-        from mujoco import mjx
+def generation_fn(task, n_learners: int):
+    """One CMA-ES generation for n_learners searches: () -> best rewards."""
+    search = es_search(task.num_params)
+    params = SearchParams(jnp.float32(task.sigma0))
+    tau = jnp.asarray(TAU)
+    objective = regularized_objective(task, tau, task.theta_home, 1e-3)
 
+    def one(key):
+        carry = search.init(key, task.theta_home, params, (-1.0, -1.0))
+        return search.generation(carry, objective, params, task.reward_threshold).best_reward
+
+    keys = jax.random.split(jax.random.key(1), n_learners)
+    f = jax.jit(jax.vmap(one))
+    return (lambda: f(keys)), search.pop_size
+
+
+def dmp_controls(n_steps: int):
+    """thetas (B, F) -> the servo targets (B, T, 7) that the reaching task's DMP gives."""
+    dmp = make_dmp(DMPConfig(n_dof=7, n_kernels=3, n_steps=n_steps, duration=0.01 * n_steps,
+                             canonical="linear", learn_goal=True))
+    home = jnp.asarray(reaching.HOME, jnp.float32)
+    return jax.jit(jax.vmap(lambda th: dmp.rollout(th, home, home).pos))
+
+
+def profile_mjx(task, n_steps, thetas, repeats):
+    """Seconds per call at this batch for the parts of an MJX rollout."""
+    import mujoco
+    from mujoco import mjx
+
+    q_des = dmp_controls(n_steps)
+    home = jnp.asarray(reaching.HOME, jnp.float32)
+
+    def steps(disable=0):
         model = reaching.load_model()
         model.opt.disableflags |= disable
         mx = mjx.put_model(model, impl="jax")
         d0 = mjx.forward(mx, mjx.make_data(mx, impl="jax").replace(qpos=home))
-
-        def one(q_des):
-            return jax.lax.scan(lambda d, q: (mjx.step(mx, d.replace(ctrl=q)), None),
-                                d0, q_des)[0].qpos
-
-        f = jax.jit(jax.vmap(one))
-        q = q_des_fn(thetas)
+        f = jax.jit(jax.vmap(lambda q: jax.lax.scan(
+            lambda d, u: (mjx.step(mx, d.replace(ctrl=u)), None), d0, q)[0].qpos))
+        q = q_des(thetas)
         return lambda: f(q)
 
-    profile_s = {}
+    flags = mujoco.mjtDisableBit
+    parts = {"DMP integration": lambda: q_des(thetas),
+             "MJX steps": steps(), "MJX steps, contacts off": steps(flags.mjDSBL_CONTACT),
+             "MJX steps, constraints off": steps(flags.mjDSBL_CONSTRAINT),
+             "whole rollout (DMP + MJX + reward)":
+                 lambda: jax.jit(task.rollout_reward)(thetas, jnp.asarray(TAU))[0]}
+    return {name: timed(fn, repeats)[1] for name, fn in parts.items()}
 
-    def profile(b):
-        """Seconds per call at batch b for the parts of a jaxps rollout."""
-        thetas = 0.1 * jax.random.normal(jax.random.key(b), (b, task.num_params))
-        flags = mujoco.mjtDisableBit
-        parts = {
-            "DMP integration": lambda: q_des_fn(thetas),
-            "MJX steps": mjx_steps_fn(thetas),
-            "MJX steps, contacts off": mjx_steps_fn(thetas, flags.mjDSBL_CONTACT),
-            "MJX steps, constraints off": mjx_steps_fn(thetas, flags.mjDSBL_CONSTRAINT),
-            "whole rollout (DMP + MJX + reward)": lambda: reward_fn(thetas),
-        }
-        profile_s[b] = {name: timed(fn, args.repeats)[1] for name, fn in parts.items()}
 
-    rps, sps, compile_s = {}, {}, {}
-    impls = ["jaxps", "mujoco.rollout (1 thread)", f"mujoco.rollout ({cpu_threads} threads)",
-             "jaxps CMA-ES generation"]
-    all_threads = f"mujoco.rollout ({cpu_threads} threads)"
-    for impl in impls:
-        rps[impl], sps[impl], compile_s[impl] = {}, {}, {}
+def main(argv=None):
+    p = _common.parser(__doc__.splitlines()[0], "results/throughput.json")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--batches", type=int, nargs="*", default=None)
+    p.add_argument("--backends", nargs="*", default=None, choices=["c", "mjx"],
+                   help="default: c on a CPU, c and mjx on a GPU")
+    p.add_argument("--mjx-max-batch", type=int, default=None,
+                   help="skip MJX above this batch (default: 64 on a CPU)")
+    p.add_argument("--profile", action="store_true", help="split the MJX rollout into parts")
+    args = p.parse_args(argv)
+    on_cpu = jax.default_backend() == "cpu"
+    n_steps = 60
+    batches = args.batches or ([64, 256, 1024] if args.quick else [16, 256, 1024, 16384])
+    backends = args.backends or (["c"] if on_cpu else ["c", "mjx"])
+    mjx_max = args.mjx_max_batch or (64 if on_cpu else max(batches))
+    tasks = {b: reaching.make_reaching(n_kernels=3, n_steps=n_steps, backend=b)
+             for b in backends}
+    any_task = next(iter(tasks.values()))
+    q_des = dmp_controls(n_steps)
+    raw, threads = raw_c_rollout(n_steps)
+    rps, compile_s, profile = {}, {}, {}
+
+    def record(impl, b, first, t, n=None):
+        rps.setdefault(impl, {})[b] = (n or b) / t
+        compile_s.setdefault(impl, {})[b] = first
 
     def write(done):
-        """Write what is measured so far (a run cut short still leaves its numbers)."""
-        for impl in impls:
-            sps[impl] = {b: v * n_steps for b, v in rps[impl].items()}
-        largest = max(done)
-        payload = {
-            **_common.provenance(args),
-            "n_steps": n_steps,
-            "pop_size": pop,
-            "cpu_threads": cpu_threads,
-            "batches": done,
-            "rollouts_per_s": rps,
-            "steps_per_s": sps,
-            "compile_s": compile_s,
-            "ratio_jaxps_over_mujoco_rollout_all_threads":
-                rps["jaxps"][largest] / rps[all_threads][largest],
-            "generation_overhead": {b: 1 - rps["jaxps CMA-ES generation"][b] / rps["jaxps"][b]
-                                    for b in done},
-            "profile_s": profile_s,
-        }
-        return _common.write_json(args.out, payload), payload
+        return _common.write_json(args.out, {
+            **_common.provenance(args), "n_steps": n_steps, "cpu_threads": os.cpu_count(),
+            "c_threads": threads, "backends": backends, "batches": done,
+            "rollouts_per_s": rps, "compile_s": compile_s, "profile_s": profile})
 
     done = []
     for b in batches:
-        thetas = 0.1 * jax.random.normal(jax.random.key(b), (b, task.num_params))
-        first, t = timed(lambda th=thetas: reward_fn(th), args.repeats)
-        rps["jaxps"][b], compile_s["jaxps"][b] = b / t, first
-        controls = np.asarray(q_des_fn(thetas), np.float64)
-        for n_thr in (1, cpu_threads):
-            impl = f"mujoco.rollout ({n_thr} thread{'s' if n_thr > 1 else ''})"
-            if n_thr == 1 and b > 4096:
-                continue  # minutes on one thread; the trend is clear by then
-
-            def mj(controls=controls, n_thr=n_thr):
-                return mj_rollout.rollout(mj_model, datas[n_thr], state0, controls,
-                                          nstep=n_steps)
-
-            first, t = timed(mj, args.repeats)
-            rps[impl][b], compile_s[impl][b] = b / t, first
-        n_learners = max(1, b // pop)
-        first, t = timed(generation_fn(n_learners), args.repeats)
-        rps["jaxps CMA-ES generation"][b] = n_learners * pop / t
-        compile_s["jaxps CMA-ES generation"][b] = first
+        thetas = 0.1 * jax.random.normal(jax.random.key(b), (b, any_task.num_params))
+        controls = np.asarray(q_des(thetas), np.float64)
+        record("mujoco.rollout", b, *timed(lambda c=controls: raw(c), args.repeats))
+        for name, task in tasks.items():
+            if name == "mjx" and b > mjx_max:
+                continue
+            reward = jax.jit(lambda th, t=task: t.rollout_reward(th, jnp.asarray(TAU))[0])
+            record(f"jaxps {name}", b, *timed(lambda th=thetas, f=reward: f(th), args.repeats))
+            gen, pop = generation_fn(task, max(1, b // 13))
+            first, t = timed(gen, args.repeats)
+            record(f"generation {name}", b, first, t, max(1, b // 13) * pop)
+        if args.profile and "mjx" in tasks and b == max(batches):
+            profile[b] = profile_mjx(tasks["mjx"], n_steps, thetas, args.repeats)
         done.append(b)
-        out, payload = write(done)
+        out = write(done)
         print(f"  batch {b}: done", flush=True)
-    if args.profile:
-        profile(max(batches))
-        out, payload = write(done)
-        print(_common.table([[k, v] for k, v in profile_s[max(batches)].items()],
-                            [f"part of a rollout, batch {max(batches)}", "s per call"]))
-    overhead = payload["generation_overhead"]
-    ratio = payload["ratio_jaxps_over_mujoco_rollout_all_threads"]
-    largest = max(batches)
-    rows = [[b, *[rps[i].get(b, float("nan")) for i in impls], overhead[b]] for b in batches]
-    print(_common.table(rows, ["batch", *[f"{i} [rollouts/s]" for i in impls],
-                               "learner overhead"]))
-    print(f"jaxps / {all_threads} at batch {largest}: {ratio:.2f}x "
-          f"(T = {n_steps} steps); wrote {out}")
+    impls = list(rps)
+    rows = [[b, *[rps[i].get(b, float("nan")) for i in impls]] for b in done]
+    print(_common.table(rows, ["batch", *[f"{i} [rollouts/s]" for i in impls]]))
+    for b in done:
+        parts = [f"jaxps c / mujoco.rollout {rps['jaxps c'][b] / rps['mujoco.rollout'][b]:.2f}"
+                 if "jaxps c" in rps else ""]
+        for name in backends:
+            if b in rps.get(f"generation {name}", {}):
+                over = 1 - rps[f"generation {name}"][b] / rps[f"jaxps {name}"][b]
+                parts.append(f"learner overhead ({name}) {over:.0%}")
+        print(f"  batch {b}: " + ", ".join(x for x in parts if x))
+    for b, prof in profile.items():
+        print(_common.table([[k, v] for k, v in prof.items()], [f"MJX part, batch {b}", "s"]))
+    print("compile [s]: " + ", ".join(f"{i} {min(v.values()):.1f}" for i, v in compile_s.items())
+          + f"; wrote {out}")
 
 
 if __name__ == "__main__":

@@ -37,7 +37,13 @@ from jaxps.bootstrap import (  # noqa: E402
 )
 from jaxps.dmp import DMP, DMPConfig, Trajectory, make_dmp  # noqa: E402
 from jaxps.elm import ELM, ELMState, make_elm, readout_norm  # noqa: E402
-from jaxps.experiments import EXPERIMENTS, Experiment, Setting, get_experiment  # noqa: E402
+from jaxps.experiments import (  # noqa: E402
+    EFFICIENT,
+    EXPERIMENTS,
+    Experiment,
+    Setting,
+    get_experiment,
+)
 from jaxps.io import load_history, load_skill, save_history, save_skill  # noqa: E402
 from jaxps.report import device_description, summarize, tail_comparison  # noqa: E402
 from jaxps.runner import Batch, make_batch, run_batch, run_scratch  # noqa: E402
@@ -84,7 +90,7 @@ __all__ = [
     "make_learner", "make_params", "build_learner", "evaluate", "sample_tasks", "scratch",
     "search_task", "regularized_objective",
     "Batch", "make_batch", "run_batch", "run_scratch",
-    "EXPERIMENTS", "Experiment", "Setting", "get_experiment", "run_experiment",
+    "EFFICIENT", "EXPERIMENTS", "Experiment", "Setting", "get_experiment", "run_experiment",
     "device_description", "summarize", "tail_comparison",
     "save_skill", "load_skill", "save_history", "load_history",
     "plot", "studies",

@@ -30,6 +30,14 @@ from jaxps import skills, validation
 from jaxps.search import Search, SearchParams, SearchResult, es_search
 from jaxps.skills import Skill, elm_skill
 from jaxps.tasks.base import Task
+from jaxps.warm_start import (
+    SIGMA0_RULES,
+    StartStats,
+    choose_start,
+    init_stats,
+    initial_sigma,
+    update_stats,
+)
 
 MODES = ("when_ps_fails", "always")
 
@@ -41,11 +49,21 @@ class LearnerConfig(NamedTuple):
         n_train_tasks: training tasks per run (scan length of ``run``).
         n_eval_tasks: held-out tasks evaluated after every training task.
         mode: "when_ps_fails" (search only if PS(τ) fails; seed line 10) or "always".
+        sigma0_rule: σ₀ of a task's search: "task" (the seed: always the task's σ₀),
+            "residual" or "uncertainty" (from what PS knows; ``jaxps.warm_start``).
+        sigma0_min: lower clip of an adaptive σ₀, as a fraction of the task's.
+        start_from_home: when PS fails, also roll out home and start from the better.
+
+    Restarts and polishing are options of the search (``restart_after``,
+    ``polish_generations``); a restart starts from home with the task's σ₀.
     """
 
     n_train_tasks: int = 30
     n_eval_tasks: int = 32
     mode: str = "when_ps_fails"
+    sigma0_rule: str = "task"
+    sigma0_min: float = 0.05
+    start_from_home: bool = False
 
 
 class LearnerParams(NamedTuple):
@@ -69,14 +87,18 @@ class LearnerState(NamedTuple):
 
     ps: Any  # the skill's state (ELMState, NearestState, ...)
     key: jax.Array  # PRNG key for the searches still to come
+    stats: StartStats  # what earlier searches corrected (for an adaptive σ₀)
 
 
 class TaskRecord(NamedTuple):
     """What happened on one training task; ``run`` stacks these to (n_tasks, ...)."""
 
     tau: jax.Array  # (E,) the training task
-    rollouts: jax.Array  # () int32, search rollouts + 1 for the PS check
+    rollouts: jax.Array  # () int32, search rollouts + 1 for the PS check (+1 for home)
     generations: jax.Array  # () int32
+    sigma0: jax.Array  # () initial step size of the search
+    from_home: jax.Array  # () bool, the search started at home (``start_from_home``)
+    restarts: jax.Array  # () int32, restarts of the search
     r_ps: jax.Array  # () task reward of θ_PS
     r_opt: jax.Array  # () task reward of θ*
     consolidated: jax.Array  # () bool, θ* went into the skill
@@ -217,6 +239,10 @@ def scratch(learner: Learner, key, taus, params: LearnerParams) -> SearchResult:
 def _check_parts(task: Task, skill: Skill, search: Search, config: LearnerConfig) -> None:
     if config.mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {config.mode!r}")
+    if config.sigma0_rule not in SIGMA0_RULES:
+        raise ValueError(f"sigma0_rule must be one of {SIGMA0_RULES}, got {config.sigma0_rule!r}")
+    if not 0.0 < validation.positive_float("sigma0_min", config.sigma0_min) <= 1.0:
+        raise ValueError(f"sigma0_min must be in (0, 1], got {config.sigma0_min!r}")
     validation.positive_int("n_train_tasks", config.n_train_tasks)
     validation.positive_int("n_eval_tasks", config.n_eval_tasks)
     if search.num_dims != task.num_params:
@@ -256,24 +282,43 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
 
     def init(key, params: LearnerParams) -> LearnerState:
         k_skill, k_run = jax.random.split(key)
-        return LearnerState(skill.init(k_skill, params.skill), k_run)
+        return LearnerState(skill.init(k_skill, params.skill), k_run, init_stats())
 
     def predict(state: LearnerState, tau):
         return home + skill.predict(state.ps, tau).astype(home.dtype)
 
+    def search_from_ps(key, state: LearnerState, tau, params: LearnerParams):
+        """θ_PS, its reward, and the search started from it (or from home)."""
+        theta_ps = predict(state, tau)
+        r_ps, start, r_start, at_home = choose_start(config.start_from_home, task.rollout_reward,
+                                                     tau, theta_ps, home)
+        skip = (r_ps >= params.reward_threshold) if config.mode == "when_ps_fails" else False
+        u_tau = skill.uncertainty(state.ps, tau)
+        sigma = initial_sigma(config.sigma0_rule, state.stats, u_tau, params.search.sigma0,
+                              config.sigma0_min)
+        sigma = jnp.where(at_home, params.search.sigma0, sigma)
+        objective_fn = regularized_objective(task, tau, theta_ps, params.alpha)  # Eq. (3.3)
+        obj_start = r_start - params.alpha * jnp.linalg.norm(start - theta_ps)
+        result = search.run(key, objective_fn, start, params.search._replace(sigma0=sigma),
+                            params.reward_threshold, (obj_start, r_start), skip,
+                            restart=(home, params.search))
+        checks = 1 + (jnp.int32(~skip) if config.start_from_home else 0)
+        return theta_ps, r_ps, u_tau, sigma, at_home & ~skip, result, checks
+
     def step(state: LearnerState, tau, eval_taus, params: LearnerParams):
         key, k_search = jax.random.split(state.key)
-        theta_ps = predict(state, tau)
-        r_ps = task.rollout_reward(theta_ps[None], tau)[0][0]
-        skip = (r_ps >= params.reward_threshold) if config.mode == "when_ps_fails" else False
-        result = search_task(task, search, k_search, tau, theta_ps, params, r_ps, skip)
+        theta_ps, r_ps, u_tau, sigma, at_home, result, checks = search_from_ps(
+            k_search, state, tau, params)
         consolidate = result.reward >= params.reward_threshold  # seed line 11
         updated = skill.update(state.ps, tau, result.theta - home, params.skill)
         ps = jax.tree.map(lambda a, b: jnp.where(consolidate, a, b), updated, state.ps)
-        state = LearnerState(ps, key)
+        stats = update_stats(state.stats, consolidate & (result.n_generations > 0),
+                             result.theta, theta_ps, u_tau)
+        state = LearnerState(ps, key, stats)
         success, error = evaluate(task, predict, state, eval_taus)
-        record = TaskRecord(tau=tau, rollouts=result.n_rollouts + 1,
-                            generations=result.n_generations, r_ps=r_ps, r_opt=result.reward,
+        record = TaskRecord(tau=tau, rollouts=result.n_rollouts + checks,
+                            generations=result.n_generations, sigma0=sigma, from_home=at_home,
+                            restarts=result.n_restarts, r_ps=r_ps, r_opt=result.reward,
                             consolidated=consolidate, w_out_norm=skill.complexity(ps),
                             eval_success_rate=success, eval_error=error,
                             theta_opt=result.theta)

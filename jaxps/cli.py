@@ -29,6 +29,12 @@ def build_parser() -> argparse.ArgumentParser:
                      help="continue from OUT/checkpoint.npz (error if it is missing)")
     run.add_argument("--devices", default=None, metavar="all|N",
                      help="shard the learners over all (or the first N) devices")
+    run.add_argument("--backend", default=None, choices=["auto", "mjx", "c"],
+                     help="simulator of MuJoCo tasks: MJX (GPU), MuJoCo's C engine (CPU), "
+                          "auto = C on a CPU, MJX on a GPU (default)")
+    run.add_argument("--efficient", action="store_true",
+                     help="turn on the warm-start options that pay (adaptive sigma0, start "
+                          "from home, restarts; see benchmarks/README.md)")
     return parser
 
 
@@ -59,7 +65,8 @@ def main(argv=None) -> int:
         workflow.run_experiment(args.name, quick=args.quick, n_seeds=args.seeds,
                                    out_dir=out, seed=args.seed, progress=not args.quiet,
                                    checkpoint_every=args.checkpoint_every, resume=args.resume,
-                                   devices=devices)
+                                   devices=devices, backend=args.backend,
+                                   efficient=args.efficient)
     except (ValueError, TypeError) as err:
         if os.environ.get("JAXPS_DEBUG"):
             raise

@@ -12,6 +12,10 @@ from collections.abc import Callable
 from jaxps import tasks
 from jaxps.bootstrap import Learner, LearnerConfig, build_learner
 
+# What ``--efficient`` turns on (learner options, search options): the combination that
+# paid in the warm-start ablation (benchmarks/warm_start.py, benchmarks/README.md).
+EFFICIENT = ({"sigma0_rule": "residual", "start_from_home": True}, {"restart_after": 10})
+
 
 @dataclasses.dataclass(frozen=True)
 class Setting:
@@ -33,6 +37,12 @@ class Setting:
     search: dict = dataclasses.field(default_factory=lambda: {"name": "cma_es"})
     seeds: int = 8
     chunk_size: int = 10
+
+    def efficient(self) -> Setting:
+        """This setting with the warm-start options of ``EFFICIENT`` turned on."""
+        learner_opts, search_opts = EFFICIENT
+        return dataclasses.replace(self, config=self.config._replace(**learner_opts),
+                                   search={**self.search, **search_opts})
 
     def build(self) -> Learner:
         """The Learner of this setting."""
@@ -60,8 +70,9 @@ class Experiment:
     params: dict = dataclasses.field(default_factory=dict)
     figures: Callable | None = None
 
-    def setting(self, quick: bool) -> Setting:
-        return self.quick if quick else self.full
+    def setting(self, quick: bool, efficient: bool = False) -> Setting:
+        setting = self.quick if quick else self.full
+        return setting.efficient() if efficient else setting
 
 
 def _reaching_figures(out, learner, state, batch) -> None:

@@ -8,6 +8,7 @@ the experiment's own figures) are written.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -17,7 +18,7 @@ import jax.numpy as jnp
 
 from jaxps import io, plot, report, validation
 from jaxps.bootstrap import make_params
-from jaxps.experiments import Experiment, get_experiment
+from jaxps.experiments import Experiment, Setting, get_experiment
 from jaxps.runner import make_batch, run_batch, run_scratch
 
 
@@ -30,6 +31,15 @@ def _chunk(exp: Experiment, quick: bool, checkpoint_every: int | None) -> int:
         raise ValueError(f"checkpoint_every must divide the {n_tasks} training tasks, "
                          f"got {chunk}")
     return chunk
+
+
+def _with_backend(setting: Setting, backend: str | None) -> Setting:
+    if backend is None:
+        return setting
+    if setting.task["name"] != "reaching":
+        raise ValueError(f"--backend: the task {setting.task['name']!r} has no simulator "
+                         "backend (only reaching has)")
+    return dataclasses.replace(setting, task={**setting.task, "backend": backend})
 
 
 def _write_outputs(out: Path, exp: Experiment, quick, learner, state, batch, history, scratch,
@@ -55,6 +65,8 @@ def run_experiment(
     checkpoint_every: int | None = None,
     resume: bool = False,
     devices=None,
+    backend: str | None = None,
+    efficient: bool = False,
 ) -> dict:
     """Run a named experiment and (if ``out_dir``) write its outputs.
 
@@ -70,13 +82,15 @@ def run_experiment(
         resume: continue from ``out_dir/checkpoint.npz``; a missing, corrupt or
             incompatible checkpoint is an error, never a silent restart.
         devices: None, "all" or N: shard the learners over devices (``run_batch``).
+        backend: simulator of a MuJoCo task ("auto", "mjx", "c"); default the preset's.
+        efficient: turn on ``EFFICIENT``, the warm-start options that pay.
 
     Returns:
         The summary dictionary (also written as ``out_dir/summary.json``).
     """
     exp = get_experiment(name)
     say = print if progress else (lambda *_: None)
-    setting = exp.setting(quick)
+    setting = _with_backend(exp.setting(quick, efficient), backend)
     n_seeds = validation.positive_int("seeds", setting.seeds if n_seeds is None else n_seeds)
     chunk = _chunk(exp, quick, checkpoint_every)
     if resume and out_dir is None:
@@ -89,7 +103,9 @@ def run_experiment(
         f"({n_seeds} seeds x {len(exp.alphas)} alphas), {setting.config.n_train_tasks} tasks, "
         f"device {report.device_description()}")
     out = None if out_dir is None else Path(out_dir)
-    run_id = {"experiment": name, "quick": bool(quick), "n_seeds": int(n_seeds),
+    run_id = {"experiment": name, "quick": bool(quick), "efficient": bool(efficient),
+              "backend": backend,
+              "n_seeds": int(n_seeds),
               "seed": int(seed), "chunk": int(chunk), "n_learners": int(n_learners)}
     on_chunk, start = None, None
     if out is not None:

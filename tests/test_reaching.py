@@ -1,14 +1,15 @@
-"""Reaching through a grid in MJX (CPU, short horizon, tiny batches; two compiles)."""
+"""Reaching through a grid: the C backend (default on a CPU) and MJX agree; contacts,
+blow-ups, determinism whatever the thread count (one MJX compile in this file)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxps import LearnerConfig, es_search, make_learner, make_params
 from jaxps.tasks import reaching
 
-CONFIG = reaching.ReachingConfig(n_kernels=3, n_steps=60)
-TASK = reaching.make_reaching(CONFIG)
+TASK = reaching.make_reaching(n_kernels=3, n_steps=60)  # backend "auto": C on a CPU
 # Goal offsets from home (zero DMP weights) found by inverse kinematics for a target right
 # behind the middle bar, and for one in the middle of the right opening.
 INTO_BAR = [0.15, 0.27, -0.423, -0.1, -0.181, 0.196, 0.037]  # tau = (-0.2, 0.45)
@@ -16,7 +17,7 @@ THROUGH_OPENING = [0.037, 0.346, -0.509, -0.252, -0.377, 0.264, 0.05]  # tau = (
 
 
 def theta_with_goal(offsets):
-    return jnp.concatenate([jnp.zeros(7 * CONFIG.n_kernels), jnp.asarray(offsets)])
+    return jnp.concatenate([jnp.zeros(7 * 3), jnp.asarray(offsets)])
 
 
 @pytest.fixture(scope="module")
@@ -26,14 +27,10 @@ def thetas():
                       100.0 * jnp.ones(TASK.num_params)])
 
 
-@pytest.fixture(scope="module")
-def rollout():
-    return jax.jit(TASK.rollout_reward)
-
-
-def test_model_loads_with_few_contact_pairs():
+def test_auto_is_the_c_engine_on_a_cpu_and_the_model_has_few_contact_pairs():
     from mujoco import mjx
 
+    assert reaching.resolve_backend("auto") == "c" and TASK.config["backend"] == "auto"
     m = reaching.load_model()
     assert (m.nq, m.nu) == (7, 7)
     data = mjx.make_data(mjx.put_model(m, impl="jax"), impl="jax")
@@ -43,7 +40,9 @@ def test_model_loads_with_few_contact_pairs():
     taus = np.asarray(TASK.sample_train(jax.random.key(0), 200))
     assert np.all(taus >= np.asarray(TASK.task_low)) and np.all(taus <= np.asarray(TASK.task_high))
     in_opening = np.min(np.abs(taus[:, :1] - np.asarray(reaching.OPENING_CENTERS_Y)), axis=1)
-    assert np.all(in_opening <= reaching.OPENING_HALF - CONFIG.margin + 1e-6)
+    assert np.all(in_opening <= reaching.OPENING_HALF - 0.04 + 1e-6)
+    with pytest.raises(ValueError, match="backend"):
+        reaching.make_reaching(backend="gpu")
 
 
 def test_bar_contact_is_penalised_and_opening_is_free(thetas):
@@ -58,14 +57,46 @@ def test_bar_contact_is_penalised_and_opening_is_free(thetas):
     assert float(r_open[0]) >= TASK.reward_threshold
 
 
-def test_blown_up_rollouts_get_the_worst_reward_and_runs_are_deterministic(thetas, rollout):
+def test_blown_up_rollouts_get_the_worst_reward(thetas):
     tau = jnp.array([-0.325, 0.45])
-    reward, info = rollout(thetas, tau)
+    reward, info = jax.jit(TASK.rollout_reward)(thetas, tau)
     assert not np.any(np.isnan(np.asarray(reward)))
     assert reward[2] == -jnp.inf and not bool(info.success[2])  # NaN parameters
-    assert np.isfinite(reward[1])
-    again, _ = rollout(thetas, tau)
-    np.testing.assert_array_equal(np.asarray(reward), np.asarray(again))
+    assert np.isfinite(reward[1]) and np.isfinite(reward[3])  # huge targets: clamped servos
+
+
+def test_mjx_and_the_c_engine_agree():
+    """Random DMPs around the two goals: same success decisions, same final hand."""
+    mjx_task = reaching.make_reaching(n_kernels=3, n_steps=60, backend="mjx")
+    goals = jnp.asarray([INTO_BAR, THROUGH_OPENING] * 4)
+    noise = jax.random.normal(jax.random.key(1), (8, TASK.num_params))
+    batch = jax.vmap(theta_with_goal)(goals) + 0.05 * noise
+    tau = jnp.array([-0.325, 0.45])
+
+    def both(task):
+        reward, info = task.rollout_reward(batch, tau)
+        return reward, info.success, jax.vmap(task.simulate)(batch).hand
+
+    r_c, s_c, hand_c = jax.jit(lambda: both(TASK))()
+    r_m, s_m, hand_m = jax.jit(lambda: both(mjx_task))()
+    assert np.mean(np.asarray(s_c) == np.asarray(s_m)) >= 0.95
+    assert np.max(np.linalg.norm(hand_c[:, -1] - hand_m[:, -1], axis=-1)) < 5e-3
+    np.testing.assert_allclose(r_c, r_m, atol=1e-4)  # observed ~1e-6
+    assert 0 < int(np.sum(s_c)) < 8  # the batch has successes and failures
+
+
+def test_c_backend_history_is_bit_identical_whatever_the_thread_count():
+    histories = []
+    for threads in (1, 2):
+        task = reaching.make_reaching(n_kernels=3, n_steps=60, threads=threads)
+        learner = make_learner(task, LearnerConfig(n_train_tasks=2, n_eval_tasks=2),
+                               search=es_search(task.num_params, max_generations=4,
+                                                sigma0=task.sigma0))
+        histories.append(jax.jit(learner.run)(jax.random.key(0), make_params(learner)))
+        # (each learner has its own functions, so each compiles; both are C: seconds)
+    for field in histories[0][1]._fields:
+        np.testing.assert_array_equal(getattr(histories[0][1], field),
+                                      getattr(histories[1][1], field), err_msg=field)
 
 
 def test_bad_shapes():
@@ -74,4 +105,4 @@ def test_bad_shapes():
     with pytest.raises(ValueError, match="tau"):
         TASK.rollout_reward(jnp.zeros((2, TASK.num_params)), jnp.zeros(3))
     with pytest.raises((ValueError, TypeError), match="margin"):
-        reaching.make_reaching(reaching.ReachingConfig(margin=0.2))
+        reaching.make_reaching(margin=0.2)

@@ -72,7 +72,8 @@ class SearchCarry(NamedTuple):
     history: jax.Array  # (G,) best reward after each generation
     done: jax.Array  # () bool
     solved_at: jax.Array  # () int32, generation at which r_th was first reached (-1: not yet)
-    stall: jax.Array  # () int32, generations since the best objective last improved
+    stall: jax.Array  # () int32, generations since this run's best objective improved
+    run_best: jax.Array  # () best objective since the (re)start
     n_restarts: jax.Array  # () int32
     restart_mean: jax.Array  # (F,) where a restart starts
     restart_params: Any  # params a restart starts with
@@ -152,14 +153,15 @@ def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, po
         restart_mean, restart_params = (mean, params) if restart is None else restart
         return SearchCarry(jnp.int32(0), opt_state, key, mean, start_obj, start_rew,
                            jnp.full((max_generations,), start_rew), jnp.asarray(start_done),
-                           jnp.int32(-1), jnp.int32(0), jnp.int32(0), restart_mean,
-                           restart_params)
+                           jnp.int32(-1), jnp.int32(0), start_obj, jnp.int32(0),
+                           restart_mean, restart_params)
 
     def maybe_restart(carry: SearchCarry, key) -> SearchCarry:
         restart = carry.stall >= restart_after
         fresh = optimizer.init(key, carry.restart_mean, carry.restart_params)
         opt_state = jax.tree.map(lambda a, b: jnp.where(restart, a, b), fresh, carry.opt_state)
         return carry._replace(opt_state=opt_state, stall=jnp.where(restart, 0, carry.stall),
+                              run_best=jnp.where(restart, -jnp.inf, carry.run_best),
                               n_restarts=carry.n_restarts + restart)
 
     def generation(carry: SearchCarry, objective_fn, params, reward_threshold) -> SearchCarry:
@@ -182,7 +184,8 @@ def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, po
             best_objective=jnp.where(better, objective[i], carry.best_objective),
             best_reward=best_rew, history=history,
             done=(solved_at >= 0) & (g - solved_at >= polish), solved_at=solved_at,
-            stall=jnp.where(better, 0, carry.stall + 1))
+            stall=jnp.where(objective[i] > carry.run_best, 0, carry.stall + 1),
+            run_best=jnp.maximum(objective[i], carry.run_best))
         if restart_after is not None:
             carry = maybe_restart(carry, jax.random.fold_in(k_tell, 1))
         return carry

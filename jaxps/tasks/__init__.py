@@ -17,6 +17,7 @@ from jaxps.tasks.base import (
     make_task,
     uniform_box_sampler,
 )
+from jaxps.tasks.callback import from_callback, host_map
 from jaxps.tasks.planar_arm import joint_positions, make_planar_arm
 
 
@@ -55,6 +56,6 @@ def make(name: str, **config) -> Task:
 
 
 __all__ = [
-    "RolloutInfo", "Task", "finite_or_worst", "joint_positions", "make", "make_planar_arm",
-    "make_task", "names", "register", "uniform_box_sampler",
+    "RolloutInfo", "Task", "finite_or_worst", "from_callback", "host_map", "joint_positions",
+    "make", "make_planar_arm", "make_task", "names", "register", "uniform_box_sampler",
 ]

@@ -1,4 +1,4 @@
-"""Humanoid upper-body reaching through a grid, simulated in MJX (seed Fig. 3.2).
+"""Humanoid upper-body reaching through a grid (seed Fig. 3.2), in MJX or MuJoCo's C engine.
 
 Model: ``assets/upper_body_grid.xml``: a fixed torso with waist yaw/pitch, a rigid head
 and left arm, and a 5-DOF right arm (shoulder pitch/roll/yaw, elbow, wrist): 7 actuated
@@ -14,7 +14,11 @@ of the openings (``margin`` from the vertical bars, default 4 cm) with z ∈ [0.
 
 Policy: a joint-space DMP (``jaxps.dmp``, linear canonical system) with K kernels per DOF
 and learned goal offsets: goal = home + offsets, θ = (7K weights, 7 offsets). The DMP
-trajectory is tracked by the position servos for T steps of 10 ms in MJX.
+trajectory is tracked by the position servos for T steps of 10 ms, on either backend of
+``jaxps.tasks.mujoco_sim`` (``backend="mjx"``: MJX's JAX backend, one vmapped call, for
+GPUs; ``"c"``: MuJoCo's C engine, one ``mujoco.rollout`` call for all rollouts of a
+batch, for CPUs; ``"auto"``: C on a CPU, MJX on an accelerator). The trace and the reward
+use the pose after each step.
 
 Reward (the learner adds −α‖θ − θ_PS‖):
 
@@ -29,6 +33,7 @@ blows up (non-finite state) gets reward −inf.
 from __future__ import annotations
 
 from importlib import resources
+from pathlib import Path
 from typing import NamedTuple
 
 import jax
@@ -37,6 +42,7 @@ import numpy as np
 
 from jaxps import validation
 from jaxps.dmp import DMPConfig, make_dmp
+from jaxps.tasks import mujoco_sim
 from jaxps.tasks.base import Task, finite_or_worst, make_task
 
 ASSET = "upper_body_grid.xml"
@@ -58,6 +64,8 @@ class ReachingConfig(NamedTuple):
     tolerance: float = 0.03
     margin: float = 0.04  # targets keep this far from the vertical bars' inner edges
     sigma0: float = 0.1
+    backend: str = "auto"  # "mjx" (JAX, for GPUs), "c" (MuJoCo's C engine), "auto"
+    threads: int = 0  # C backend: rollout threads (0: all cores); results do not depend on it
 
 
 class Simulation(NamedTuple):
@@ -67,6 +75,18 @@ class Simulation(NamedTuple):
     penetration: jax.Array  # (T,) deepest penetration over contacts (0: no contact)
     qpos: jax.Array  # (T, 7)
     q_des: jax.Array  # (T, 7) DMP trajectory given to the servos
+
+
+BACKENDS = ("auto", "mjx", "c")
+
+
+def resolve_backend(backend: str) -> str:
+    """"auto" → "mjx" where JAX runs on an accelerator, "c" (MuJoCo's C engine) on a CPU."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if backend == "auto":
+        return "c" if jax.default_backend() == "cpu" else "mjx"
+    return backend
 
 
 def model_path() -> str:
@@ -136,28 +156,25 @@ def _build(config: ReachingConfig) -> Task:
     margin = validation.positive_float("margin", config.margin, allow_zero=True)
     if margin >= OPENING_HALF:
         raise ValueError(f"margin must be < {OPENING_HALF} m, got {margin}")
-    import mujoco
-    from mujoco import mjx
-
     mj_model = load_model()
-    mx = mjx.put_model(mj_model, impl="jax")
-    hand_site = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, "hand")
     home = jnp.asarray(HOME, jnp.float32)
     dmp = make_dmp(DMPConfig(n_dof=7, n_kernels=config.n_kernels, n_steps=config.n_steps,
                              duration=config.n_steps * float(mj_model.opt.timestep),
                              canonical="linear", learn_goal=True))
-    d0 = mjx.make_data(mx, impl="jax").replace(qpos=home)
-    d0 = mjx.forward(mx, d0)
+    backend = resolve_backend(config.backend)
+    if backend == "mjx":
+        import mujoco
+
+        hand = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, "hand")
+        tracker = mujoco_sim.mjx_tracker(mj_model, home, hand)
+    else:
+        xml = Path(model_path()).read_text()
+        tracker = mujoco_sim.c_tracker(xml, HOME, "hand", validation.positive_int(
+            "threads", config.threads, minimum=0))
 
     def track(q_des) -> Simulation:
-        """Servo-track a joint trajectory (T, 7) in MJX from the home state."""
-
-        def step(d, q):
-            d = mjx.step(mx, d.replace(ctrl=q))
-            pen = jnp.max(jnp.maximum(-d._impl.contact.dist, 0.0))
-            return d, (d.site_xpos[hand_site], pen, d.qpos)
-
-        _, (hand, pen, qpos) = jax.lax.scan(step, d0, q_des)
+        """Servo-track a joint trajectory (T, 7) from the home state; poses after each step."""
+        hand, pen, qpos = tracker(q_des)
         return Simulation(hand, pen, qpos, q_des)
 
     def simulate(theta) -> Simulation:
@@ -172,7 +189,8 @@ def _build(config: ReachingConfig) -> Task:
         in_contact = sim.penetration > 0
         reward = (-(dist**2) - CONTACT_FRACTION_WEIGHT * jnp.mean(in_contact)
                   - PENETRATION_WEIGHT * jnp.max(sim.penetration) - EFFORT_WEIGHT * effort)
-        finite = jnp.all(jnp.isfinite(sim.qpos)) & jnp.all(jnp.isfinite(sim.hand))
+        finite = (jnp.all(jnp.isfinite(sim.qpos)) & jnp.all(jnp.isfinite(sim.hand))
+                  & jnp.all(jnp.isfinite(traj.pos)))
         reward = jnp.where(finite, reward, -jnp.inf)
         dist = jnp.where(finite & jnp.isfinite(dist), dist, jnp.inf)
         success = finite & (dist <= config.tolerance) & ~jnp.any(in_contact)

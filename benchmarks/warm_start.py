@@ -1,0 +1,145 @@
+"""Does a smarter start pay? Ablation of σ₀ from what PS knows, a start from home, restarts
+and polishing, each alone and together, against the seed's algorithm.
+
+    python benchmarks/warm_start.py --task {planar-arm,reaching} [--links N] [--quick] \
+        --out X.json
+
+Every variant runs the experiment's preset (α = 1e-3, the same task sequences and seeds)
+as one jitted, vmapped call of ``--seeds`` learners; ``scratch`` is the search from home
+on the same tasks. Per variant: total rollouts (median over seeds), mean rollouts per
+task over the last third (mean over tasks and seeds), rollouts of the first 10 tasks,
+searches that hit the generation cap, held-out success of PS alone at the end. The
+variants (``jaxps.warm_start``; restarts and polish are options of the search):
+
+* ``seed``: the seed's algorithm (start at θ_PS with the task's σ₀);
+* ``sigma_residual`` / ``sigma_uncertainty``: σ₀ from earlier corrections (/ and u(τ));
+* ``home_start``: when PS fails, also roll out home and start from the better;
+* ``restarts``: a search stalled for 10 generations restarts from home (task's σ₀);
+* ``polish``: 3 generations more after r_th;
+* ``efficient``: the combination the experiments' ``--efficient`` preset uses.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common  # noqa: E402
+
+from jaxps import (  # noqa: E402
+    EFFICIENT,
+    get_experiment,
+    make_batch,
+    make_params,
+    run_batch,
+    run_scratch,
+)
+
+VARIANTS = {
+    "seed": ({}, {}),
+    "sigma_residual": ({"sigma0_rule": "residual"}, {}),
+    "sigma_uncertainty": ({"sigma0_rule": "uncertainty"}, {}),
+    "home_start": ({"start_from_home": True}, {}),
+    "restarts": ({}, {"restart_after": 10}),
+    "polish": ({}, {"polish_generations": 3}),
+    "efficient": EFFICIENT,
+}
+ALPHA = 1e-3
+
+
+def summary(rollouts, capped, success, reference=None) -> dict:
+    n3 = max(1, rollouts.shape[1] // 3)
+    out = {"total": float(np.median(rollouts.sum(axis=1))),
+           "mean_last_third": float(np.mean(rollouts[:, -n3:])),
+           "median_last_third": float(np.median(rollouts[:, -n3:])),
+           "first_10": float(np.median(rollouts[:, :10].sum(axis=1))),
+           "capped": int(capped), "final_eval_success_rate": success}
+    if reference is not None:  # per task: a PS search capped where scratch solved it
+        out["capped_where_scratch_solved"] = int(reference)
+    return out
+
+
+def main(argv=None):
+    p = _common.parser(__doc__.splitlines()[0], "results/warm_start.json")
+    p.add_argument("--task", choices=["planar-arm", "reaching"], default="planar-arm")
+    p.add_argument("--links", type=int, default=None, help="planar arm: number of links")
+    p.add_argument("--seeds", type=int, default=8)
+    p.add_argument("--tasks", type=int, default=None)
+    p.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=list(VARIANTS))
+    args = p.parse_args(argv)
+    exp = get_experiment(args.task)
+    base = exp.setting(args.quick and args.task == "reaching")
+    task_spec = {**base.task, **({"n_links": args.links} if args.links else {})}
+    n_tasks = args.tasks or (30 if args.quick else base.config.n_train_tasks)
+    base = dataclasses.replace(base, task=task_spec,
+                               config=base.config._replace(n_train_tasks=n_tasks))
+    cap = base.search.get("max_generations", 100)
+    results, curves = {}, {}
+    scratch_solved = None
+    for name in args.variants:
+        learner_opts, search_opts = VARIANTS[name]
+        setting = dataclasses.replace(base, config=base.config._replace(**learner_opts),
+                                      search={**base.search, **search_opts})
+        learner = setting.build()
+        batch = make_batch(learner, args.seed, args.seeds,
+                           make_params(learner, alpha=ALPHA, **exp.params))
+        t0 = time.perf_counter()
+        _, hist, _ = run_batch(learner, batch, progress=None)
+        wall = time.perf_counter() - t0
+        if scratch_solved is None:
+            t1 = time.perf_counter()
+            scratch = run_scratch(learner, batch, 1, args.seed)
+            scratch_solved = np.asarray(scratch.solved)
+            ref = np.asarray(scratch.n_rollouts)
+            results["scratch"] = summary(ref, np.sum(~scratch_solved), 0.0)
+            results["scratch"]["wall_s"] = time.perf_counter() - t1
+            curves["scratch"] = ref
+        rollouts = np.asarray(hist.rollouts)
+        capped = np.asarray(hist.generations) >= cap
+        results[name] = summary(rollouts, capped.sum(), float(np.median(
+            hist.eval_success_rate[:, -1])), np.sum(capped & scratch_solved))
+        results[name].update(wall_s=wall, restarts=int(np.sum(hist.restarts)),
+                             from_home=int(np.sum(hist.from_home)),
+                             median_sigma0=float(np.median(hist.sigma0[hist.generations > 0]))
+                             if np.any(hist.generations > 0) else None)
+        curves[name] = rollouts
+        r = results[name]
+        print(f"  {name}: total {r['total']:.0f}, mean last third {r['mean_last_third']:.1f}, "
+              f"held-out {r['final_eval_success_rate']:.2f}, capped {r['capped']} "
+              f"({wall:.1f} s)", flush=True)
+    payload = {**_common.provenance(args), "task": task_spec, "n_seeds": args.seeds,
+               "n_train_tasks": n_tasks, "alpha": ALPHA, "max_generations": cap,
+               "variants": {k: {"learner": v[0], "search": v[1]} for k, v in VARIANTS.items()},
+               "results": results}
+    out = _common.write_json(args.out, payload)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    x = np.arange(1, n_tasks + 1)
+    for name, r in curves.items():
+        ax.plot(x, np.mean(r, axis=0), label=name, color="0.4" if name == "scratch" else None,
+                lw=1.2)
+    ax.set_yscale("log")
+    ax.set_xlabel("training task")
+    ax.set_ylabel(f"rollouts (mean of {args.seeds} seeds)")
+    links = f" ({args.links} links)" if args.links else ""
+    ax.set_title(f"{args.task}{links}: warm-start ablation")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(out.with_suffix(".png"), dpi=120)
+    plt.close(fig)
+    rows = [[k, r["total"], r["mean_last_third"], r["first_10"], r["capped"],
+             r.get("capped_where_scratch_solved", ""), r["final_eval_success_rate"]]
+            for k, r in results.items()]
+    print(_common.table(rows, ["variant", "total", "mean last third", "first 10", "capped",
+                               "capped, scratch solved", "held-out success"]))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()

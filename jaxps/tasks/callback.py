@@ -1,0 +1,88 @@
+"""Rollouts outside JAX: a host (Python/NumPy) function called ONCE per batch of rollouts.
+
+``host_map`` wraps a NumPy function in ``jax.pure_callback`` with a batched
+``vmap_method``: under any nesting of ``vmap`` (learners × population, a vmapped
+``while_loop``) the function receives every row of the batch in one call, so the task loop
+stays one jitted ``lax.scan`` and a simulator (MuJoCo's C engine, PyBullet, a robot behind
+ROS) sees one batch per generation instead of one call per rollout.
+
+``from_callback`` turns a batched NumPy reward into a Task the learner runs unchanged.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxps.tasks.base import RolloutInfo, Task, make_task
+
+
+def host_map(fn: Callable, out_shapes, args, core_ndims):
+    """Call ``fn`` on all rows of ``args`` at once, from inside jit/vmap.
+
+    Args:
+        fn: NumPy function ``fn(*rows) -> tuple of arrays``; each row array has a leading
+            axis R (all rows of the batch) followed by the argument's core shape, and each
+            output a leading axis R followed by its core shape in ``out_shapes``.
+        out_shapes: tuple of ``jax.ShapeDtypeStruct``, the core (per-row) output shapes.
+        args: the JAX arguments, each of shape (*batch, *core).
+        core_ndims: number of core dimensions of each argument.
+
+    Returns:
+        The outputs, each of shape (*batch, *core) of its ``out_shapes`` entry.
+    """
+
+    def leading(xs):
+        return np.broadcast_shapes(*[x.shape[:x.ndim - c] for x, c in zip(xs, core_ndims,
+                                                                             strict=True)])
+
+    def host(*xs):
+        lead = leading(xs)
+        rows = [np.broadcast_to(x, lead + x.shape[x.ndim - c:]).reshape(
+            (-1,) + x.shape[x.ndim - c:]) for x, c in zip(xs, core_ndims, strict=True)]
+        outs = fn(*rows)
+        return tuple(np.asarray(o, s.dtype).reshape(lead + s.shape)
+                     for o, s in zip(outs, out_shapes, strict=True))
+
+    lead = leading(args)  # the unbatched leading shape, as traced
+    shapes = tuple(jax.ShapeDtypeStruct(lead + s.shape, s.dtype) for s in out_shapes)
+    return jax.pure_callback(host, shapes, *args, vmap_method="expand_dims")
+
+
+def from_callback(name: str, fn: Callable, task_low, task_high, theta_home,
+                  reward_threshold: float, sigma0: float, **kwargs) -> Task:
+    """A Task whose rollouts run in a Python/NumPy function of a whole batch.
+
+    Args:
+        name: identifier.
+        fn: ``fn(thetas (R, F), taus (R, E)) -> rewards (R,)`` or ``(rewards, errors,
+            successes)``, NumPy in and out; row r is θ_r on task τ_r. One call receives
+            every rollout of a generation, for every learner of a vmapped batch.
+        task_low, task_high, theta_home, reward_threshold, sigma0, **kwargs: as for
+            ``make_task`` (samplers, simulate, config).
+
+    Returns:
+        Task; its ``rollout_reward`` works under ``jit`` and ``vmap`` like any other.
+    """
+    threshold = float(reward_threshold)
+
+    def rows(thetas, taus):
+        out = fn(thetas, taus)
+        reward, error, success = out if isinstance(out, tuple) else (out, -np.asarray(out),
+                                                                     np.asarray(out) >= threshold)
+        return (np.asarray(reward, np.float32), np.asarray(error, np.float32),
+                np.asarray(success, bool))
+
+    def batch_reward(thetas, tau):
+        n = thetas.shape[0]
+        shapes = (jax.ShapeDtypeStruct((), jnp.float32), jax.ShapeDtypeStruct((), jnp.float32),
+                  jax.ShapeDtypeStruct((), jnp.bool_))
+        taus = jnp.broadcast_to(tau, (n, tau.shape[0]))
+        reward, error, success = host_map(rows, shapes, (thetas, taus), (1, 1))
+        return reward, RolloutInfo(error, success)
+
+    return make_task(name, task_low, task_high, theta_home, threshold, sigma0,
+                     batch_reward=batch_reward, **kwargs)
