@@ -8,7 +8,9 @@ reach the task's reward threshold (median and IQR over seeds) when CMA-ES starts
 * ``scratch``: the home posture, no PS (what one does without jaxps);
 * ``nearest``: the optimized θ of the nearest task solved before (a simple warm start);
 * ``ps_alpha0``: the bootstrapped PS with α = 0;
-* ``ps_alphaX``: the bootstrapped PS with the regularization study's best α (1e-3).
+* ``ps_alphaX``: the bootstrapped PS with the regularization study's best α (1e-3);
+* ``ps_efficient`` (with ``--efficient``): that PS with the warm starts of ``--efficient``
+  (``jaxps.EFFICIENT``: see benchmarks/warm_start.py).
 
 Every method's learners run in one jitted, vmapped call (PS with both α values in one
 batch; ``wall_s`` is that call's time for both). Writes the JSON
@@ -47,12 +49,17 @@ def main(argv=None):
     p.add_argument("--task", choices=["planar-arm", "reaching"], default="planar-arm")
     p.add_argument("--seeds", type=int, default=None, help="default 8 (quick: 2)")
     p.add_argument("--tasks", type=int, default=None, help="training tasks (default: preset)")
+    p.add_argument("--links", type=int, default=None, help="planar arm: number of links")
+    p.add_argument("--efficient", action="store_true",
+                   help="add ps_efficient: PS (α = 1e-3) with the --efficient warm starts")
     args = p.parse_args(argv)
     exp = get_experiment(args.task)
     setting = exp.setting(args.quick)
     if args.tasks:
         setting = dataclasses.replace(
             setting, config=setting.config._replace(n_train_tasks=args.tasks))
+    if args.links:
+        setting = dataclasses.replace(setting, task={**setting.task, "n_links": args.links})
     config = setting.config
     n_seeds = args.seeds or (2 if args.quick else 8)
     # Learners that share a setting share one call: PS with both α values is one batch.
@@ -61,6 +68,7 @@ def main(argv=None):
                                                          "capacity": config.n_train_tasks}),
                     (BEST_ALPHA,)),
         "ps": (setting, (0.0, BEST_ALPHA)),
+        **({"ps_efficient": (setting.efficient(), (BEST_ALPHA,))} if args.efficient else {}),
     }
     chunk = 10 if config.n_train_tasks % 10 == 0 else None
     per_task, totals, success, walls = {}, {}, {}, {}
@@ -75,17 +83,22 @@ def main(argv=None):
         wall = time.perf_counter() - t0
         solved = np.asarray(hist.r_opt >= batch.params.reward_threshold[:, None])
         for c, alpha in enumerate(alphas):  # learner b = seed * C + condition
-            name = "nearest" if run_name == "nearest" else f"ps_alpha{alpha:g}"
+            name = run_name if run_name != "ps" else f"ps_alpha{alpha:g}"
             per_task[name] = np.asarray(hist.rollouts)[c :: len(alphas)]
             success[name] = float(np.mean(solved[c :: len(alphas)]))
             walls[name] = wall
         print(f"  {run_name}: {wall:.1f} s for {batch.keys.shape[0]} learners", flush=True)
-    t0 = time.perf_counter()  # the last run is PS: its learner and batch (same tasks)
-    scratch = run_scratch(learner, batch, len(alphas), args.seed)
+    t0 = time.perf_counter()  # the seed's search from home on the same tasks
+    learner = setting.build()
+    scratch = run_scratch(learner, make_batch(learner, args.seed, n_seeds, make_params(
+        learner, alpha=BEST_ALPHA, **exp.params)), 1, args.seed)
     walls["scratch"] = time.perf_counter() - t0
     per_task = {"scratch": np.asarray(scratch.n_rollouts), **per_task}
     success["scratch"] = float(np.mean(scratch.solved))
     totals = {m: float(np.median(r.sum(axis=1))) for m, r in per_task.items()}
+    n3 = max(1, config.n_train_tasks // 3)
+    mean_last = {m: float(np.mean(r[:, -n3:])) for m, r in per_task.items()}
+    first10 = {m: float(np.median(r[:, :10].sum(axis=1))) for m, r in per_task.items()}
     best = f"ps_alpha{BEST_ALPHA:g}"
 
     def curve(r):
@@ -103,6 +116,8 @@ def main(argv=None):
         "wall_s": walls,
         "rollouts": {m: curve(r) for m, r in per_task.items()},
         "total": totals,
+        "mean_last_third": mean_last,
+        "first_10": first10,
         "success_rate": success,
         "ratio_scratch_over_ps": totals["scratch"] / totals[best],
         "ratio_nearest_over_ps": totals["nearest"] / totals[best],
@@ -125,9 +140,10 @@ def main(argv=None):
     fig.savefig(out.with_suffix(".png"), dpi=120)
     plt.close(fig)
 
-    rows = [[m, totals[m], success[m], totals[m] / totals[best]] for m in per_task]
-    print(_common.table(rows, ["method", "total rollouts (median)", "success rate",
-                               f"total / total({best})"]))
+    rows = [[m, totals[m], mean_last[m], first10[m], success[m], totals[m] / totals[best]]
+            for m in per_task]
+    print(_common.table(rows, ["method", "total rollouts (median)", "mean, last third",
+                               "first 10", "success rate", f"total / total({best})"]))
     print(f"scratch/ps = {payload['ratio_scratch_over_ps']:.1f}, "
           f"nearest/ps = {payload['ratio_nearest_over_ps']:.1f}; wrote {out}")
 

@@ -19,64 +19,83 @@ if not _os.environ.get("DISPLAY") and "MUJOCO_GL" not in _os.environ:
     if _ctypes_util.find_library("EGL"):
         _os.environ["MUJOCO_GL"] = "egl"
 
-from jaxps import tasks  # noqa: E402
-from jaxps.bootstrap import (  # noqa: E402
-    Learner,
-    LearnerConfig,
-    LearnerParams,
-    LearnerState,
-    TaskRecord,
-    build_learner,
-    evaluate,
-    make_learner,
-    make_params,
-    regularized_objective,
-    sample_tasks,
-    scratch,
-    search_task,
-)
-from jaxps.dmp import DMP, DMPConfig, Trajectory, make_dmp  # noqa: E402
-from jaxps.elm import ELM, ELMState, make_elm, readout_norm  # noqa: E402
-from jaxps.experiments import (  # noqa: E402
-    EFFICIENT,
-    EXPERIMENTS,
-    Experiment,
-    Setting,
-    get_experiment,
-)
-from jaxps.io import load_history, load_skill, save_history, save_skill  # noqa: E402
-from jaxps.report import device_description, summarize, tail_comparison  # noqa: E402
-from jaxps.runner import Batch, make_batch, run_batch, run_scratch  # noqa: E402
-from jaxps.search import (  # noqa: E402
-    Search,
-    SearchParams,
-    SearchResult,
-    default_pop_size,
-    es_search,
-    pg_search,
-)
-from jaxps.skills import ELMParams, Skill, elm_skill, nearest_skill  # noqa: E402
-from jaxps.tasks import (  # noqa: E402
-    RolloutInfo,
-    Task,
-    finite_or_worst,
-    make_task,
-    uniform_box_sampler,
-)
-from jaxps.tasks.planar_arm import make_planar_arm  # noqa: E402
-from jaxps.workflow import run_experiment  # noqa: E402
+# Every public name, and the module that defines it: imported on first use, so that
+# ``import jaxps`` (and the CLI's ``--help``) does not pay for JAX, MuJoCo or matplotlib.
+_EXPORTS = {
+    "Learner": "jaxps.bootstrap",
+    "LearnerConfig": "jaxps.bootstrap",
+    "LearnerParams": "jaxps.bootstrap",
+    "LearnerState": "jaxps.bootstrap",
+    "TaskRecord": "jaxps.bootstrap",
+    "build_learner": "jaxps.bootstrap",
+    "evaluate": "jaxps.bootstrap",
+    "make_learner": "jaxps.bootstrap",
+    "make_params": "jaxps.bootstrap",
+    "regularized_objective": "jaxps.bootstrap",
+    "sample_tasks": "jaxps.bootstrap",
+    "scratch": "jaxps.bootstrap",
+    "search_task": "jaxps.bootstrap",
+    "DMP": "jaxps.dmp",
+    "DMPConfig": "jaxps.dmp",
+    "Trajectory": "jaxps.dmp",
+    "make_dmp": "jaxps.dmp",
+    "ELM": "jaxps.elm",
+    "ELMState": "jaxps.elm",
+    "make_elm": "jaxps.elm",
+    "readout_norm": "jaxps.elm",
+    "EFFICIENT": "jaxps.experiments",
+    "EXPERIMENTS": "jaxps.experiments",
+    "Experiment": "jaxps.experiments",
+    "Setting": "jaxps.experiments",
+    "get_experiment": "jaxps.experiments",
+    "load_history": "jaxps.io",
+    "load_skill": "jaxps.io",
+    "save_history": "jaxps.io",
+    "save_skill": "jaxps.io",
+    "device_description": "jaxps.report",
+    "summarize": "jaxps.report",
+    "tail_comparison": "jaxps.report",
+    "Batch": "jaxps.runner",
+    "make_batch": "jaxps.runner",
+    "run_batch": "jaxps.runner",
+    "run_scratch": "jaxps.runner",
+    "Search": "jaxps.search",
+    "SearchParams": "jaxps.search",
+    "SearchResult": "jaxps.search",
+    "default_pop_size": "jaxps.search",
+    "es_search": "jaxps.search",
+    "pg_search": "jaxps.search",
+    "ELMParams": "jaxps.skills",
+    "Skill": "jaxps.skills",
+    "elm_skill": "jaxps.skills",
+    "nearest_skill": "jaxps.skills",
+    "RolloutInfo": "jaxps.tasks",
+    "Task": "jaxps.tasks",
+    "finite_or_worst": "jaxps.tasks",
+    "make_task": "jaxps.tasks",
+    "uniform_box_sampler": "jaxps.tasks",
+    "make_planar_arm": "jaxps.tasks.planar_arm",
+    "run_experiment": "jaxps.workflow",
+}
+_MODULES = {"tasks": "jaxps.tasks", "plot": "jaxps.plot", "studies": "jaxps.studies",
+            "search": "jaxps.search", "skills": "jaxps.skills", "io": "jaxps.io"}
 
-__version__ = "0.2.0"
+__version__ = "0.2.0"  # also jaxps.cli.VERSION
 
-# Imported on first use (matplotlib and the studies are heavy and optional).
-_LAZY = {"plot": "jaxps.plot", "studies": "jaxps.studies", "search": "jaxps.search",
-         "skills": "jaxps.skills"}
 
 
 def __getattr__(name):
-    if name in _LAZY:
-        return _importlib.import_module(_LAZY[name])
+    if name in _MODULES:
+        return _importlib.import_module(_MODULES[name])
+    if name in _EXPORTS:
+        value = getattr(_importlib.import_module(_EXPORTS[name]), name)
+        globals()[name] = value
+        return value
     raise AttributeError(f"module 'jaxps' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted([*globals(), *_EXPORTS, *_MODULES])
 
 
 __all__ = [

@@ -126,16 +126,6 @@ class Learner(NamedTuple):
         return self.search.pop_size
 
 
-def _as_array(name, value):
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a number or an array of numbers, got {value!r}") from None
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return arr
-
-
 def make_params(learner: Learner, alpha=0.0, reward_threshold=None, **overrides) -> LearnerParams:
     """LearnerParams with the parts' defaults; validated on the host.
 
@@ -160,11 +150,12 @@ def make_params(learner: Learner, alpha=0.0, reward_threshold=None, **overrides)
         raise ValueError(f"unknown params {sorted(unknown)}; this learner takes alpha, "
                          f"reward_threshold, {', '.join(sorted(known))}")
     values = {**fields, **skill_p._asdict(), **search_p._asdict(), **overrides}
-    arrays = {k: _as_array(k, v) for k, v in values.items()}
-    for name, arr in arrays.items():
-        if np.any(np.abs(arr) > np.finfo(np.float32).max):
-            raise ValueError(f"{name} overflows float32, got {values[name]!r}")
+    arrays = {k: validation.real_array(k, v) for k, v in values.items()}
     validation.check_params(arrays)
+    for name, (low, high, why) in learner.skill.param_ranges.items():
+        if name in arrays and not np.all((arrays[name] >= low) & (arrays[name] <= high)):
+            raise ValueError(f"{name} must be in [{low:g}, {high:g}] for the "
+                             f"{learner.skill.name} skill, got {values[name]!r}: {why}")
     shapes = {a.shape for a in arrays.values()} - {()}
     if len(shapes) > 1:
         raise ValueError(f"params must share one batch shape, got {sorted(shapes)}")
@@ -244,7 +235,7 @@ def _check_parts(task: Task, skill: Skill, search: Search, config: LearnerConfig
     if not 0.0 < validation.positive_float("sigma0_min", config.sigma0_min) <= 1.0:
         raise ValueError(f"sigma0_min must be in (0, 1], got {config.sigma0_min!r}")
     validation.positive_int("n_train_tasks", config.n_train_tasks)
-    validation.positive_int("n_eval_tasks", config.n_eval_tasks)
+    validation.positive_int("n_eval_tasks", config.n_eval_tasks, maximum=100_000)
     if search.num_dims != task.num_params:
         raise ValueError(f"search is for F={search.num_dims} but the task has "
                          f"F={task.num_params} policy parameters")

@@ -1,4 +1,9 @@
-"""Command line: ``jaxps list`` and ``jaxps run NAME [--quick] [--seeds N] [--out DIR]``."""
+"""Command line: ``jaxps list`` and ``jaxps run NAME [--quick] [--seeds N] [--out DIR] ...``.
+
+Parsing and checking the flags imports nothing heavy (``--help`` is instant); JAX, MuJoCo
+and the experiments are imported only to run one. Every error is one line on stderr and
+exit status 2 (``JAXPS_DEBUG=1`` shows the traceback).
+"""
 
 from __future__ import annotations
 
@@ -6,73 +11,123 @@ import argparse
 import os
 import sys
 
+VERSION = "0.2.0"
+
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit code 2, no traceback
         self.exit(2, f"jaxps: error: {message}\n")
 
 
+def _positive(flag: str, limit: int):
+    def parse(text: str) -> int:
+        if not text.isascii() or not text.isdigit() or int(text) < 1:
+            raise argparse.ArgumentTypeError(f"{flag} must be a positive integer, got {text!r}")
+        if int(text) > limit:
+            raise argparse.ArgumentTypeError(f"{flag} must be at most {limit:,}, got {text}")
+        return int(text)
+
+    return parse
+
+
+def _seed(text: str) -> int:
+    if not text.isascii() or not text.lstrip("-").isdigit() or not 0 <= int(text) < 2**31:
+        raise argparse.ArgumentTypeError(f"--seed must be an integer in [0, 2^31), got {text!r}")
+    return int(text)
+
+
+def _devices(text: str):
+    if text == "all":
+        return text
+    return _positive("--devices", 4096)(text)
+
+
+def _out(text: str) -> str:
+    if not text.strip():
+        raise argparse.ArgumentTypeError("--out must name a folder, got an empty string")
+    return text
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="jaxps", description="Bootstrapping parameterized skills in JAX.")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    parser.add_argument("--version", action="version", version=f"jaxps {VERSION}")
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser)
     sub.add_parser("list", help="name the experiments")
     run = sub.add_parser("run", help="run an experiment")
     run.add_argument("name", help="experiment name (see `jaxps list`)")
     run.add_argument("--quick", action="store_true", help="small setting (CPU, minutes)")
-    run.add_argument("--seeds", type=int, default=None, help="number of seeds")
-    run.add_argument("--seed", type=int, default=0, help="root random seed")
-    run.add_argument("--out", default=None, help="output folder (default results/NAME)")
+    run.add_argument("--seeds", type=_positive("--seeds", 100_000), default=None,
+                     help="number of seeds (learners = seeds x conditions)")
+    run.add_argument("--seed", type=_seed, default=0, help="root random seed")
+    run.add_argument("--out", type=_out, default=None,
+                     help="output folder (default results/NAME, results/NAME-quick with "
+                          "--quick)")
     run.add_argument("--quiet", action="store_true", help="no progress output")
-    run.add_argument("--checkpoint-every", type=int, default=None, metavar="N",
+    run.add_argument("--checkpoint-every", type=_positive("--checkpoint-every", 10**6),
+                     default=None, metavar="N",
                      help="tasks per chunk, checkpointed to OUT/checkpoint.npz after each")
     run.add_argument("--resume", action="store_true",
                      help="continue from OUT/checkpoint.npz (error if it is missing)")
-    run.add_argument("--devices", default=None, metavar="all|N",
+    run.add_argument("--devices", type=_devices, default=None, metavar="all|N",
                      help="shard the learners over all (or the first N) devices")
     run.add_argument("--backend", default=None, choices=["auto", "mjx", "c"],
                      help="simulator of MuJoCo tasks: MJX (GPU), MuJoCo's C engine (CPU), "
                           "auto = C on a CPU, MJX on a GPU (default)")
     run.add_argument("--efficient", action="store_true",
-                     help="turn on the warm-start options that pay (adaptive sigma0, start "
-                          "from home, restarts; see benchmarks/README.md)")
+                     help="turn on the warm-start options that pay (see benchmarks/README.md)")
     return parser
 
 
-def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+# Messages of the library that speak in Python names, in the CLI's flags.
+FLAG_NAMES = {"checkpoint_every": "--checkpoint-every", "seeds": "--seeds",
+              "devices=": "--devices ", "resume needs out_dir": "--resume needs --out"}
+
+
+def _flags(message: str) -> str:
+    for name, flag in FLAG_NAMES.items():
+        message = message.replace(name, flag)
+    return message
+
+
+def _run(args) -> int:
     from jaxps import experiments, workflow
 
+    if args.name not in experiments.EXPERIMENTS:
+        known = ", ".join(sorted(experiments.EXPERIMENTS))
+        raise ValueError(f"unknown experiment {args.name!r}; known: {known}")
+    out = args.out or f"results/{args.name}{'-quick' if args.quick else ''}"
+    workflow.run_experiment(args.name, quick=args.quick, n_seeds=args.seeds, out_dir=out,
+                            seed=args.seed, progress=not args.quiet,
+                            checkpoint_every=args.checkpoint_every, resume=args.resume,
+                            devices=args.devices, backend=args.backend,
+                            efficient=args.efficient)
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return 2
     if args.command == "list":
+        from jaxps import experiments
+
         for name, exp in sorted(experiments.EXPERIMENTS.items()):
             print(f"{name:16s} {exp.description}")
         return 0
-    if args.name not in experiments.EXPERIMENTS:
-        known = ", ".join(sorted(experiments.EXPERIMENTS))
-        print(f"jaxps: error: unknown experiment {args.name!r}; known: {known}", file=sys.stderr)
-        return 2
-    if args.seeds is not None and args.seeds <= 0:
-        print(f"jaxps: error: --seeds must be positive, got {args.seeds}", file=sys.stderr)
-        return 2
-    devices = args.devices
-    if devices is not None and devices != "all":
-        if not devices.isdigit() or int(devices) <= 0:
-            print(f"jaxps: error: --devices must be 'all' or a positive integer, got {devices!r}",
-                  file=sys.stderr)
-            return 2
-        devices = int(devices)
-    out = args.out or f"results/{args.name}{'-quick' if args.quick else ''}"
     try:
-        workflow.run_experiment(args.name, quick=args.quick, n_seeds=args.seeds,
-                                   out_dir=out, seed=args.seed, progress=not args.quiet,
-                                   checkpoint_every=args.checkpoint_every, resume=args.resume,
-                                   devices=devices, backend=args.backend,
-                                   efficient=args.efficient)
+        return _run(args)
     except (ValueError, TypeError) as err:
         if os.environ.get("JAXPS_DEBUG"):
             raise
-        print(f"jaxps: error: {err}", file=sys.stderr)
-        return 2
-    return 0
+        print(f"jaxps: error: {_flags(str(err))}", file=sys.stderr)
+    except Exception as err:  # noqa: BLE001 - an allocation the device refused, say so
+        if os.environ.get("JAXPS_DEBUG") or "RESOURCE_EXHAUSTED" not in str(err):
+            raise
+        print(f"jaxps: error: out of device memory for this run ({type(err).__name__}); "
+              "use fewer --seeds", file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":

@@ -18,8 +18,12 @@ Huynh & Won), one sample (h, y) at a time, with forgetting factor lam in (0, 1]:
 
 With lam = 1, after k updates W equals the batch ridge solution on the same k samples
 (P_k = (gamma I + sum h h^T)^-1). With lam < 1, past samples and the regularization decay
-by lam per update (Zhao et al. 2012). P is re-symmetrized after every update so that
-float32 runs of many thousands of updates keep it symmetric.
+by lam per update (Zhao et al. 2012); in the directions the tasks do not excite P then
+grows by 1/lam per update without bound (float32 overflows within ~1000 updates at
+lam = 0.95), so given gamma the update rescales P to keep trace(P) <= trace(P_0) = N_H/gamma
+(constant-trace forgetting, Lozano-Leal & Goodwin): the gain stays bounded by the prior's.
+P is re-symmetrized after every update so that float32 runs of many thousands of updates
+keep it symmetric.
 """
 
 from __future__ import annotations
@@ -94,7 +98,7 @@ def make_elm(
         ValueError: bad sizes or bounds.
     """
     low, high = validation.bounds("task bounds", task_low, task_high)
-    validation.positive_int("ELM n_hidden", n_hidden)
+    validation.positive_int("ELM n_hidden", n_hidden, maximum=4096)  # P is N_H x N_H
     validation.positive_int("ELM n_out", n_out)
     n_in = low.size
     low_j, high_j = jnp.asarray(low, dtype), jnp.asarray(high, dtype)
@@ -120,7 +124,8 @@ def make_elm(
     def predict(state: ELMState, tau: jax.Array) -> jax.Array:
         return state.w_out @ features(state, tau)  # Eq. (3.2)
 
-    def update(state: ELMState, tau: jax.Array, y: jax.Array, forgetting=1.0) -> ELMState:
+    def update(state: ELMState, tau: jax.Array, y: jax.Array, forgetting=1.0,
+               gamma=None) -> ELMState:
         if y.shape != (n_out,):
             raise ValueError(f"target y must have shape ({n_out},), got {y.shape}")
         h = features(state, tau)
@@ -129,6 +134,9 @@ def make_elm(
         w_out = state.w_out + jnp.outer(y.astype(dtype) - state.w_out @ h, gain)
         p = (state.p - jnp.outer(gain, ph)) / forgetting
         p = 0.5 * (p + p.T)
+        if gamma is not None:  # forgetting: keep trace(P) <= trace(P_0) = N_H / gamma
+            scale = jnp.minimum(1.0, n_hidden / (gamma * jnp.trace(p)))
+            p = jnp.where(forgetting < 1.0, p * scale, p)
         return state._replace(w_out=w_out, p=p, n_updates=state.n_updates + 1)
 
     def fit(state: ELMState, taus: jax.Array, ys: jax.Array, gamma) -> ELMState:

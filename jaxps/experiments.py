@@ -13,8 +13,11 @@ from jaxps import tasks
 from jaxps.bootstrap import Learner, LearnerConfig, build_learner
 
 # What ``--efficient`` turns on (learner options, search options): the combination that
-# paid in the warm-start ablation (benchmarks/warm_start.py, benchmarks/README.md).
-EFFICIENT = ({"sigma0_rule": "residual", "start_from_home": True}, {"restart_after": 10})
+# paid in the warm-start ablation (benchmarks/warm_start.py, benchmarks/README.md): a start
+# from home when PS fails, σ₀ from the skill's uncertainty, 3 generations of polish.
+# Restarts are left out: on the planar arms they cost more than they save.
+EFFICIENT = ({"sigma0_rule": "uncertainty", "start_from_home": True},
+             {"polish_generations": 3})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,13 +112,16 @@ register(Experiment(
 ))
 
 _REACHING_TASK = {"name": "reaching", "n_kernels": 3, "n_steps": 60}
+_REACHING_SKILL = {"name": "elm", "n_hidden": 50}  # the seed's N_H for joint space
 register(Experiment(
     name="reaching",
-    description="humanoid upper body reaching through a grid, MJX (seed Fig. 3.2)",
-    full=Setting(task=_REACHING_TASK, search={"name": "cma_es", "max_generations": 120},
-                 seeds=8, config=LearnerConfig(n_train_tasks=50, n_eval_tasks=20)),
-    quick=Setting(task=_REACHING_TASK, search={"name": "cma_es", "max_generations": 25},
-                  seeds=1, chunk_size=3, config=LearnerConfig(n_train_tasks=6, n_eval_tasks=4)),
+    description="humanoid upper body reaching through a grid, MuJoCo C or MJX (seed Fig. 3.2)",
+    full=Setting(task=_REACHING_TASK, skill=_REACHING_SKILL,
+                 search={"name": "cma_es", "max_generations": 120}, seeds=8,
+                 config=LearnerConfig(n_train_tasks=50, n_eval_tasks=20)),
+    quick=Setting(task=_REACHING_TASK, skill=_REACHING_SKILL,
+                  search={"name": "cma_es", "max_generations": 120}, seeds=3,
+                  config=LearnerConfig(n_train_tasks=40, n_eval_tasks=10)),
     alphas=(1e-3,),
     params={"ridge": 1e-5},
     figures=_reaching_figures,

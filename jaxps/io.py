@@ -10,7 +10,11 @@ shapes and dtypes the rebuilt learner expects.
 from __future__ import annotations
 
 import json
+import math
+import os
+import tempfile
 import zipfile
+import zlib
 from pathlib import Path
 
 import jax
@@ -24,12 +28,67 @@ from jaxps.bootstrap import (
     LearnerState,
     TaskRecord,
     build_learner,
+    make_params,
     part_spec,
 )
 
 SKILL_FORMAT = "jaxps-skill-v2"
-CHECKPOINT_FORMAT = "jaxps-checkpoint-v1"
-_READ_ERRORS = (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError)
+CHECKPOINT_FORMAT = "jaxps-checkpoint-v2"
+MAX_ARRAY_BYTES = 1 << 29  # 512 MiB: far above any skill or checkpoint of this project
+MAX_HEADER_CHARS = 1 << 16
+# Whatever a damaged or crafted archive makes numpy, zipfile or json raise.
+_READ_ERRORS = (OSError, KeyError, ValueError, TypeError, EOFError, zipfile.BadZipFile,
+                zlib.error, NotImplementedError, RuntimeError, RecursionError, MemoryError,
+                OverflowError)
+
+
+def write_atomically(path, write) -> None:
+    """``write(file object)`` into a unique temporary file beside ``path``, then rename it:
+    a reader sees the old file or the new one, never a part; concurrent writers never share
+    a temporary file."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def read_archive(path, header_key: str, kind: str) -> tuple[dict, dict[str, np.ndarray]]:
+    """Read an ``.npz`` written by this module: (its JSON header, its arrays).
+
+    Never unpickles; every array's declared size is checked (``MAX_ARRAY_BYTES``) before
+    anything is allocated, and the JSON header's length (``MAX_HEADER_CHARS``). Any damage
+    is one ValueError naming the file and the ``kind`` of file expected.
+    """
+    path = Path(path)
+    try:
+        with zipfile.ZipFile(path) as zf:
+            damaged = zf.testzip()  # reads every member once: its CRC must match
+            if damaged is not None:
+                raise ValueError(f"member {damaged} is damaged (CRC)")
+            for info in zf.infolist():
+                with zf.open(info) as fp:
+                    version = np.lib.format.read_magic(fp)
+                    read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                            else np.lib.format.read_array_header_2_0)
+                    shape, _, dtype = read(fp)
+                if dtype.hasobject or math.prod(shape) * dtype.itemsize > MAX_ARRAY_BYTES:
+                    raise ValueError(f"array {info.filename} declares {shape} {dtype}")
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+        text = str(arrays.pop(header_key))
+        if len(text) > MAX_HEADER_CHARS:
+            raise ValueError(f"header of {len(text)} characters")
+        header = json.loads(text)
+    except _READ_ERRORS as err:
+        raise ValueError(f"{path}: cannot read {kind} ({type(err).__name__}: {err})") from None
+    if not isinstance(header, dict):
+        raise ValueError(f"{path}: not a {kind} (header is {type(header).__name__})")
+    return header, arrays
 
 
 def save_history(path, history: TaskRecord, params, scratch_rollouts=None) -> None:
@@ -40,7 +99,7 @@ def save_history(path, history: TaskRecord, params, scratch_rollouts=None) -> No
                    for k, v in flat})
     if scratch_rollouts is not None:
         arrays["scratch_rollouts"] = np.asarray(scratch_rollouts)
-    np.savez_compressed(path, **arrays)
+    write_atomically(path, lambda f: np.savez_compressed(f, **arrays))
 
 
 def load_history(path) -> dict[str, np.ndarray]:
@@ -56,8 +115,8 @@ def _leaves_matching(path, template, leaves) -> list:
         raise ValueError(f"{path}: holds {len(leaves)} arrays where {len(want)} are expected")
     for leaf, w in zip(leaves, want, strict=True):
         if leaf.shape != w.shape or leaf.dtype != w.dtype:
-            raise ValueError(f"{path}: incompatible array {leaf.shape} {leaf.dtype} where "
-                             f"{w.shape} {w.dtype} is expected")
+            raise ValueError(f"{path}: incompatible checkpoint or skill: array {leaf.shape} "
+                             f"{leaf.dtype} where {w.shape} {w.dtype} is expected")
     return [jnp.asarray(x) for x in leaves]
 
 
@@ -81,20 +140,15 @@ def save_skill(path, learner: Learner, state: LearnerState, extra=None) -> None:
         "extra": extra or {},
     }
     arrays = {f"skill_{i}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(state.ps))}
-    np.savez(path, meta=np.asarray(json.dumps(meta)),
-             key_data=np.asarray(jax.random.key_data(state.key)), **arrays)
+    arrays.update({f"stats_{i}": np.asarray(x) for i, x in enumerate(state.stats)})
+    arrays["key_data"] = np.asarray(jax.random.key_data(state.key))
+    write_atomically(path, lambda f: np.savez(f, meta=np.asarray(json.dumps(meta)), **arrays))
 
 
 def _read_skill_file(path: Path) -> tuple[dict, dict]:
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            meta = json.loads(str(data["meta"]))
-            arrays = {k: data[k] for k in data.files}
-    except _READ_ERRORS as err:
-        raise ValueError(f"{path}: cannot read skill file ({type(err).__name__}: {err})") from None
-    if not isinstance(meta, dict) or meta.get("format") != SKILL_FORMAT:
-        found = meta.get("format") if isinstance(meta, dict) else None
-        raise ValueError(f"{path}: not a {SKILL_FORMAT} file (format {found!r})")
+    meta, arrays = read_archive(path, "meta", "skill file")
+    if meta.get("format") != SKILL_FORMAT:
+        raise ValueError(f"{path}: not a {SKILL_FORMAT} file (format {meta.get('format')!r})")
     return meta, arrays
 
 
@@ -126,14 +180,16 @@ def load_skill(path, task=None) -> tuple[Learner, LearnerState, dict]:
     except (KeyError, TypeError, ValueError) as err:
         raise ValueError(f"{path}: cannot rebuild the learner ({type(err).__name__}: {err})"
                          ) from None
-    skill = learner.skill
-    template = jax.eval_shape(skill.init, jax.random.key(0), skill.default_params)
-    n = len(jax.tree.leaves(template))
-    leaves = [arrays.get(f"skill_{i}") for i in range(n)]
-    if any(x is None for x in leaves):
-        raise ValueError(f"{path}: skill file lacks arrays of the {skill.name} skill")
-    ps = jax.tree.unflatten(jax.tree.structure(template), _leaves_matching(path, template, leaves))
-    return learner, LearnerState(ps, key), meta
+    template = jax.eval_shape(learner.init, jax.random.key(0), make_params(learner))
+    parts = []
+    for prefix, part in (("skill", template.ps), ("stats", template.stats)):
+        n = len(jax.tree.leaves(part))
+        leaves = [arrays.get(f"{prefix}_{i}") for i in range(n)]
+        if any(x is None for x in leaves):
+            raise ValueError(f"{path}: skill file lacks the {prefix} arrays of this learner")
+        parts.append(jax.tree.unflatten(jax.tree.structure(part),
+                                        _leaves_matching(path, part, leaves)))
+    return learner, LearnerState(parts[0], key, parts[1]), meta
 
 
 def _flatten_state(state: LearnerState) -> list[np.ndarray]:
@@ -148,45 +204,70 @@ def save_checkpoint(path, tasks_done: int, state: LearnerState, history: TaskRec
     ``meta`` identifies the run (experiment, setting, seeds); ``load_checkpoint`` refuses
     a checkpoint whose meta differs.
     """
-    path = Path(path)
     arrays = {f"state_{i}": x for i, x in enumerate(_flatten_state(state))}
     arrays.update({f"history_{f}": np.asarray(v) for f, v in history._asdict().items()})
     header = {"format": CHECKPOINT_FORMAT, "tasks_done": int(tasks_done), "meta": meta}
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, header=np.asarray(json.dumps(header)), **arrays)
-    tmp.replace(path)
+    write_atomically(path, lambda f: np.savez(f, header=np.asarray(json.dumps(header)), **arrays))
 
 
-def load_checkpoint(path, template: LearnerState, meta: dict):
-    """Read a checkpoint written by ``save_checkpoint``.
+def read_checkpoint_header(path) -> dict:
+    """The header of a checkpoint (format, tasks_done, meta), read before anything is built."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"no checkpoint to resume from at {path}")
+    header, _ = read_archive(path, "header", "checkpoint")
+    if header.get("format") != CHECKPOINT_FORMAT or not isinstance(header.get("meta"), dict):
+        raise ValueError(f"{path}: not a {CHECKPOINT_FORMAT} file")
+    return header
 
-    Args:
-        path: the checkpoint file.
-        template: a batched LearnerState (or its ``jax.eval_shape``) of the run to resume.
-        meta: the run's identity; must equal the checkpoint's.
+
+def _check_history(path, history: dict, record, tasks_done: int) -> TaskRecord:
+    """History arrays (B, tasks_done, ...) of the record's dtypes, no NaN."""
+    fields = {}
+    for name, want in record._asdict().items():
+        arr = history.get(f"history_{name}")
+        shape = (want.shape[0], tasks_done) + want.shape[1:]
+        if arr is None or arr.shape != shape or arr.dtype != want.dtype:
+            got = None if arr is None else (arr.shape, str(arr.dtype))
+            raise ValueError(f"{path}: history {name} is {got}, expected {shape} {want.dtype}")
+        if np.issubdtype(arr.dtype, np.floating) and np.any(np.isnan(arr)):
+            raise ValueError(f"{path}: history {name} holds NaN")
+        fields[name] = arr
+    return TaskRecord(**fields)
+
+
+def load_checkpoint(path, learner: Learner, batch, meta: dict):
+    """Read a checkpoint written by ``save_checkpoint`` for this learner and batch.
+
+    Every field is checked before anything is returned: the identity (``meta``), tasks
+    done (a multiple of ``meta["chunk"]`` if given, at most the batch's tasks), the state's
+    arrays (shapes, dtypes, no NaN) and the history's ((B, tasks done, ...)).
 
     Returns:
-        (tasks_done, state, history).
+        (tasks_done, batched state, history as NumPy).
 
     Raises:
         ValueError: missing, corrupt or incompatible checkpoint (never a silent restart).
     """
-    path = Path(path)
-    if not path.exists():
-        raise ValueError(f"no checkpoint to resume from at {path}")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            header = json.loads(str(data["header"]))
-            if header.get("format") != CHECKPOINT_FORMAT:
-                raise ValueError(f"{path}: not a {CHECKPOINT_FORMAT} file")
-            leaves = [data[f"state_{i}"] for i in range(len(jax.tree.leaves(template)))]
-            history = TaskRecord(**{f: data[f"history_{f}"] for f in TaskRecord._fields})
-    except (*_READ_ERRORS, json.JSONDecodeError) as err:
-        raise ValueError(f"{path}: corrupt or unreadable checkpoint ({err})") from None
+    header = read_checkpoint_header(path)
+    _, arrays = read_archive(path, "header", "checkpoint")
     if header["meta"] != meta:
         raise ValueError(f"{path}: checkpoint is of another run: {header['meta']} != {meta}")
+    done, n_tasks, chunk = header.get("tasks_done"), batch.taus.shape[1], meta.get("chunk", 1)
+    if (isinstance(done, bool) or not isinstance(done, int) or not 0 < done <= n_tasks
+            or done % chunk):
+        raise ValueError(f"{path}: tasks_done {done!r} is not a multiple of {chunk} in "
+                         f"[1, {n_tasks}]")
+    template = jax.eval_shape(jax.vmap(learner.init), batch.keys, batch.params)
     key_template = template._replace(key=jax.eval_shape(jax.random.key_data, template.key))
-    state = jax.tree.unflatten(jax.tree.structure(key_template),
-                               _leaves_matching(path, key_template, leaves))
+    leaves = [arrays.get(f"state_{i}") for i in range(len(jax.tree.leaves(key_template)))]
+    if any(x is None for x in leaves):
+        raise ValueError(f"{path}: incompatible checkpoint (state arrays missing)")
+    leaves = _leaves_matching(path, key_template, leaves)
+    if any(jnp.issubdtype(x.dtype, jnp.floating) and bool(jnp.any(jnp.isnan(x))) for x in leaves):
+        raise ValueError(f"{path}: the learner state holds NaN")
+    state = jax.tree.unflatten(jax.tree.structure(key_template), leaves)
     state = state._replace(key=jax.random.wrap_key_data(state.key))
-    return int(header["tasks_done"]), state, history
+    record = jax.eval_shape(jax.vmap(learner.step), state, batch.taus[:, 0], batch.eval_taus,
+                            batch.params)[1]
+    return done, state, _check_history(path, arrays, record, done)

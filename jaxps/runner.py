@@ -71,8 +71,10 @@ def select_devices(devices="all") -> list:
     if devices is None or devices == "all":
         return visible
     if isinstance(devices, (list, tuple)):
+        if not devices:
+            raise ValueError("devices: an empty list of devices")
         return list(devices)
-    n = validation.positive_int("devices", devices)
+    n = validation.positive_int("devices", devices, maximum=None)
     if n > len(visible):
         raise ValueError(f"devices={n} but only {len(visible)} are visible: {visible}")
     return visible[:n]

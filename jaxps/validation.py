@@ -9,34 +9,43 @@ import numbers
 
 import numpy as np
 
+# Upper bounds of sizes: far above any real use, low enough that nothing sized by them
+# allocates more than this machine's memory before the bound is hit.
+MAX_LEARNERS = 1_000_000
+MAX_SIZE = 1_000_000
 
-def positive_int(name: str, value, minimum: int = 1) -> int:
-    """Return ``value`` as int if it is an integer >= ``minimum``; else raise naming ``name``."""
+
+def positive_int(name: str, value, minimum: int = 1, maximum: int | None = MAX_SIZE) -> int:
+    """Return ``value`` as int if it is an integer in [minimum, maximum]; else raise naming it."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise TypeError(f"{name} must be an integer, got {type(value).__name__} {value!r}")
     if value < minimum:
         raise ValueError(f"{name} must be >= {minimum}, got {value!r}")
+    if maximum is not None and value > maximum:
+        raise ValueError(f"{name} must be <= {maximum:,}, got {value:,}")
     return int(value)
 
 
-def positive_float(name: str, value, allow_zero: bool = False) -> float:
-    """Return ``value`` as float if finite and > 0 (>= 0 with allow_zero); else raise."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
-    value = float(value)
-    if not np.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ValueError(f"{name} must be finite and {bound}, got {value!r}")
-    return value
+FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 def finite_float(name: str, value) -> float:
-    """Return ``value`` as float if it is a finite real number; else raise naming ``name``."""
+    """Return ``value`` as float if it is a real number that float32 holds; else raise."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
     value = float(value)
     if not np.isfinite(value):
         raise ValueError(f"{name} must be finite, got {value!r}")
+    if abs(value) > FLOAT32_MAX:
+        raise ValueError(f"{name} = {value!r} overflows float32 (|x| <= {FLOAT32_MAX:.3g})")
+    return value
+
+
+def positive_float(name: str, value, allow_zero: bool = False) -> float:
+    """Return ``value`` as float if finite (in float32) and > 0 (>= 0 with allow_zero)."""
+    value = finite_float(name, value)
+    if value < 0 or (value == 0 and not allow_zero):
+        raise ValueError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
     return value
 
 
@@ -53,6 +62,8 @@ def bounds(name: str, low, high) -> tuple[np.ndarray, np.ndarray]:
         )
     if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
         raise ValueError(f"{name}: bounds must be finite, got low={low}, high={high}")
+    if np.any(np.abs(np.concatenate([low, high])) > FLOAT32_MAX):
+        raise ValueError(f"{name}: bounds overflow float32, got low={low}, high={high}")
     if not np.all(low < high):
         raise ValueError(f"{name}: need low < high elementwise, got low={low}, high={high}")
     return low, high
@@ -60,14 +71,24 @@ def bounds(name: str, low, high) -> tuple[np.ndarray, np.ndarray]:
 
 def array_shape(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
     """Check that ``value`` is a finite float array of exactly ``shape``; return it as NumPy."""
+    arr = real_array(name, value)
+    if arr.shape != tuple(shape):
+        raise ValueError(f"{name} must have shape {tuple(shape)}, got {arr.shape}")
+    return arr
+
+
+def real_array(name: str, value) -> np.ndarray:
+    """``value`` as a finite float64 array that float32 holds (no complex, no strings)."""
+    if isinstance(value, (str, bytes)) or np.iscomplexobj(value):
+        raise TypeError(f"{name} must be real numbers, got {type(value).__name__} {value!r}")
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as err:
         raise TypeError(f"{name} must be a numeric array ({err})") from None
-    if arr.shape != tuple(shape):
-        raise ValueError(f"{name} must have shape {tuple(shape)}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite")
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    if np.any(np.abs(arr) > FLOAT32_MAX):
+        raise ValueError(f"{name} overflows float32 (|x| <= {FLOAT32_MAX:.3g}), got {value!r}")
     return arr
 
 

@@ -9,6 +9,7 @@ the experiment's own figures) are written.
 from __future__ import annotations
 
 import dataclasses
+import fcntl
 import json
 import time
 from pathlib import Path
@@ -44,7 +45,7 @@ def _with_backend(setting: Setting, backend: str | None) -> Setting:
 
 def _write_outputs(out: Path, exp: Experiment, quick, learner, state, batch, history, scratch,
                    summary, say) -> None:
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    """Every file via a unique temporary name and a rename; summary.json last."""
     io.save_history(out / "history.npz", history, batch.params, scratch.n_rollouts)
     io.save_skill(out / "skill.npz", learner, jax.tree.map(lambda x: x[0], state),
                   extra={"experiment": exp.name, "quick": bool(quick)})
@@ -52,6 +53,8 @@ def _write_outputs(out: Path, exp: Experiment, quick, learner, state, batch, his
                              batch.params.alpha, title=f"{exp.name}: bootstrapping")
     if exp.figures is not None:
         exp.figures(out, learner, state, batch)
+    text = json.dumps(summary, indent=2).encode()
+    io.write_atomically(out / "summary.json", lambda f: f.write(text))
     say(f"  wrote {out}/summary.json, history.npz, skill.npz, rollouts.png")
 
 
@@ -88,45 +91,105 @@ def run_experiment(
     Returns:
         The summary dictionary (also written as ``out_dir/summary.json``).
     """
+    t_start = time.perf_counter()
     exp = get_experiment(name)
     say = print if progress else (lambda *_: None)
     setting = _with_backend(exp.setting(quick, efficient), backend)
-    n_seeds = validation.positive_int("seeds", setting.seeds if n_seeds is None else n_seeds)
+    n_seeds = validation.positive_int("seeds", setting.seeds if n_seeds is None else n_seeds,
+                                      maximum=validation.MAX_LEARNERS)
     chunk = _chunk(exp, quick, checkpoint_every)
     if resume and out_dir is None:
         raise ValueError("resume needs out_dir (where the checkpoint is)")
-    learner = setting.build()
-    params = make_params(learner, alpha=jnp.asarray(exp.alphas), **exp.params)
-    batch = make_batch(learner, seed, n_seeds, params)
-    n_learners = batch.keys.shape[0]
-    say(f"jaxps run {name}{' --quick' if quick else ''}: {n_learners} learners "
-        f"({n_seeds} seeds x {len(exp.alphas)} alphas), {setting.config.n_train_tasks} tasks, "
-        f"device {report.device_description()}")
-    out = None if out_dir is None else Path(out_dir)
+    n_learners = n_seeds * len(exp.alphas)
     run_id = {"experiment": name, "quick": bool(quick), "efficient": bool(efficient),
-              "backend": backend,
-              "n_seeds": int(n_seeds),
-              "seed": int(seed), "chunk": int(chunk), "n_learners": int(n_learners)}
-    on_chunk, start = None, None
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        ckpt = out / "checkpoint.npz"
-
-        def on_chunk(done, state, history):
-            io.save_checkpoint(ckpt, done, state, history, run_id)
-
+              "backend": backend, "n_seeds": int(n_seeds), "seed": int(seed),
+              "chunk": int(chunk), "n_learners": int(n_learners)}
+    out = None if out_dir is None else Path(out_dir)
+    with OutputFolder(out, resume) as folder:
         if resume:
-            template = jax.eval_shape(jax.vmap(learner.init), batch.keys, batch.params)
-            start = io.load_checkpoint(ckpt, template, run_id)
-            say(f"  resuming after task {start[0]} from {ckpt}")
-    state, history, timing = run_batch(learner, batch, chunk, progress=say if progress else None,
-                                       on_chunk=on_chunk, start=start, devices=devices)
-    say("  the search from home on the same tasks (reference) ...")
-    t0 = time.perf_counter()
-    scratch = run_scratch(learner, batch, len(exp.alphas), seed)
-    timing["scratch_wall_s"] = time.perf_counter() - t0
-    summary = report.summarize(name, learner, batch.params, history, scratch, timing, n_seeds)
-    if out is not None:
-        _write_outputs(out, exp, quick, learner, state, batch, history, scratch, summary, say)
+            complete = folder.check_resume(run_id, setting.config.n_train_tasks)
+            if complete is not None:
+                say(f"  the run in {out} is complete ({setting.config.n_train_tasks} tasks); "
+                    "nothing to resume")
+                return complete
+        learner = setting.build()
+        batch = make_batch(learner, seed, n_seeds,
+                           make_params(learner, alpha=jnp.asarray(exp.alphas), **exp.params))
+        say(f"jaxps run {name}{' --quick' if quick else ''}{' --efficient' if efficient else ''}"
+            f": {n_learners} learners ({n_seeds} seeds x {len(exp.alphas)} alphas), "
+            f"{setting.config.n_train_tasks} tasks, device {report.device_description()}")
+        start = None
+        if resume:
+            start = io.load_checkpoint(folder.checkpoint, learner, batch, run_id)
+            say(f"  resuming after task {start[0]} from {folder.checkpoint}")
+        on_chunk = None if out is None else (
+            lambda done, st, hist: io.save_checkpoint(folder.checkpoint, done, st, hist, run_id))
+        state, history, timing = run_batch(learner, batch, chunk,
+                                           progress=say if progress else None,
+                                           on_chunk=on_chunk, start=start, devices=devices)
+        say("  the seed's search from home on the same tasks (reference) ...")
+        t0 = time.perf_counter()
+        reference = _with_backend(exp.setting(quick), backend).build()  # no warm-start options
+        scratch = run_scratch(reference, batch, len(exp.alphas), seed)
+        timing["scratch_wall_s"] = time.perf_counter() - t0
+        timing["total_wall_s"] = time.perf_counter() - t_start
+        summary = report.summarize(name, learner, batch.params, history, scratch, timing,
+                                   n_seeds)
+        if out is not None:
+            _write_outputs(out, exp, quick, learner, state, batch, history, scratch, summary,
+                           say)
     say(report.format_summary(summary))
     return summary
+
+
+class OutputFolder:
+    """The output folder of one run, held with an exclusive lock while the run writes.
+
+    Entering checks that the folder can be written (before anything compiles) and takes
+    ``OUT/.jaxps.lock`` with ``flock``: a second run on the same folder fails at once with a
+    ValueError (the lock dies with its process, so a killed run leaves none behind).
+    """
+
+    def __init__(self, out: Path | None, resume: bool):
+        self.out, self.resume, self._lock = out, resume, None
+        self.checkpoint = None if out is None else out / "checkpoint.npz"
+
+    def __enter__(self) -> OutputFolder:
+        if self.out is None:
+            return self
+        if self.resume and not self.checkpoint.is_file():
+            raise ValueError(f"no checkpoint to resume from at {self.checkpoint}")
+        try:
+            self.out.mkdir(parents=True, exist_ok=True)
+            self._lock = open(self.out / ".jaxps.lock", "a+b")  # noqa: SIM115
+            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self._lock.close()
+            raise ValueError(f"another jaxps run is writing to {self.out}; wait for it or "
+                             "choose another --out") from None
+        except OSError as err:
+            raise ValueError(f"--out {self.out} cannot be written: {err.strerror or err}"
+                             ) from None
+        for name in ("summary.json", "history.npz", "skill.npz", "rollouts.png",
+                     "checkpoint.npz"):
+            if (self.out / name).is_dir():
+                raise ValueError(f"--out {self.out}: {name} is a directory")
+        return self
+
+    def check_resume(self, run_id: dict, n_tasks: int) -> dict | None:
+        """Check the checkpoint's identity before anything is built; the summary if complete."""
+        header = io.read_checkpoint_header(self.checkpoint)
+        if header["meta"] != run_id:
+            diff = {k: (header["meta"].get(k), v) for k, v in run_id.items()
+                    if header["meta"].get(k) != v}
+            raise ValueError(f"{self.checkpoint} is of another run: " + ", ".join(
+                f"{k} was {a!r}, now {b!r}" for k, (a, b) in diff.items())
+                + "; use another --out for a new run")
+        summary = self.out / "summary.json"
+        if header.get("tasks_done") == n_tasks and summary.is_file():
+            return json.loads(summary.read_text())
+        return None
+
+    def __exit__(self, *exc) -> None:
+        if self._lock is not None:
+            self._lock.close()  # releases the flock

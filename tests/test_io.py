@@ -80,24 +80,22 @@ def test_killed_run_resumes_to_the_same_history(tmp_path):
                           timeout=300)
     assert proc.returncode == -9, proc.stderr[-2000:]
     batch = make_batch(LEARNER, 0, 2, PARAMS)
-    template = jax.eval_shape(jax.vmap(LEARNER.init), batch.keys, batch.params)
-    start = io.load_checkpoint(ckpt, template, {"run": "test"})
+    start = io.load_checkpoint(ckpt, LEARNER, batch, {"run": "test"})
     assert start[0] == 4 and start[2].rollouts.shape == (2, 4)
     _, resumed, _ = run_batch(LEARNER, batch, 2, progress=None, start=start)
     _, uninterrupted, _ = run_batch(LEARNER, batch, 2, progress=None)
     for f in uninterrupted._fields:
         np.testing.assert_array_equal(getattr(resumed, f), getattr(uninterrupted, f), err_msg=f)
     with pytest.raises(ValueError, match="another run"):
-        io.load_checkpoint(ckpt, template, {"run": "other"})
-    wrong = jax.eval_shape(jax.vmap(LEARNER.init), *jax.tree.map(lambda x: x[:1],
-                                                                  (batch.keys, batch.params)))
+        io.load_checkpoint(ckpt, LEARNER, batch, {"run": "other"})
+    one_learner = jax.tree.map(lambda x: x[:1], batch)
     with pytest.raises(ValueError, match="incompatible"):
-        io.load_checkpoint(ckpt, wrong, {"run": "test"})
+        io.load_checkpoint(ckpt, LEARNER, one_learner, {"run": "test"})
     ckpt.write_bytes(ckpt.read_bytes()[:100])
-    with pytest.raises(ValueError, match="corrupt"):
-        io.load_checkpoint(ckpt, template, {"run": "test"})
+    with pytest.raises(ValueError, match="cannot read checkpoint"):
+        io.load_checkpoint(ckpt, LEARNER, batch, {"run": "test"})
     with pytest.raises(ValueError, match="no checkpoint"):
-        io.load_checkpoint(tmp_path / "missing.npz", template, {"run": "test"})
+        io.load_checkpoint(tmp_path / "missing.npz", LEARNER, batch, {"run": "test"})
 
 
 def test_cli_resume_without_checkpoint_is_an_error(tmp_path):

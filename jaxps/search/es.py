@@ -121,7 +121,7 @@ def es_search(num_dims: int, strategy: str = "cma_es", pop_size: int | None = No
     if pop_size is None:
         pop_size = default_pop_size(num_dims)
         pop_size += pop_size % 2 if even else 0
-    pop_size = validation.positive_int("search pop_size", pop_size, minimum=2)
+    pop_size = validation.positive_int("search pop_size", pop_size, minimum=2, maximum=100_000)
     if even and pop_size % 2:
         raise ValueError(f"pop_size must be even for {strategy}, got {pop_size}")
     if learning_rate is None:

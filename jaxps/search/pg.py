@@ -97,7 +97,7 @@ def pg_search(num_dims: int, pop_size: int = 16, max_generations: int = 100,
         Search named ``pg``.
     """
     num_dims = validation.positive_int("search num_dims", num_dims)
-    pop_size = validation.positive_int("search pop_size", pop_size, minimum=2)
+    pop_size = validation.positive_int("search pop_size", pop_size, minimum=2, maximum=100_000)
     if antithetic and pop_size % 2:
         raise ValueError(f"pop_size must be even for antithetic sampling, got {pop_size}")
     std_learning_rate = validation.positive_float("std_learning_rate", std_learning_rate)

@@ -28,6 +28,8 @@ class Skill(NamedTuple):
         uncertainty: (state, tau (E,)) -> () how little the skill knows about τ
             (larger = less known; e.g. the ELM's predictive variance factor hᵀPh).
         complexity: (state) -> () model complexity (‖W_out‖ for the ELM).
+        param_ranges: {param name: (low, high, why)}: the values ``make_params`` accepts
+            (closed interval), with the reason given when it refuses one.
     """
 
     name: str
@@ -38,3 +40,4 @@ class Skill(NamedTuple):
     update: Callable[[Any, jax.Array, jax.Array, Any], Any]
     uncertainty: Callable[[Any, jax.Array], jax.Array]
     complexity: Callable[[Any], jax.Array]
+    param_ranges: dict = {}

@@ -53,11 +53,29 @@ def elm_skill(task: Task, n_hidden: int = 30, input_scale: float = 2.0,
         return elm.init(key, params.ridge)
 
     def update(state: ELMState, tau, offset, params: ELMParams) -> ELMState:
-        return elm.update(state, tau, offset, params.forgetting)
+        return elm.update(state, tau, offset, params.forgetting, params.ridge)
 
     def uncertainty(state: ELMState, tau):
         h = elm.features(state, tau)
         return h @ state.p @ h
 
     default = ELMParams(jnp.float32(ridge), jnp.float32(forgetting))
-    return Skill("elm", config, default, init, elm.predict, update, uncertainty, readout_norm)
+    return Skill("elm", config, default, init, elm.predict, update, uncertainty, readout_norm,
+                 param_ranges=param_ranges(dtype))
+
+
+MIN_RIDGE = {"float32": 1e-6, "float64": 1e-12}
+MIN_FORGETTING = 0.5
+
+
+def param_ranges(dtype: str) -> dict:
+    """What the OS-ELM update keeps finite and positive definite (tested in
+    tests/test_reliability.py): below these, P₀ = I/γ or its growth by 1/λ per update
+    outruns the float type."""
+    return {
+        "ridge": (MIN_RIDGE[dtype], 1e6, f"in {dtype} the RLS matrix P₀ = I/γ loses "
+                  "positive definiteness for smaller γ (use dtype='float64' inside "
+                  "jax.enable_x64 for γ down to 1e-12)"),
+        "forgetting": (MIN_FORGETTING, 1.0, "below 0.5 a sample's weight halves with every "
+                       "update, and the skill forgets faster than a task sequence teaches it"),
+    }
