@@ -1,31 +1,47 @@
 #!/usr/bin/env bash
-# The GPU runs that benchmarks/README.md still needs, one step per device call (each fits
-# the 10-minute limit of a call). On the device machine, in the repo root, with .whl
-# carried (and .gl, the GL loader .debs of the device README, for the rendered frame):
+# The GPU runs that benchmarks/README.md still needs, one step per invocation. On the
+# device machine, in the repo root, with .whl carried (and .gl, the GL loader .debs of the
+# device README, for the rendered frame):
 #   bash benchmarks/run_gpu.sh STEP [OUT]
-#   reaching    jaxps run reaching (full setting; --resume continues a cut run)
-#   throughput  benchmarks/throughput.py (batches 16, 1024, 16384)
-#   rollouts    benchmarks/rollout_counts.py --task reaching --tasks 50
+#   reaching    jaxps run reaching --backend mjx (full setting), then with --efficient
+#   rollouts    benchmarks/rollout_counts.py --task reaching --tasks 50 --efficient (MJX)
+#   throughput  benchmarks/throughput.py --profile (MJX on the GPU and MuJoCo's C engine on
+#               all CPU cores, batches 16 ... 16384)
 #   scaling     benchmarks/scaling.py on the planar arm (learners up to 65536)
-# reaching and rollouts only count rollouts, so they may share one GPU as two processes:
-#   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.4; source benchmarks/gpu_setup.sh
-#   bash benchmarks/run_gpu.sh reaching R & bash benchmarks/run_gpu.sh rollouts R; wait
+#   all         reaching and rollouts side by side (two processes), then throughput, then
+#               scaling: the whole list in one call
+# reaching and rollouts only count rollouts, so they may share one GPU as two processes;
 # throughput and scaling time things: run each alone.
 set -euo pipefail
-step=${1:?step: reaching|throughput|rollouts|scaling}
+step=${1:?step: reaching|throughput|rollouts|scaling|all}
 out=${2:-${OUT:-results/gpu}}
 export PYTHONUNBUFFERED=1
-source "$(dirname "$0")/gpu_setup.sh" > /dev/null
+here=$(dirname "$0")
+source "$here/gpu_setup.sh" > /dev/null
 mkdir -p "$out"
+run() {
+  case "$1" in
+    reaching)
+      for flag in "" --efficient; do
+        dir="$out/reaching${flag:+-efficient}"
+        resume=(); [ -f "$dir/checkpoint.npz" ] && resume=(--resume)
+        python3 -m jaxps.cli run reaching --backend mjx $flag --out "$dir" "${resume[@]}"
+      done ;;
+    throughput) python3 "$here/throughput.py" --profile --out "$out/throughput.json" ;;
+    rollouts) python3 "$here/rollout_counts.py" --task reaching --tasks 50 --efficient \
+                --out "$out/rollout_counts_reaching.json" ;;
+    scaling) python3 "$here/scaling.py" --task planar-arm \
+               --sizes 8 64 512 4096 16384 65536 --out "$out/scaling.json" ;;
+    *) echo "unknown step $1" >&2; return 2 ;;
+  esac 2>&1 | grep -v "warp"
+}
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
-case "$step" in
-  reaching)
-    resume=(); [ -f "$out/reaching/checkpoint.npz" ] && resume=(--resume)
-    python3 -m jaxps.cli run reaching --out "$out/reaching" "${resume[@]}" ;;
-  throughput) python3 benchmarks/throughput.py --out "$out/throughput.json" ;;
-  rollouts) python3 benchmarks/rollout_counts.py --task reaching --tasks 50 \
-              --out "$out/rollout_counts_reaching.json" ;;
-  scaling) python3 benchmarks/scaling.py --task planar-arm --sizes 8 64 512 4096 16384 65536 \
-             --out "$out/scaling.json" ;;
-  *) echo "unknown step $step" >&2; exit 2 ;;
-esac 2>&1 | grep -v "warp"
+if [ "$step" = all ]; then
+  (export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45; run reaching > "$out/reaching.log") &
+  (export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45; run rollouts > "$out/rollouts.log")
+  wait
+  run throughput > "$out/throughput.log"
+  run scaling > "$out/scaling.log"
+else
+  run "$step"
+fi

@@ -13,8 +13,8 @@ Same model, horizon T and controls (the DMP trajectories of random θ) everywher
   its sensors, T + 1 steps, all cores): ``jaxps c`` / this = 1 − the callback's overhead;
 * ``jaxps mjx``: ``make_reaching(backend="mjx")`` (on a CPU only at small batches);
 * ``generation <backend>``: one CMA-ES generation of B/Nλ learners (ask, DMP, rollouts,
-  tell, bookkeeping) on that backend; 1 − its rollouts/s over the backend's = the
-  learner's overhead.
+  tell, bookkeeping) on that backend (MJX: at the largest batch only); 1 − its rollouts/s
+  over the backend's = the learner's overhead.
 
 Timings are medians of ``--repeats`` calls after one warm-up call, whose time (compile
 included) is ``compile_s``. With ``--profile`` the MJX rollout at the largest batch is
@@ -172,6 +172,8 @@ def main(argv=None):
                 continue
             reward = jax.jit(lambda th, t=task: t.rollout_reward(th, jnp.asarray(TAU))[0])
             record(f"jaxps {name}", b, *timed(lambda th=thetas, f=reward: f(th), args.repeats))
+            if name == "mjx" and b != max(batches):
+                continue  # each MJX shape is a long compile: the generation at the largest only
             gen, pop = generation_fn(task, max(1, b // 13))
             first, t = timed(gen, args.repeats)
             record(f"generation {name}", b, first, t, max(1, b // 13) * pop)

@@ -92,10 +92,7 @@ def make_elm(
         dtype: float dtype of the state (use float64 under ``jax.enable_x64`` for tiny gamma).
 
     Returns:
-        ELM (init, features, predict, update, fit).
-
-    Raises:
-        ValueError: bad sizes or bounds.
+        ELM (init, features, predict, update, fit); ValueError for bad sizes or bounds.
     """
     low, high = validation.bounds("task bounds", task_low, task_high)
     validation.positive_int("ELM n_hidden", n_hidden, maximum=4096)  # P is N_H x N_H
@@ -134,9 +131,8 @@ def make_elm(
         w_out = state.w_out + jnp.outer(y.astype(dtype) - state.w_out @ h, gain)
         p = (state.p - jnp.outer(gain, ph)) / forgetting
         p = 0.5 * (p + p.T)
-        if gamma is not None:  # forgetting: keep trace(P) <= trace(P_0) = N_H / gamma
-            scale = jnp.minimum(1.0, n_hidden / (gamma * jnp.trace(p)))
-            p = jnp.where(forgetting < 1.0, p * scale, p)
+        if gamma is not None:
+            p = jnp.where(forgetting < 1.0, capped_trace(p, n_hidden / gamma), p)
         return state._replace(w_out=w_out, p=p, n_updates=state.n_updates + 1)
 
     def fit(state: ELMState, taus: jax.Array, ys: jax.Array, gamma) -> ELMState:
@@ -154,6 +150,11 @@ def make_elm(
         return state._replace(w_out=w_out, p=0.5 * (p + p.T), n_updates=jnp.int32(taus.shape[0]))
 
     return ELM(n_hidden, n_out, init, features, predict, update, fit)
+
+
+def capped_trace(p: jax.Array, max_trace) -> jax.Array:
+    """P scaled down to trace(P) <= max_trace (constant-trace forgetting)."""
+    return p * jnp.minimum(1.0, max_trace / jnp.trace(p))
 
 
 def readout_norm(state: ELMState) -> jax.Array:

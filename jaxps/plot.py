@@ -13,12 +13,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
-def _band(ax, x, values, label, color=None, log=False):
+def _band(ax, x, values, label, color=None, log=False, zorder=2):
     values = np.asarray(values, dtype=float)
     med = np.median(values, axis=0)
     q25, q75 = np.percentile(values, [25, 75], axis=0)
-    (line,) = ax.plot(x, med, label=label, color=color, lw=1.8)
-    ax.fill_between(x, q25, q75, color=line.get_color(), alpha=0.2, lw=0)
+    (line,) = ax.plot(x, med, label=label, color=color, lw=1.5, zorder=zorder, alpha=0.9)
+    ax.fill_between(x, q25, q75, color=line.get_color(), alpha=0.15, lw=0, zorder=zorder - 1)
     if log:
         ax.set_yscale("log")
     return line
@@ -35,16 +35,20 @@ def plot_rollouts_per_task(ax, rollouts, scratch=None, groups=None, group_label=
     """
     rollouts = np.asarray(rollouts)
     x = np.arange(1, rollouts.shape[1] + 1)
+    if scratch is not None:
+        _band(ax, x, np.atleast_2d(scratch), "search from home, no PS", color="0.45", log=True,
+              zorder=2)
     if groups is None:
-        _band(ax, x, rollouts, "bootstrapped PS", log=True)
+        _band(ax, x, rollouts, "bootstrapped PS", log=True, zorder=4)
     else:
         groups = np.asarray(groups)
-        for g in np.unique(groups):
-            _band(ax, x, rollouts[groups == g], f"PS, {group_label}={g:g}", log=True)
-    if scratch is not None:
-        _band(ax, x, np.atleast_2d(scratch), "CMA-ES from scratch", color="0.4", log=True)
+        for i, g in enumerate(np.unique(groups)):  # later conditions on top
+            _band(ax, x, rollouts[groups == g], f"PS, {group_label}={g:g}", log=True,
+                  zorder=4 + i)
+    ax.axhline(1, color="k", ls=":", lw=1, zorder=1)
+    ax.text(x[-1], 1.08, "PS alone solves it (1 rollout)", ha="right", va="bottom", fontsize=7)
     ax.set_xlabel("training task")
-    ax.set_ylabel("rollouts per task")
+    ax.set_ylabel("rollouts per task (median, IQR band)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     return ax
@@ -62,21 +66,23 @@ def plot_eval_success(ax, success, groups=None, group_label="α"):
             _band(ax, x, success[groups == g], f"{group_label}={g:g}")
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlabel("training task")
-    ax.set_ylabel("held-out success rate")
+    ax.set_ylabel("held-out success of PS alone (median, IQR)")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     return ax
 
 
 def save_summary_figure(path, history, scratch_rollouts, groups=None, title=None):
-    """Two panels: rollouts per task (log) and held-out success; written to ``path``."""
+    """Two panels: rollouts per task (log) and held-out success; written to ``path`` (a
+    file name or a binary file object)."""
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
     plot_rollouts_per_task(ax1, history.rollouts, scratch_rollouts, groups)
     plot_eval_success(ax2, history.eval_success_rate, groups)
-    if title:
-        fig.suptitle(title)
+    n = np.asarray(history.rollouts).shape[0]
+    fig.suptitle(f"{title + ': ' if title else ''}{n} learners; lines are medians over "
+                 "learners, bands their interquartile range", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, format="png")  # a path or a binary file object
     plt.close(fig)
 
 

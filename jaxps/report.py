@@ -20,8 +20,14 @@ def device_description() -> str:
     return f"{dev.platform}: {kind} x{jax.device_count()}"
 
 
+def f32(x) -> float:
+    """A float32 value as the shortest decimal that reads back to it (0.001, not
+    0.0010000000474974513), for JSON."""
+    return float(str(np.float32(x)))
+
+
 def _median_curve(x: np.ndarray) -> list[float]:
-    return [float(v) for v in np.median(x, axis=0)]
+    return [f32(v) for v in np.median(x, axis=0)]
 
 
 def tail_comparison(rollouts, scratch, n_tail=20) -> dict:
@@ -40,12 +46,12 @@ def _conditions(history, alphas) -> dict:
     out = {}
     for a in np.unique(alphas):
         sel = alphas == a
-        out[f"{a:g}"] = {
-            "alpha": float(a),
+        out[f"{f32(a):g}"] = {
+            "alpha": f32(a),
             "n_learners": int(sel.sum()),
             "total_rollouts": float(np.median(rollouts[sel].sum(axis=1))),
-            "final_eval_success_rate": float(np.median(history.eval_success_rate[sel, -1])),
-            "final_eval_error": float(np.median(history.eval_error[sel, -1])),
+            "final_eval_success_rate": f32(np.median(history.eval_success_rate[sel, -1])),
+            "final_eval_error": f32(np.median(history.eval_error[sel, -1])),
         }
     return out
 
@@ -63,12 +69,13 @@ def summarize(exp_name, learner, params, history, scratch, timing, n_seeds) -> d
         "first_chunk_s": timing["first_chunk_s"],
         "compile_s": timing["compile_s"],
         "scratch_wall_s": timing.get("scratch_wall_s"),
+        "total_wall_s": timing.get("total_wall_s"),
         "n_learners": int(rollouts.shape[0]),
         "n_seeds": int(n_seeds),
         "n_train_tasks": int(rollouts.shape[1]),
         "n_eval_tasks": int(learner.config.n_eval_tasks),
-        "reward_threshold": float(np.asarray(params.reward_threshold)[0]),
-        "alphas": sorted({float(a) for a in alphas}),
+        "reward_threshold": f32(np.asarray(params.reward_threshold)[0]),
+        "alphas": sorted({f32(a) for a in alphas}),
         "task": {"name": learner.task.name, **learner.task.config},
         "skill": part_spec(learner.skill),
         "search": part_spec(learner.search),
@@ -77,7 +84,7 @@ def summarize(exp_name, learner, params, history, scratch, timing, n_seeds) -> d
         "rollouts_per_task": _median_curve(rollouts),
         "eval_success_rate": _median_curve(history.eval_success_rate),
         "eval_error": _median_curve(history.eval_error),
-        "final_eval_success_rate": float(np.median(history.eval_success_rate[:, -1])),
+        "final_eval_success_rate": f32(np.median(history.eval_success_rate[:, -1])),
         "total_rollouts": float(np.median(rollouts.sum(axis=1))),
         "scratch_rollouts_per_task": _median_curve(np.asarray(scratch.n_rollouts)),
         "scratch_success_rate": float(np.mean(scratch.solved)),
@@ -98,8 +105,12 @@ def format_summary(summary: dict) -> str:
         ("rollouts/task, scratch", f"{np.median(s):.1f}"),
         ("total rollouts (median)", f"{summary['total_rollouts']:.0f}"),
         ("scratch total (median)", f"{np.sum(s):.0f}"),
-        (f"last {tail} tasks: PS / scratch", f"{summary['tail_ratio_ps_over_scratch']:.3f}"),
+        (f"last {tail} tasks: median rollouts", f"{summary['tail_median_rollouts']:g} with PS"),
+        ("   against, from home, no PS", f"{summary['scratch_tail_median_rollouts']:g}"),
         ("final held-out success", f"{summary['final_eval_success_rate']:.2f}"),
         ("learners' wall time [s]", f"{summary['wall_s']:.1f}"),
+        ("  of which compile [s]", f"{summary['compile_s']:.1f}"),
+        ("reference (no PS) [s]", f"{summary['scratch_wall_s'] or 0:.1f}"),
+        ("whole command [s]", f"{summary['total_wall_s'] or 0:.1f}"),
     ]
     return "\n".join([f"{'':32s}{'value':>12s}"] + [f"{k:32s}{v:>12s}" for k, v in rows])

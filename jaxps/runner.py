@@ -187,8 +187,11 @@ def run_batch(
     compiled = run_chunk.lower(state, batch.taus[:, :chunk], batch.eval_taus,
                                batch.params).compile()
     compile_s = time.perf_counter() - t_compile
+    if progress is not None:
+        progress(f"  compiled a chunk of {chunk} tasks for {n_real} learners in {compile_s:.1f} s")
     while done < n_tasks:
         taus = batch.taus[:, done:done + chunk]
+        t_chunk = time.perf_counter()
         state, record = compiled(state, taus, batch.eval_taus, batch.params)
         record = jax.tree.map(lambda x: np.asarray(x)[:n_real], record)
         if first_chunk_s is None:
@@ -199,8 +202,8 @@ def run_batch(
             progress(
                 f"  tasks {done:4d}/{n_tasks} | median rollouts/task "
                 f"{np.median(record.rollouts):7.1f} | held-out success "
-                f"{np.median(record.eval_success_rate[:, -1]):.2f} | "
-                f"{time.perf_counter() - t0:6.1f} s"
+                f"{np.median(record.eval_success_rate[:, -1]):.2f} | chunk "
+                f"{time.perf_counter() - t_chunk:6.1f} s | total {time.perf_counter() - t0:6.1f} s"
             )
         if on_chunk is not None:
             on_chunk(done, _real(state, n_real), _concat_history(parts))

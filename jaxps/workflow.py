@@ -34,6 +34,10 @@ def _chunk(exp: Experiment, quick: bool, checkpoint_every: int | None) -> int:
     return chunk
 
 
+def _params(learner, exp: Experiment):
+    return make_params(learner, alpha=jnp.asarray(exp.alphas), **exp.params)
+
+
 def _with_backend(setting: Setting, backend: str | None) -> Setting:
     if backend is None:
         return setting
@@ -47,10 +51,12 @@ def _write_outputs(out: Path, exp: Experiment, quick, learner, state, batch, his
                    summary, say) -> None:
     """Every file via a unique temporary name and a rename; summary.json last."""
     io.save_history(out / "history.npz", history, batch.params, scratch.n_rollouts)
+    made_by = (f"jaxps run {exp.name}{' --quick' if quick else ''} (learner 0 of "
+               f"{summary['n_learners']}, {summary['device']}, {summary['date']})")
     io.save_skill(out / "skill.npz", learner, jax.tree.map(lambda x: x[0], state),
-                  extra={"experiment": exp.name, "quick": bool(quick)})
-    plot.save_summary_figure(out / "rollouts.png", history, scratch.n_rollouts,
-                             batch.params.alpha, title=f"{exp.name}: bootstrapping")
+                  extra={"experiment": exp.name, "quick": bool(quick), "made_by": made_by})
+    io.write_atomically(out / "rollouts.png", lambda f: plot.save_summary_figure(
+        f, history, scratch.n_rollouts, batch.params.alpha, title=exp.name))
     if exp.figures is not None:
         exp.figures(out, learner, state, batch)
     text = json.dumps(summary, indent=2).encode()
@@ -113,8 +119,7 @@ def run_experiment(
                     "nothing to resume")
                 return complete
         learner = setting.build()
-        batch = make_batch(learner, seed, n_seeds,
-                           make_params(learner, alpha=jnp.asarray(exp.alphas), **exp.params))
+        batch = make_batch(learner, seed, n_seeds, _params(learner, exp))
         say(f"jaxps run {name}{' --quick' if quick else ''}{' --efficient' if efficient else ''}"
             f": {n_learners} learners ({n_seeds} seeds x {len(exp.alphas)} alphas), "
             f"{setting.config.n_train_tasks} tasks, device {report.device_description()}")
@@ -122,11 +127,10 @@ def run_experiment(
         if resume:
             start = io.load_checkpoint(folder.checkpoint, learner, batch, run_id)
             say(f"  resuming after task {start[0]} from {folder.checkpoint}")
-        on_chunk = None if out is None else (
-            lambda done, st, hist: io.save_checkpoint(folder.checkpoint, done, st, hist, run_id))
         state, history, timing = run_batch(learner, batch, chunk,
                                            progress=say if progress else None,
-                                           on_chunk=on_chunk, start=start, devices=devices)
+                                           on_chunk=folder.saver(run_id), start=start,
+                                           devices=devices)
         say("  the seed's search from home on the same tasks (reference) ...")
         t0 = time.perf_counter()
         reference = _with_backend(exp.setting(quick), backend).build()  # no warm-start options
@@ -175,6 +179,12 @@ class OutputFolder:
             if (self.out / name).is_dir():
                 raise ValueError(f"--out {self.out}: {name} is a directory")
         return self
+
+    def saver(self, run_id: dict):
+        """``on_chunk`` for ``run_batch``: a checkpoint after every chunk (None: no folder)."""
+        if self.out is None:
+            return None
+        return lambda done, st, hist: io.save_checkpoint(self.checkpoint, done, st, hist, run_id)
 
     def check_resume(self, run_id: dict, n_tasks: int) -> dict | None:
         """Check the checkpoint's identity before anything is built; the summary if complete."""

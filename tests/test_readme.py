@@ -44,3 +44,11 @@ def test_readme_own_task_example_runs_and_learns():
     assert rollouts.shape == (40,)
     assert np.median(rollouts[-10:]) <= 0.1 * np.median(rollouts[:10])  # PS takes over
     assert float(namespace["history"].eval_success_rate[-1]) >= 0.7
+
+
+def test_readme_callback_example_runs_and_learns():
+    namespace: dict = {}
+    exec(compile(readme_code("A simulator of your own"), "README.md", "exec"), namespace)  # noqa: S102
+    rollouts = namespace["history"].rollouts
+    assert rollouts.shape == (30,)
+    assert np.median(rollouts[-10:]) <= 0.1 * np.median(rollouts[:10])

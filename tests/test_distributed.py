@@ -1,0 +1,95 @@
+"""Two processes on localhost through jax.distributed, 2 simulated CPU devices each: the
+learners sharded over the 4 global devices give the same rollouts as one process, and a
+two-process run killed after a checkpoint resumes to the same history."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+from _tiny import LEARNER, PARAMS
+
+from jaxps import make_batch, run_batch
+
+TESTS = os.path.dirname(os.path.abspath(__file__))
+CHILD = textwrap.dedent("""
+    import json, os, signal, sys
+    import jax
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(coordinator_address=sys.argv[1], num_processes=2,
+                               process_id=int(sys.argv[2]))
+    sys.path.insert(0, {tests!r})
+    from _tiny import LEARNER, PARAMS
+    from jaxps import io, make_batch, run_batch
+    assert jax.device_count() == 4 and jax.local_device_count() == 2
+    ckpt, kill_after, resume = sys.argv[3], int(sys.argv[4]), sys.argv[5] == "resume"
+    batch = make_batch(LEARNER, 0, 5, PARAMS)  # 5 learners on 4 devices: padded to 8
+    start = io.load_checkpoint(ckpt, LEARNER, batch, {{"run": "mp"}}) if resume else None
+
+    def on_chunk(done, state, history):
+        if jax.process_index() == 0:
+            io.save_checkpoint(ckpt, done, state, history, {{"run": "mp"}})
+        if done == kill_after:
+            os.kill(os.getpid(), signal.SIGKILL)
+
+    _, hist, _ = run_batch(LEARNER, batch, 3, progress=None, on_chunk=on_chunk, start=start,
+                           devices="all")
+    print("RESULT " + json.dumps({{"rollouts": hist.rollouts.tolist(),
+                                  "consolidated": hist.consolidated.tolist(),
+                                  "r_opt": hist.r_opt.tolist()}}), flush=True)
+""").format(tests=TESTS)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def launch(ckpt, kill_after=0, resume=False):
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+           "JAX_PLATFORMS": "cpu"}
+    address = f"127.0.0.1:{free_port()}"
+    return [subprocess.Popen([sys.executable, "-c", CHILD, address, str(i), str(ckpt),
+                              str(kill_after), "resume" if resume else "new"], env=env,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            for i in range(2)]
+
+
+def results(procs, timeout=240):
+    out = []
+    for p in procs:
+        stdout, stderr = p.communicate(timeout=timeout)
+        line = next((ln for ln in stdout.splitlines() if ln.startswith("RESULT ")), None)
+        assert p.returncode == 0 and line, stderr[-3000:]
+        out.append(json.loads(line[len("RESULT "):]))
+    return out
+
+
+def test_two_processes_equal_one_and_resume_after_a_kill(tmp_path):
+    batch = make_batch(LEARNER, 0, 5, PARAMS)
+    _, reference, _ = run_batch(LEARNER, batch, 3, progress=None)
+    # an uninterrupted two-process run: both processes see the whole history
+    for res in results(launch(tmp_path / "a.npz")):
+        np.testing.assert_array_equal(res["rollouts"], reference.rollouts)
+        np.testing.assert_array_equal(res["consolidated"], reference.consolidated)
+        np.testing.assert_allclose(res["r_opt"], reference.r_opt, rtol=1e-4, atol=1e-6)
+    # killed after the first chunk's checkpoint (both processes), then resumed
+    ckpt = tmp_path / "b.npz"
+    killed = launch(ckpt, kill_after=3)
+    deadline = time.time() + 240
+    while any(p.poll() is None for p in killed) and time.time() < deadline:
+        time.sleep(0.2)
+    for p in killed:  # a process whose peer died may hang in a collective: end it
+        if p.poll() is None:
+            p.send_signal(signal.SIGKILL)
+        p.communicate()
+    assert ckpt.exists()
+    for res in results(launch(ckpt, resume=True)):
+        np.testing.assert_array_equal(res["rollouts"], reference.rollouts)
+        np.testing.assert_array_equal(res["consolidated"], reference.consolidated)
