@@ -75,6 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
                           "auto = C on a CPU, MJX on a GPU (default)")
     run.add_argument("--efficient", action="store_true",
                      help="turn on the warm-start options that pay (see benchmarks/README.md)")
+    run.add_argument("--distributed", action="store_true",
+                     help="one of several processes (hosts): jax.distributed from SLURM or "
+                          "JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID; "
+                          "process 0 writes")
     return parser
 
 
@@ -90,6 +94,12 @@ def _flags(message: str) -> str:
 
 
 def _run(args) -> int:
+    if args.distributed:
+        from jaxps import distributed
+
+        index, count = distributed.initialize()
+        if index:
+            print(f"jaxps: process {index} of {count} joined; process 0 reports", flush=True)
     from jaxps import experiments, workflow
 
     if args.name not in experiments.EXPERIMENTS:
@@ -100,7 +110,7 @@ def _run(args) -> int:
                             seed=args.seed, progress=not args.quiet,
                             checkpoint_every=args.checkpoint_every, resume=args.resume,
                             devices=args.devices, backend=args.backend,
-                            efficient=args.efficient)
+                            efficient=args.efficient, distributed=args.distributed)
     return 0
 
 

@@ -95,6 +95,40 @@ def learner_sharding(devices) -> NamedSharding:
     return NamedSharding(Mesh(np.asarray(devices), ("learners",)), PartitionSpec("learners"))
 
 
+def to_global(tree, sharding: NamedSharding):
+    """Put host values (the same on every process) on the devices of ``sharding``.
+
+    One process: ``jax.device_put``. Several (``jax.distributed``): each process supplies
+    the shards its own devices hold (``jax.make_array_from_callback``); PRNG keys travel as
+    their key data.
+    """
+    if jax.process_count() == 1:
+        return jax.device_put(tree, sharding)
+
+    def one(x):
+        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+            return jax.random.wrap_key_data(one(jax.random.key_data(x)))
+        x = np.asarray(x)
+        return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+    return jax.tree.map(one, tree)
+
+
+def to_host(tree):
+    """The whole of every array on every process (a collective with several processes:
+    every process must call it); one process: unchanged."""
+    if jax.process_count() == 1:
+        return tree
+    from jax.experimental import multihost_utils
+
+    def one(x):
+        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+            return jax.random.wrap_key_data(jnp.asarray(one(jax.random.key_data(x))))
+        return multihost_utils.process_allgather(x, tiled=True)
+
+    return jax.tree.map(one, tree)
+
+
 def shard_batch(batch: Batch, devices) -> tuple[Batch, int]:
     """Pad the learner axis to a multiple of the device count and shard it over devices.
 
@@ -103,12 +137,12 @@ def shard_batch(batch: Batch, devices) -> tuple[Batch, int]:
     """
     n_real = batch.keys.shape[0]
     n_total = n_real + (-n_real) % len(devices)
-    sharding = learner_sharding(devices)
-    return jax.device_put(pad_learners(batch, n_total), sharding), n_real
+    return to_global(pad_learners(batch, n_total), learner_sharding(devices)), n_real
 
 
 def _real(state: LearnerState, n_real: int) -> LearnerState:
-    return jax.tree.map(lambda x: x[:n_real], state)
+    """The real learners' state, whole on every process."""
+    return jax.tree.map(lambda x: x[:n_real], to_host(state))
 
 
 _SCRATCH: dict[Callable, Callable] = {}
@@ -132,6 +166,17 @@ def _concat_history(parts: list[TaskRecord]) -> TaskRecord:
     return jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *parts)
 
 
+def _starting_point(learner: Learner, batch: Batch, start, sharding):
+    """(tasks done, state laid out like the batch, history parts) of a new or resumed run."""
+    if start is None:
+        return 0, _batched(learner.init, sharding)(batch.keys, batch.params), []
+    done, state, history = start
+    state = pad_learners(state, batch.keys.shape[0])  # resume on a padded batch
+    if sharding is not None:
+        state = to_global(state, sharding)
+    return done, state, [] if history is None else [history]
+
+
 def run_batch(
     learner: Learner,
     batch: Batch,
@@ -153,7 +198,11 @@ def run_batch(
         start: (tasks done, state, history) to resume from, as ``on_chunk`` received them.
         devices: None (default device), ``"all"``, an int N or a list: the learner axis is
             padded to a multiple of the device count and sharded over them
-            (``jax.sharding``); results are returned for the real learners only.
+            (``jax.sharding``); results are returned for the real learners only. With
+            several processes (``jax.distributed``) "all" spans every host's devices; every
+            process then calls this with the same batch (and ``on_chunk`` set on all or
+            on none: gathering the state for it is a collective) and gets the whole
+            results.
 
     Returns:
         (final state, history with fields (B, N, ...) as NumPy, timing dict with
@@ -174,14 +223,7 @@ def run_batch(
     # the chunk compiled ahead of time (to time the compile) runs for all chunks.
     run_chunk = _batched(learner.run_tasks, sharding)
     t0 = time.perf_counter()
-    if start is None:
-        done, state, parts = 0, _batched(learner.init, sharding)(batch.keys, batch.params), []
-    else:
-        done, state, history = start
-        parts = [] if history is None else [history]
-        state = pad_learners(state, batch.keys.shape[0])  # resume on a padded batch
-        if sharding is not None:
-            state = jax.device_put(state, sharding)
+    done, state, parts = _starting_point(learner, batch, start, sharding)
     first_chunk_s = None
     t_compile = time.perf_counter()
     compiled = run_chunk.lower(state, batch.taus[:, :chunk], batch.eval_taus,
@@ -193,7 +235,7 @@ def run_batch(
         taus = batch.taus[:, done:done + chunk]
         t_chunk = time.perf_counter()
         state, record = compiled(state, taus, batch.eval_taus, batch.params)
-        record = jax.tree.map(lambda x: np.asarray(x)[:n_real], record)
+        record = jax.tree.map(lambda x: np.asarray(x)[:n_real], to_host(record))
         if first_chunk_s is None:
             first_chunk_s = time.perf_counter() - t0
         parts.append(record)

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 
 from jaxps import io, plot, report, validation
 from jaxps.bootstrap import make_params
+from jaxps.distributed import is_writer as distributed_is_writer
 from jaxps.experiments import Experiment, Setting, get_experiment
 from jaxps.runner import make_batch, run_batch, run_scratch
 
@@ -32,6 +33,15 @@ def _chunk(exp: Experiment, quick: bool, checkpoint_every: int | None) -> int:
         raise ValueError(f"checkpoint_every must divide the {n_tasks} training tasks, "
                          f"got {chunk}")
     return chunk
+
+
+def _reference(exp: Experiment, quick, backend, batch, seed, timing):
+    """The seed's search from home (no warm-start options) on the batch's tasks."""
+    t0 = time.perf_counter()
+    reference = _with_backend(exp.setting(quick), backend).build()
+    scratch = run_scratch(reference, batch, len(exp.alphas), seed)
+    timing["scratch_wall_s"] = time.perf_counter() - t0
+    return scratch
 
 
 def _params(learner, exp: Experiment):
@@ -76,6 +86,7 @@ def run_experiment(
     devices=None,
     backend: str | None = None,
     efficient: bool = False,
+    distributed: bool = False,
 ) -> dict:
     """Run a named experiment and (if ``out_dir``) write its outputs.
 
@@ -86,20 +97,23 @@ def run_experiment(
         out_dir: where to write summary.json, history.npz, skill.npz, rollouts.png.
         seed: root random seed.
         progress: print a line per chunk of tasks.
-        checkpoint_every: tasks per chunk, with a checkpoint in ``out_dir`` after each
-            (must divide the number of training tasks); default the experiment's chunk.
-        resume: continue from ``out_dir/checkpoint.npz``; a missing, corrupt or
-            incompatible checkpoint is an error, never a silent restart.
+        checkpoint_every: tasks per chunk (a checkpoint in ``out_dir`` after each).
+        resume: continue from ``out_dir/checkpoint.npz`` (missing, corrupt or foreign: an
+            error, never a silent restart).
         devices: None, "all" or N: shard the learners over devices (``run_batch``).
         backend: simulator of a MuJoCo task ("auto", "mjx", "c"); default the preset's.
         efficient: turn on ``EFFICIENT``, the warm-start options that pay.
+        distributed: one of several processes (after ``jaxps.distributed.initialize``):
+            learners sharded over all their devices; process 0 prints and writes.
 
     Returns:
         The summary dictionary (also written as ``out_dir/summary.json``).
     """
     t_start = time.perf_counter()
     exp = get_experiment(name)
-    say = print if progress else (lambda *_: None)
+    writer = not distributed or distributed_is_writer()
+    say = print if progress and writer else (lambda *_: None)
+    devices = "all" if distributed and devices is None else devices
     setting = _with_backend(exp.setting(quick, efficient), backend)
     n_seeds = validation.positive_int("seeds", setting.seeds if n_seeds is None else n_seeds,
                                       maximum=validation.MAX_LEARNERS)
@@ -107,11 +121,11 @@ def run_experiment(
     if resume and out_dir is None:
         raise ValueError("resume needs out_dir (where the checkpoint is)")
     n_learners = n_seeds * len(exp.alphas)
-    run_id = {"experiment": name, "quick": bool(quick), "efficient": bool(efficient),
-              "backend": backend, "n_seeds": int(n_seeds), "seed": int(seed),
-              "chunk": int(chunk), "n_learners": int(n_learners)}
+    run_id = dict(experiment=name, quick=bool(quick), efficient=bool(efficient),
+                  backend=backend, n_seeds=n_seeds, seed=int(seed), chunk=chunk,
+                  n_learners=n_learners)
     out = None if out_dir is None else Path(out_dir)
-    with OutputFolder(out, resume) as folder:
+    with OutputFolder(out, resume, writer) as folder:
         if resume:
             complete = folder.check_resume(run_id, setting.config.n_train_tasks)
             if complete is not None:
@@ -120,8 +134,8 @@ def run_experiment(
                 return complete
         learner = setting.build()
         batch = make_batch(learner, seed, n_seeds, _params(learner, exp))
-        say(f"jaxps run {name}{' --quick' if quick else ''}{' --efficient' if efficient else ''}"
-            f": {n_learners} learners ({n_seeds} seeds x {len(exp.alphas)} alphas), "
+        say(f"jaxps run {name}{' --quick' * quick}{' --efficient' * efficient}: {n_learners} "
+            f"learners ({n_seeds} seeds x {len(exp.alphas)} alphas), "
             f"{setting.config.n_train_tasks} tasks, device {report.device_description()}")
         start = None
         if resume:
@@ -132,16 +146,12 @@ def run_experiment(
                                            on_chunk=folder.saver(run_id), start=start,
                                            devices=devices)
         say("  the seed's search from home on the same tasks (reference) ...")
-        t0 = time.perf_counter()
-        reference = _with_backend(exp.setting(quick), backend).build()  # no warm-start options
-        scratch = run_scratch(reference, batch, len(exp.alphas), seed)
-        timing["scratch_wall_s"] = time.perf_counter() - t0
+        scratch = _reference(exp, quick, backend, batch, seed, timing)
         timing["total_wall_s"] = time.perf_counter() - t_start
         summary = report.summarize(name, learner, batch.params, history, scratch, timing,
                                    n_seeds)
-        if out is not None:
-            _write_outputs(out, exp, quick, learner, state, batch, history, scratch, summary,
-                           say)
+        if out is not None and writer:
+            _write_outputs(out, exp, quick, learner, state, batch, history, scratch, summary, say)
     say(report.format_summary(summary))
     return summary
 
@@ -151,18 +161,19 @@ class OutputFolder:
 
     Entering checks that the folder can be written (before anything compiles) and takes
     ``OUT/.jaxps.lock`` with ``flock``: a second run on the same folder fails at once with a
-    ValueError (the lock dies with its process, so a killed run leaves none behind).
+    ValueError (the lock dies with its process, so a killed run leaves none behind). Of
+    several processes only the writer (process 0) locks and writes.
     """
 
-    def __init__(self, out: Path | None, resume: bool):
-        self.out, self.resume, self._lock = out, resume, None
+    def __init__(self, out: Path | None, resume: bool, writer: bool = True):
+        self.out, self.resume, self.writer, self._lock = out, resume, writer, None
         self.checkpoint = None if out is None else out / "checkpoint.npz"
 
     def __enter__(self) -> OutputFolder:
-        if self.out is None:
-            return self
         if self.resume and not self.checkpoint.is_file():
             raise ValueError(f"no checkpoint to resume from at {self.checkpoint}")
+        if self.out is None or not self.writer:
+            return self
         try:
             self.out.mkdir(parents=True, exist_ok=True)
             self._lock = open(self.out / ".jaxps.lock", "a+b")  # noqa: SIM115
@@ -184,7 +195,12 @@ class OutputFolder:
         """``on_chunk`` for ``run_batch``: a checkpoint after every chunk (None: no folder)."""
         if self.out is None:
             return None
-        return lambda done, st, hist: io.save_checkpoint(self.checkpoint, done, st, hist, run_id)
+
+        def save(done, state, history):  # every process gathers (run_batch); one writes
+            if self.writer:
+                io.save_checkpoint(self.checkpoint, done, state, history, run_id)
+
+        return save
 
     def check_resume(self, run_id: dict, n_tasks: int) -> dict | None:
         """Check the checkpoint's identity before anything is built; the summary if complete."""

@@ -93,3 +93,23 @@ def test_two_processes_equal_one_and_resume_after_a_kill(tmp_path):
     for res in results(launch(ckpt, resume=True)):
         np.testing.assert_array_equal(res["rollouts"], reference.rollouts)
         np.testing.assert_array_equal(res["consolidated"], reference.consolidated)
+
+
+def test_cli_distributed_two_processes_one_writer(tmp_path):
+    port = free_port()
+    procs = []
+    for i in range(2):
+        env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+               "JAX_PLATFORMS": "cpu", "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{port}",
+               "JAX_NUM_PROCESSES": "2", "JAX_PROCESS_ID": str(i)}
+        procs.append(subprocess.Popen(
+            [sys.executable, "-m", "jaxps.cli", "run", "planar-arm", "--quick", "--seeds", "1",
+             "--distributed", "--out", str(tmp_path / "run")], env=env, text=True,
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE))
+    outs = [p.communicate(timeout=300) for p in procs]
+    for p, (out, err) in zip(procs, outs, strict=True):
+        assert p.returncode == 0, err[-3000:]
+    assert "device cpu: cpu" in outs[0][0] and "x4" in outs[0][0]  # 4 global devices
+    assert "process 1 of 2 joined" in outs[1][0] and "tasks" not in outs[1][0]
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["n_learners"] == 2 and summary["n_train_tasks"] == 60
