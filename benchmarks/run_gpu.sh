@@ -33,7 +33,7 @@ run() {
     scaling) python3 "$here/scaling.py" --task planar-arm \
                --sizes 8 64 512 4096 16384 65536 --out "$out/scaling.json" ;;
     *) echo "unknown step $1" >&2; return 2 ;;
-  esac 2>&1 | grep -v "warp"
+  esac 2>&1 | { grep -v "warp" || true; }
 }
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
 if [ "$step" = all ]; then
