@@ -37,11 +37,12 @@ run() {
 }
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
 if [ "$step" = all ]; then
-  (export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45; run reaching > "$out/reaching.log") &
-  (export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45; run rollouts > "$out/rollouts.log")
-  wait
-  run throughput > "$out/throughput.log"
-  run scaling > "$out/scaling.log"
+  # a failed step is reported in its log and does not stop the ones after it
+  (export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45; run reaching > "$out/reaching.log" 2>&1) &
+  (export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45; run rollouts > "$out/rollouts.log" 2>&1) || true
+  wait || true
+  run throughput > "$out/throughput.log" 2>&1 || true
+  run scaling > "$out/scaling.log" 2>&1 || true
 else
   run "$step"
 fi
