@@ -88,6 +88,7 @@ def summarize(exp_name, learner, params, history, scratch, timing, n_seeds) -> d
         "total_rollouts": float(np.median(rollouts.sum(axis=1))),
         "scratch_rollouts_per_task": _median_curve(np.asarray(scratch.n_rollouts)),
         "scratch_success_rate": float(np.mean(scratch.solved)),
+        "scratch_total_rollouts": float(np.median(np.asarray(scratch.n_rollouts).sum(axis=1))),
         **tail_comparison(rollouts, np.asarray(scratch.n_rollouts)),
         "conditions": _conditions(history, alphas),
     }
@@ -104,7 +105,7 @@ def format_summary(summary: dict) -> str:
         ("rollouts/task, last third", f"{np.median(r[-n3:]):.1f}"),
         ("rollouts/task, scratch", f"{np.median(s):.1f}"),
         ("total rollouts (median)", f"{summary['total_rollouts']:.0f}"),
-        ("scratch total (median)", f"{np.sum(s):.0f}"),
+        ("total from home, no PS (median)", f"{summary['scratch_total_rollouts']:.0f}"),
         (f"last {tail} tasks: median rollouts", f"{summary['tail_median_rollouts']:g} with PS"),
         ("   against, from home, no PS", f"{summary['scratch_tail_median_rollouts']:g}"),
         ("final held-out success", f"{summary['final_eval_success_rate']:.2f}"),
