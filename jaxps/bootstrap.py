@@ -27,6 +27,7 @@ import numpy as np
 
 from jaxps import search as searches
 from jaxps import skills, validation
+from jaxps.elm import as_task
 from jaxps.search import Search, SearchParams, SearchResult, es_search
 from jaxps.skills import Skill, elm_skill
 from jaxps.tasks.base import Task
@@ -276,7 +277,8 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
         return LearnerState(skill.init(k_skill, params.skill), k_run, init_stats())
 
     def predict(state: LearnerState, tau):
-        return home + skill.predict(state.ps, tau).astype(home.dtype)
+        """θ_PS = θ_home + PS(τ) for one task τ (E,) (an array, list or tuple)."""
+        return home + skill.predict(state.ps, as_task(tau)).astype(home.dtype)
 
     def search_from_ps(key, state: LearnerState, tau, params: LearnerParams):
         """θ_PS, its reward, and the search started from it (or from home)."""

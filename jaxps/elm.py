@@ -67,6 +67,19 @@ class ELM(NamedTuple):
     fit: Callable
 
 
+def _check_gamma(gamma):
+    if not isinstance(gamma, jax.Array):  # traced/array gammas are the caller's job
+        validation.positive_float("ridge gamma", gamma)
+
+
+def as_task(tau) -> jax.Array:
+    """A task as an array: JAX arrays (and tracers) pass; anything else is checked first
+    (a list or tuple of numbers is fine; None, strings, NaN raise naming ``tau``)."""
+    if isinstance(tau, jax.Array):
+        return tau
+    return jnp.asarray(validation.real_array("tau", tau), jnp.float32)
+
+
 def scale_to_unit(tau: jax.Array, low: jax.Array, high: jax.Array) -> jax.Array:
     """Affine map of tau from [low, high] to [-1, 1] (elementwise)."""
     return 2.0 * (tau - low) / (high - low) - 1.0
@@ -97,12 +110,10 @@ def make_elm(
     low, high = validation.bounds("task bounds", task_low, task_high)
     validation.positive_int("ELM n_hidden", n_hidden, maximum=4096)  # P is N_H x N_H
     validation.positive_int("ELM n_out", n_out)
+    validation.positive_float("ELM input_scale", input_scale)
+    validation.positive_float("ELM bias_scale", bias_scale, allow_zero=True)
     n_in = low.size
     low_j, high_j = jnp.asarray(low, dtype), jnp.asarray(high, dtype)
-
-    def _check_gamma(gamma):
-        if not isinstance(gamma, jax.Array):  # traced/array gammas are the caller's job
-            validation.positive_float("ridge gamma", gamma)
 
     def init(key: jax.Array, gamma) -> ELMState:
         _check_gamma(gamma)
@@ -113,6 +124,7 @@ def make_elm(
         return ELMState(w_inp, b, jnp.zeros((n_out, n_hidden), dtype), p, jnp.int32(0))
 
     def features(state: ELMState, tau: jax.Array) -> jax.Array:
+        tau = as_task(tau)
         if tau.shape != (n_in,):
             raise ValueError(f"tau must have shape ({n_in},), got {tau.shape}")
         tau_hat = scale_to_unit(tau.astype(dtype), low_j, high_j)

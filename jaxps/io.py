@@ -169,6 +169,9 @@ def load_skill(path, task=None) -> tuple[Learner, LearnerState, dict]:
     path = Path(path)
     meta, arrays = _read_skill_file(path)
     try:
+        for field in ("num_params", "task_dim"):
+            if isinstance(meta.get(field), bool) or not isinstance(meta.get(field), int):
+                raise ValueError(f"{field} must be an integer, got {meta.get(field)!r}")
         if task is None:
             task = tasks.make(**meta["task"])
         if (task.num_params, task.task_dim) != (meta["num_params"], meta["task_dim"]):

@@ -45,6 +45,8 @@ def make_batch(learner: Learner, seed: int, n_seeds: int, params: LearnerParams)
     ``params`` fields have shape (C,) (or ()); all conditions of one seed share its task
     sequence, so conditions are compared on the same tasks.
     """
+    n_seeds = validation.positive_int("n_seeds", n_seeds, maximum=validation.MAX_LEARNERS)
+    seed = validation.positive_int("seed", seed, minimum=0, maximum=2**31 - 1)
     params = jax.tree.map(jnp.atleast_1d, params)
     n_cond = params.alpha.shape[0]
     root = jax.random.key(seed)
@@ -210,8 +212,8 @@ def run_batch(
         (compile + first chunk)).
     """
     n_tasks = batch.taus.shape[1]
-    chunk = n_tasks if chunk_size is None else int(chunk_size)
-    if chunk <= 0 or n_tasks % chunk:
+    chunk = n_tasks if chunk_size is None else validation.positive_int("chunk_size", chunk_size)
+    if n_tasks % chunk:
         raise ValueError(f"chunk_size must divide the {n_tasks} training tasks, got {chunk_size}")
     n_real = batch.keys.shape[0]
     sharding = None

@@ -51,11 +51,7 @@ def positive_float(name: str, value, allow_zero: bool = False) -> float:
 
 def bounds(name: str, low, high) -> tuple[np.ndarray, np.ndarray]:
     """Validate a box: 1-D, equal length, finite, low < high. Returns float64 NumPy copies."""
-    try:
-        low = np.asarray(low, dtype=np.float64)
-        high = np.asarray(high, dtype=np.float64)
-    except (TypeError, ValueError) as err:
-        raise TypeError(f"{name}: bounds must be numeric arrays ({err})") from None
+    low, high = real_array(f"{name} low", low), real_array(f"{name} high", high)
     if low.ndim != 1 or low.shape != high.shape or low.size == 0:
         raise ValueError(
             f"{name}: low and high must be 1-D of equal length, got {low.shape} and {high.shape}"
@@ -79,7 +75,7 @@ def array_shape(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
 
 def real_array(name: str, value) -> np.ndarray:
     """``value`` as a finite float64 array that float32 holds (no complex, no strings)."""
-    if isinstance(value, (str, bytes)) or np.iscomplexobj(value):
+    if value is None or isinstance(value, (str, bytes)) or np.iscomplexobj(value):
         raise TypeError(f"{name} must be real numbers, got {type(value).__name__} {value!r}")
     try:
         arr = np.asarray(value, dtype=np.float64)

@@ -53,8 +53,8 @@ def initial_sigma(rule: str, stats: StartStats, u_tau, sigma_task, min_fraction:
 
 def update_stats(stats: StartStats, searched, theta_opt, theta_ps, u_tau) -> StartStats:
     """Average in a task whose search (``searched``: () bool) was consolidated."""
-    r2 = jnp.mean((theta_opt - theta_ps) ** 2)
-    u = jnp.asarray(u_tau, jnp.float32)
+    r2 = jnp.mean((theta_opt - theta_ps) ** 2).astype(stats.residual2.dtype)
+    u = jnp.asarray(u_tau, stats.uncertainty.dtype)
     first = stats.count == 0
     new = StartStats(jnp.where(first, r2, (1 - RATE) * stats.residual2 + RATE * r2),
                      jnp.where(first, u, (1 - RATE) * stats.uncertainty + RATE * u),

@@ -21,7 +21,7 @@ from jaxps import io, plot, report, validation
 from jaxps.bootstrap import make_params
 from jaxps.distributed import is_writer as distributed_is_writer
 from jaxps.experiments import Experiment, Setting, get_experiment
-from jaxps.runner import make_batch, run_batch, run_scratch
+from jaxps.runner import make_batch, run_batch, run_scratch, select_devices
 
 
 def _chunk(exp: Experiment, quick: bool, checkpoint_every: int | None) -> int:
@@ -33,6 +33,17 @@ def _chunk(exp: Experiment, quick: bool, checkpoint_every: int | None) -> int:
         raise ValueError(f"checkpoint_every must divide the {n_tasks} training tasks, "
                          f"got {chunk}")
     return chunk
+
+
+def _check_arguments(exp, setting, quick, n_seeds, checkpoint_every, resume, out_dir, devices):
+    """(seeds, chunk) after checking every argument, before anything is built or printed."""
+    n_seeds = validation.positive_int("seeds", setting.seeds if n_seeds is None else n_seeds,
+                                      maximum=validation.MAX_LEARNERS)
+    if resume and out_dir is None:
+        raise ValueError("resume needs out_dir (where the checkpoint is)")
+    if devices is not None:
+        select_devices(devices)
+    return n_seeds, _chunk(exp, quick, checkpoint_every)
 
 
 def _reference(exp: Experiment, quick, backend, batch, seed, timing):
@@ -115,11 +126,8 @@ def run_experiment(
     say = print if progress and writer else (lambda *_: None)
     devices = "all" if distributed and devices is None else devices
     setting = _with_backend(exp.setting(quick, efficient), backend)
-    n_seeds = validation.positive_int("seeds", setting.seeds if n_seeds is None else n_seeds,
-                                      maximum=validation.MAX_LEARNERS)
-    chunk = _chunk(exp, quick, checkpoint_every)
-    if resume and out_dir is None:
-        raise ValueError("resume needs out_dir (where the checkpoint is)")
+    n_seeds, chunk = _check_arguments(exp, setting, quick, n_seeds, checkpoint_every, resume,
+                                      out_dir, devices)
     n_learners = n_seeds * len(exp.alphas)
     run_id = dict(experiment=name, quick=bool(quick), efficient=bool(efficient),
                   backend=backend, n_seeds=n_seeds, seed=int(seed), chunk=chunk,

@@ -107,7 +107,7 @@ def test_cli_distributed_two_processes_one_writer(tmp_path):
              "--distributed", "--out", str(tmp_path / "run")], env=env, text=True,
             stdout=subprocess.PIPE, stderr=subprocess.PIPE))
     outs = [p.communicate(timeout=300) for p in procs]
-    for p, (out, err) in zip(procs, outs, strict=True):
+    for p, (_out, err) in zip(procs, outs, strict=True):
         assert p.returncode == 0, err[-3000:]
     assert "device cpu: cpu" in outs[0][0] and "x4" in outs[0][0]  # 4 global devices
     assert "process 1 of 2 joined" in outs[1][0] and "tasks" not in outs[1][0]

@@ -14,16 +14,24 @@ from jaxps import (
     SearchParams,
     elm_skill,
     es_search,
+    make_batch,
     make_dmp,
     make_elm,
     make_learner,
     make_params,
     make_planar_arm,
+    make_task,
+    nearest_skill,
+    pg_search,
+    run_batch,
 )
 from jaxps.tasks.base import RolloutInfo, Task
 
-BAD_INTS = [0, -3, 2.5, float("nan"), "3", None, True, [4]]
-BAD_FLOATS = [0.0, -1.0, float("nan"), float("inf"), "0.1", None, [0.1]]
+BAD_INTS = [0, -3, 2.5, float("nan"), "3", None, True, [4], 10**12, 1e9, complex(2, 1)]
+BAD_FLOATS = [0.0, -1.0, float("nan"), float("inf"), "0.1", None, [0.1], 1e39, -1e39,
+              complex(0.1, 1), True]
+BAD_ARRAYS = [None, "ab", [0.1, "x"], [float("nan"), 0.1], [1e39, 0.0], [[0.1, 0.2]],
+              [0.1], [0.1, 0.2, 0.3], np.array([0.1 + 1j, 0.2]), ()]
 
 
 def _entry_points():
@@ -65,6 +73,7 @@ def _entry_points():
     cases.append(("n_hidden", BAD_INTS, lambda v: elm_skill(task, n_hidden=v)))
     cases.append(("mode", ["never", None, 3], lambda v: make_learner(
         task, LearnerConfig(mode=v), elm_skill(task), es_search(task.num_params))))
+    cases += _part_entry_points(task)
     cases.append(("thetas", [jnp.zeros((3, 9)), jnp.zeros(10), jnp.zeros((2, 2, 10))],
                   lambda v: task.rollout_reward(v, jnp.zeros(2))))
     cases.append(("tau", [jnp.zeros(3), jnp.zeros((1, 2)), jnp.zeros(())],
@@ -75,18 +84,83 @@ def _entry_points():
     return cases
 
 
+def _part_entry_points(task):
+    """Skills, searches, make_task, batches, predictions and the CLI's flags."""
+    state = LEARNER.init(jax.random.key(0), PARAMS)
+    cases = [
+        ("n_hidden", BAD_INTS, lambda v: elm_skill(task, n_hidden=v)),
+        ("input_scale", BAD_FLOATS, lambda v: elm_skill(task, input_scale=v)),
+        ("dtype", ["float16", None, 3, "f64"], lambda v: elm_skill(task, dtype=v)),
+        ("capacity", BAD_INTS, lambda v: nearest_skill(task, capacity=v)),
+        ("strategy", ["cma", None, 3, "CMA_ES", ""], lambda v: es_search(3, strategy=v)),
+        ("sigma0", BAD_FLOATS, lambda v: es_search(3, sigma0=v)),
+        ("learning_rate", [v for v in BAD_FLOATS if v is not None],
+         lambda v: es_search(3, "pgpe", learning_rate=v)),
+        ("restart_after", [v for v in BAD_INTS if v is not None],
+         lambda v: es_search(3, restart_after=v)),
+        ("polish_generations", [-1, 2.5, "3", 10**12], lambda v: es_search(
+            3, polish_generations=v)),
+        ("pop_size", [3, 5, 7], lambda v: pg_search(3, pop_size=v)),
+        ("std_learning_rate", BAD_FLOATS, lambda v: pg_search(3, std_learning_rate=v)),
+        ("theta_home", BAD_ARRAYS[:6] + [np.zeros((2, 2)), []], lambda v: make_task(
+            "t", [0.0], [1.0], v, -1.0, 0.1, reward=lambda th, ta: -th @ th)),
+        ("reward_threshold", BAD_FLOATS[2:], lambda v: make_task(
+            "t", [0.0], [1.0], [0.0], v, 0.1, reward=lambda th, ta: -th @ th)),
+        ("bounds", BAD_ARRAYS, lambda v: make_task(
+            "t", v, [1.0, 1.0], [0.0], -1.0, 0.1, reward=lambda th, ta: -th @ th)),
+        ("n_seeds", BAD_INTS, lambda v: make_batch(LEARNER, 0, v, PARAMS)),
+        ("seed", [-1, 2.5, "0", None, 2**40], lambda v: make_batch(LEARNER, v, 2, PARAMS)),
+        ("chunk_size", [0, 2.5, -3, "3", 4, 7], lambda v: run_batch(
+            LEARNER, make_batch(LEARNER, 0, 1, PARAMS), v, progress=None)),
+        ("tau", BAD_ARRAYS, lambda v: LEARNER.predict(state, v)),
+        ("sigma0_rule", ["fast", None, 1], lambda v: make_learner(
+            task, LearnerConfig(sigma0_rule=v), elm_skill(task), es_search(task.num_params))),
+        ("sigma0_min", [0.0, 1.5, -0.1, float("nan"), "0.1"], lambda v: make_learner(
+            task, LearnerConfig(sigma0_min=v), elm_skill(task), es_search(task.num_params))),
+        ("devices", [[], 0, -1, "two", 2.5], lambda v: run_batch(
+            LEARNER, make_batch(LEARNER, 0, 1, PARAMS), progress=None, devices=v)),
+    ]
+    for name, field in (("alpha", "alpha"), ("ridge", "ridge"), ("sigma0", "sigma0"),
+                        ("forgetting", "forgetting"), ("reward_threshold", "reward_threshold")):
+        bad = [v for v in BAD_ARRAYS[:5] + [1e39, complex(1, 1), "high", [0.1, "x"], [-1e40]]
+               if not (v is None and name == "reward_threshold")]  # None: the task's r_th
+        cases.append((name, bad, lambda v, f=field: make_params(LEARNER, **{f: v})))
+    cases.append(("ridge", [1e-7, 1e-12, 1e7], lambda v: make_params(LEARNER, ridge=v)))
+    cases.append(("forgetting", [0.4, 0.1, 1e-3], lambda v: make_params(LEARNER, forgetting=v)))
+    cases.append(("unknown params", ["learning_rate", "gamma", "lr"],
+                  lambda v: make_params(LEARNER, **{v: 0.1})))
+    flags = [["--seeds", "0"], ["--seeds", "x"], ["--seeds", "1000000000"], ["--seed", "-1"],
+             ["--seed", "99999999999999999999"], ["--devices", "²"], ["--devices", "0"],
+             ["--out", ""], ["--checkpoint-every", "0"], ["--backend", "gpu"], ["--bogus"],
+             ["--checkpoint-every", "2.5"]]
+    cases.append(("jaxps: error", [tuple(f) for f in flags], _parse_flags))
+    return cases
+
+
+def _parse_flags(flags):
+    """The CLI's parser on bad flags: exit 2 with one 'jaxps: error' line (as ValueError)."""
+    import contextlib
+    import io as _io
+
+    from jaxps import cli
+
+    err = _io.StringIO()
+    with contextlib.redirect_stderr(err), pytest.raises(SystemExit) as info:
+        cli.build_parser().parse_args(["run", "planar-arm", *flags])
+    assert info.value.code == 2 and err.getvalue().count("\n") == 1, err.getvalue()
+    raise ValueError(err.getvalue())
+
+
 def test_fuzz_public_entry_points_raise_clear_errors():
-    rng = np.random.default_rng(1234)
-    cases = _entry_points()
-    n_calls = 0
-    for _ in range(240):
-        name, values, call = cases[rng.integers(len(cases))]
-        value = values[rng.integers(len(values))]
-        with pytest.raises((ValueError, TypeError)) as info:
-            call(value)
-        assert name in str(info.value), (name, value, str(info.value))
-        n_calls += 1
-    assert n_calls >= 200
+    """Every (entry point, bad value) pair once: a ValueError/TypeError naming the argument."""
+    seen = set()
+    for name, values, call in _entry_points():
+        for value in values:
+            with pytest.raises((ValueError, TypeError)) as info:
+                call(value)
+            assert name in str(info.value), (name, value, str(info.value))
+            seen.add((name, id(call), repr(value)))
+    assert len(seen) >= 400, len(seen)
 
 
 def faulty_arm() -> Task:
@@ -158,3 +232,29 @@ def test_same_key_same_history_other_key_other_history():
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
     assert not np.array_equal(a.tau, c.tau) and not np.array_equal(a.theta_opt, c.theta_opt)
     assert math.isfinite(float(np.sum(a.r_opt)))
+
+
+@pytest.mark.parametrize("gamma,forgetting", [(1e-6, 0.5), (1e-6, 0.95), (1e-6, 1.0),
+                                              (1e6, 0.5), (1e-5, 0.9)])
+def test_os_elm_stays_finite_at_the_ends_of_the_accepted_ranges(gamma, forgetting):
+    """1,000 float32 updates at the accepted extremes of γ and λ: W and P finite, and the
+    fit as good as the data allows (trace(P) capped at N_H/γ with forgetting)."""
+    elm = make_elm([0.0, 0.0], [1.0, 1.0], 30, 4, 2.0, 1.0)
+    taus = jax.random.uniform(jax.random.key(1), (1000, 2))
+    ys = jnp.concatenate([jnp.sin(3 * taus), taus**2], axis=1)
+    run = jax.jit(lambda s: jax.lax.scan(
+        lambda c, xy: (elm.update(c, *xy, forgetting, gamma), None), s, (taus, ys))[0])
+    state = run(elm.init(jax.random.key(0), gamma))
+    assert np.all(np.isfinite(np.asarray(state.w_out))) and np.all(np.isfinite(state.p))
+    assert float(jnp.trace(state.p)) <= 30 / gamma * (1 + 1e-4)
+    pred = jax.vmap(lambda t: elm.predict(state, t))(taus[-100:])
+    tol = 1.0 if gamma >= 1 else 0.1  # a huge ridge underfits; that is not a fault
+    assert float(jnp.max(jnp.abs(pred - ys[-100:]))) < tol
+
+
+def test_learner_runs_under_x64():
+    """jax.enable_x64 (or JAX_ENABLE_X64=1) is how a user gets float64: it must just work."""
+    with jax.enable_x64(True):
+        _, hist = jax.jit(LEARNER.run)(jax.random.key(0), PARAMS)
+        assert hist.theta_opt.dtype == jnp.float64 and np.all(hist.rollouts >= 1)
+        assert np.array_equal(hist.consolidated, hist.r_opt >= PARAMS.reward_threshold)

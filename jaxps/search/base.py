@@ -132,8 +132,7 @@ def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, po
 
     Args:
         name, config: registry name and JSON-able settings (``jaxps.search.make``).
-        optimizer: the ask-tell core.
-        num_dims: F. pop_size: Nλ (candidates per ask). max_generations: the cap G.
+        optimizer: the ask-tell core. num_dims: F. pop_size: Nλ. max_generations: the cap.
         sigma0: default σ₀ of ``default_params``.
         restart_after: restart after this many generations without improvement (None: never).
         polish_generations: generations to go on after r_th is reached (0: stop at once).
@@ -147,10 +146,13 @@ def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, po
     polish = validation.positive_int("search polish_generations", polish_generations, minimum=0)
 
     def init(key, mean, params, start, start_done=False, restart=None) -> SearchCarry:
+        dtype = jax.dtypes.canonicalize_dtype(jnp.float64)  # float64 under jax.enable_x64
+        mean = jnp.asarray(mean, dtype)
         key, k_init = jax.random.split(key)
         opt_state = optimizer.init(k_init, mean, params)
-        start_obj, start_rew = (_finite_or_worst(jnp.asarray(v, jnp.float32)) for v in start)
+        start_obj, start_rew = (_finite_or_worst(jnp.asarray(v, dtype)) for v in start)
         restart_mean, restart_params = (mean, params) if restart is None else restart
+        restart_mean = jnp.asarray(restart_mean, dtype)
         return SearchCarry(jnp.int32(0), opt_state, key, mean, start_obj, start_rew,
                            jnp.full((max_generations,), start_rew), jnp.asarray(start_done),
                            jnp.int32(-1), jnp.int32(0), start_obj, jnp.int32(0),

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 import optax
 from evosax import algorithms
@@ -67,7 +68,7 @@ def _strategy_builder(strategy: str, pop_size: int, num_dims: int, learning_rate
     base = fixed.default_params  # computed once: constants of the compiled program
 
     def params(es, sig):
-        sig = jnp.asarray(sig, jnp.float32)
+        sig = jnp.asarray(sig, jax.dtypes.canonicalize_dtype(jnp.float64))  # x64: float64
         return base.replace(std_init=jnp.sqrt(sig) if strategy == "xnes" else sig)
 
     return (lambda sig: fixed), params

@@ -38,8 +38,8 @@ class PGState(NamedTuple):
 def centered_ranks(objective: jax.Array) -> jax.Array:
     """Ranks of ``objective`` (N,) scaled to [−½, ½]; ties broken by position."""
     n = objective.shape[0]
-    ranks = jnp.zeros((n,), jnp.float32).at[jnp.argsort(objective)].set(
-        jnp.arange(n, dtype=jnp.float32))
+    ranks = jnp.zeros((n,), objective.dtype).at[jnp.argsort(objective)].set(
+        jnp.arange(n, dtype=objective.dtype))
     return ranks / (n - 1) - 0.5
 
 
@@ -50,9 +50,9 @@ def pg_optimizer(num_dims: int, pop_size: int, optimizer: optax.GradientTransfor
 
     def init(key, mean, params) -> PGState:
         del key
-        log_std = jnp.full((num_dims,), jnp.log(params.sigma0), jnp.float32)
-        zeros = jnp.zeros((num_dims,), jnp.float32)
-        return PGState(jnp.asarray(mean, jnp.float32), log_std, optimizer.init(zeros))
+        mean = jnp.asarray(mean)
+        log_std = jnp.full((num_dims,), jnp.log(params.sigma0), mean.dtype)
+        return PGState(mean, log_std, optimizer.init(jnp.zeros_like(mean)))
 
     def ask(key, state: PGState, params):
         del params

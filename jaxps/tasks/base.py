@@ -15,7 +15,6 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from jaxps import validation
 
@@ -150,11 +149,13 @@ def make_task(
         Task whose ``rollout_reward`` checks shapes and maps non-finite rewards to −inf.
     """
     low, high = validation.bounds(f"{name} task bounds", task_low, task_high)
-    home = np.asarray(theta_home)
-    if home.ndim != 1 or home.size == 0 or not np.all(np.isfinite(home)):
-        raise ValueError(f"theta_home must be a finite 1-D array, got shape {home.shape}")
+    home = validation.real_array("theta_home", theta_home)
+    if home.ndim != 1 or home.size == 0:
+        raise ValueError(f"theta_home must be a non-empty 1-D array, got shape {home.shape}")
     threshold = validation.finite_float("reward_threshold", reward_threshold)
     sigma0 = validation.positive_float("sigma0", sigma0)
+    if not isinstance(name, str) or not name:
+        raise TypeError(f"task name must be a non-empty string, got {name!r}")
     if (reward is None) == (batch_reward is None):
         raise ValueError("give exactly one of reward (one θ) and batch_reward (a batch)")
     batched = batch_reward if reward is None else _per_theta(reward, threshold)

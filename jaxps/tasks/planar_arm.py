@@ -73,6 +73,9 @@ def make_planar_arm(
     if low.shape != (2,):
         raise ValueError(f"target bounds must be 2-D points, got shape {low.shape}")
     tolerance = validation.positive_float("tolerance", tolerance)
+    if tolerance > 1e18:  # r_th = -tolerance² must fit float32
+        raise ValueError(f"tolerance must be <= 1e18 m (r_th = -tolerance² overflows float32), "
+                         f"got {tolerance!r}")
     sigma0 = validation.positive_float("sigma0", sigma0)
     home_angle = validation.finite_float("home_angle", home_angle)
     lengths_j = jnp.asarray(lengths, jnp.float32)
