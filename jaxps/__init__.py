@@ -78,7 +78,8 @@ _EXPORTS = {
     "run_experiment": "jaxps.workflow",
 }
 _MODULES = {"tasks": "jaxps.tasks", "plot": "jaxps.plot", "studies": "jaxps.studies",
-            "search": "jaxps.search", "skills": "jaxps.skills", "io": "jaxps.io"}
+            "search": "jaxps.search", "skills": "jaxps.skills", "io": "jaxps.io",
+            "distributed": "jaxps.distributed"}
 
 __version__ = "0.2.0"  # also jaxps.cli.VERSION
 
@@ -104,7 +105,7 @@ __all__ = [
     "Skill", "ELMParams", "elm_skill", "nearest_skill",
     "Search", "SearchParams", "SearchResult", "default_pop_size", "es_search", "pg_search",
     "Task", "RolloutInfo", "make_task", "make_planar_arm", "finite_or_worst",
-    "uniform_box_sampler", "tasks",
+    "uniform_box_sampler",
     "Learner", "LearnerConfig", "LearnerParams", "LearnerState", "TaskRecord",
     "make_learner", "make_params", "build_learner", "evaluate", "sample_tasks", "scratch",
     "search_task", "regularized_objective",
@@ -112,5 +113,5 @@ __all__ = [
     "EFFICIENT", "EXPERIMENTS", "Experiment", "Setting", "get_experiment", "run_experiment",
     "device_description", "summarize", "tail_comparison",
     "save_skill", "load_skill", "save_history", "load_history",
-    "plot", "studies",
+    "tasks", "skills", "search", "plot", "studies", "io", "distributed",
 ]

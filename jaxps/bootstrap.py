@@ -141,7 +141,8 @@ def make_params(learner: Learner, alpha=0.0, reward_threshold=None, **overrides)
     Every value may be a scalar or an array of one common shape (a batch of learners).
     """
     skill_p, search_p = learner.skill.default_params, learner.search.default_params
-    search_p = search_p._replace(sigma0=learner.task.sigma0)
+    if not np.isfinite(float(search_p.sigma0)):  # the search left σ₀ to the task
+        search_p = search_p._replace(sigma0=learner.task.sigma0)
     fields = {"alpha": alpha, "reward_threshold": (learner.task.reward_threshold
                                                    if reward_threshold is None
                                                    else reward_threshold)}
@@ -256,8 +257,8 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
         task: a Task (``jaxps.tasks``).
         config: static LearnerConfig.
         skill: a Skill for ``task``; default ``elm_skill(task)`` (N_H = 30).
-        search: a Search with F = ``task.num_params``; default CMA-ES
-            (``es_search(F, sigma0=task.sigma0)``, Nλ = 4 + floor(3 ln F), 100 generations).
+        search: a Search with F = ``task.num_params``; default CMA-ES (``es_search(F)``:
+            Nλ = 4 + floor(3 ln F), 100 generations, the task's σ₀).
 
     Returns:
         Learner with ``init(key, params) -> LearnerState``, ``predict(state, tau) -> θ``,
@@ -268,7 +269,7 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
     """
     config = LearnerConfig() if config is None else config
     skill = elm_skill(task) if skill is None else skill
-    search = es_search(task.num_params, sigma0=task.sigma0) if search is None else search
+    search = es_search(task.num_params) if search is None else search
     _check_parts(task, skill, search, config)
     home = task.theta_home
 
@@ -284,8 +285,9 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
         """θ_PS, its reward, and the search started from it (or from home)."""
         theta_ps = predict(state, tau)
         r_ps, start, r_start, at_home = choose_start(config.start_from_home, task.rollout_reward,
-                                                     tau, theta_ps, home)
-        skip = (r_ps >= params.reward_threshold) if config.mode == "when_ps_fails" else False
+                                                     tau, theta_ps, home, params.reward_threshold)
+        skip = ((r_ps >= params.reward_threshold) if config.mode == "when_ps_fails"
+                else jnp.bool_(False))
         u_tau = skill.uncertainty(state.ps, tau)
         sigma = initial_sigma(config.sigma0_rule, state.stats, u_tau, params.search.sigma0,
                               config.sigma0_min)
@@ -296,7 +298,7 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
                             params.reward_threshold, (obj_start, r_start), skip,
                             restart=(home, params.search))
         checks = 1 + (jnp.int32(~skip) if config.start_from_home else 0)
-        return theta_ps, r_ps, u_tau, sigma, at_home & ~skip, result, checks
+        return theta_ps, r_ps, u_tau, sigma, at_home, result, checks
 
     def step(state: LearnerState, tau, eval_taus, params: LearnerParams):
         key, k_search = jax.random.split(state.key)
@@ -336,7 +338,6 @@ def part_spec(part: Skill | Search) -> dict:
 
 def build_learner(task: Task, config: LearnerConfig, skill: dict, search: dict) -> Learner:
     """A learner from part specs ``{"name": ..., **config}`` (registries of skills and
-    searches); the search's σ₀ defaults to the task's."""
+    searches); a search without σ₀ takes the task's."""
     return make_learner(task, config, skills.make(task=task, **skill),
-                        searches.make(num_dims=task.num_params,
-                                      **{"sigma0": task.sigma0, **search}))
+                        searches.make(num_dims=task.num_params, **search))

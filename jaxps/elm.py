@@ -54,7 +54,8 @@ class ELM(NamedTuple):
         init: (key, gamma) -> ELMState with W_out = 0 and P = I / gamma.
         features: (state, tau (E,)) -> (N_H,) hidden activations h(tau).
         predict: (state, tau (E,)) -> (F,) PS(tau), Eq. (3.2).
-        update: (state, tau (E,), y (F,), forgetting) -> state, one RLS step.
+        update: (state, tau (E,), y (F,), forgetting, gamma=None) -> state, one RLS step
+            (with gamma and forgetting < 1: trace(P) capped at N_H / gamma).
         fit: (state, taus (N, E), ys (N, F), gamma) -> state, batch ridge regression.
     """
 

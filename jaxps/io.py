@@ -57,7 +57,7 @@ def write_atomically(path, write) -> None:
         raise
 
 
-def read_archive(path, header_key: str, kind: str) -> tuple[dict, dict[str, np.ndarray]]:
+def read_archive(path, header_key: str | None, kind: str) -> tuple[dict, dict[str, np.ndarray]]:
     """Read an ``.npz`` written by this module: (its JSON header, its arrays).
 
     Never unpickles; every array's declared size is checked (``MAX_ARRAY_BYTES``) before
@@ -80,7 +80,7 @@ def read_archive(path, header_key: str, kind: str) -> tuple[dict, dict[str, np.n
                     raise ValueError(f"array {info.filename} declares {shape} {dtype}")
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
-        text = str(arrays.pop(header_key))
+        text = "{}" if header_key is None else str(arrays.pop(header_key))
         if len(text) > MAX_HEADER_CHARS:
             raise ValueError(f"header of {len(text)} characters")
         header = json.loads(text)
@@ -103,9 +103,8 @@ def save_history(path, history: TaskRecord, params, scratch_rollouts=None) -> No
 
 
 def load_history(path) -> dict[str, np.ndarray]:
-    """Read what ``save_history`` wrote, as a dict of arrays."""
-    with np.load(path) as data:
-        return {k: data[k] for k in data.files}
+    """Read what ``save_history`` wrote, as a dict of arrays (checked like every archive)."""
+    return read_archive(path, None, "history file")[1]
 
 
 def _leaves_matching(path, template, leaves) -> list:

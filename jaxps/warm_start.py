@@ -22,6 +22,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from jaxps.tasks.base import finite_or_worst
+
 SIGMA0_RULES = ("task", "residual", "uncertainty")
 RATE = 0.3  # of the moving averages
 SCALE = 2.0  # σ₀ = SCALE · s
@@ -56,17 +58,22 @@ def update_stats(stats: StartStats, searched, theta_opt, theta_ps, u_tau) -> Sta
     r2 = jnp.mean((theta_opt - theta_ps) ** 2).astype(stats.residual2.dtype)
     u = jnp.asarray(u_tau, stats.uncertainty.dtype)
     first = stats.count == 0
+    # an infinite uncertainty (an empty nearest-neighbour memory) says nothing about scale
+    u = jnp.where(jnp.isfinite(u), u, jnp.where(first, jnp.nan, stats.uncertainty))
     new = StartStats(jnp.where(first, r2, (1 - RATE) * stats.residual2 + RATE * r2),
-                     jnp.where(first, u, (1 - RATE) * stats.uncertainty + RATE * u),
+                     jnp.where(first | jnp.isnan(stats.uncertainty), u,
+                               (1 - RATE) * stats.uncertainty + RATE * u),
                      stats.count + 1)
     return jax.tree.map(lambda a, b: jnp.where(searched, a, b), new, stats)
 
 
-def choose_start(start_from_home: bool, rollout_reward, tau, theta_ps, home):
-    """Roll out θ_PS (and home); returns (r_PS, start θ, its reward, started at home)."""
+def choose_start(start_from_home: bool, rollout_reward, tau, theta_ps, home, threshold):
+    """Roll out θ_PS (and home, in the same call); returns (r_PS, start θ, its reward,
+    started at home). Home is chosen only when PS fails (r_PS < r_th) and home's task
+    reward is higher; rewards are finite or −inf."""
     if not start_from_home:
-        r_ps = rollout_reward(theta_ps[None], tau)[0][0]
+        r_ps = finite_or_worst(rollout_reward(theta_ps[None], tau)[0][0])
         return r_ps, theta_ps, r_ps, jnp.bool_(False)
-    rewards = rollout_reward(jnp.stack([theta_ps, home]), tau)[0]  # one call, two rollouts
-    at_home = rewards[1] > rewards[0]
-    return rewards[0], jnp.where(at_home, home, theta_ps), jnp.max(rewards), at_home
+    r_ps, r_home = finite_or_worst(rollout_reward(jnp.stack([theta_ps, home]), tau)[0])
+    at_home = (r_ps < threshold) & (r_home > r_ps)
+    return r_ps, jnp.where(at_home, home, theta_ps), jnp.where(at_home, r_home, r_ps), at_home

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxps import io, plot, report, validation
 from jaxps.bootstrap import make_params
@@ -178,10 +179,25 @@ class OutputFolder:
         self.checkpoint = None if out is None else out / "checkpoint.npz"
 
     def __enter__(self) -> OutputFolder:
+        error = None
+        try:
+            self._open()
+        except ValueError as err:
+            error = err
+        if jax.process_count() > 1:  # every process fails together, none waits forever
+            from jax.experimental import multihost_utils
+
+            if multihost_utils.broadcast_one_to_all(np.int32(error is not None)) and not error:
+                raise ValueError("process 0 could not open the output folder (see its message)")
+        if error is not None:
+            raise error
+        return self
+
+    def _open(self) -> None:
         if self.resume and not self.checkpoint.is_file():
             raise ValueError(f"no checkpoint to resume from at {self.checkpoint}")
         if self.out is None or not self.writer:
-            return self
+            return
         try:
             self.out.mkdir(parents=True, exist_ok=True)
             self._lock = open(self.out / ".jaxps.lock", "a+b")  # noqa: SIM115
@@ -191,13 +207,15 @@ class OutputFolder:
             raise ValueError(f"another jaxps run is writing to {self.out}; wait for it or "
                              "choose another --out") from None
         except OSError as err:
-            raise ValueError(f"--out {self.out} cannot be written: {err.strerror or err}"
-                             ) from None
+            if self._lock is not None:
+                self._lock.close()
+                self._lock = None
+            raise ValueError(f"--out {self.out} cannot be written or locked: "
+                             f"{err.strerror or err}") from None
         for name in ("summary.json", "history.npz", "skill.npz", "rollouts.png",
                      "checkpoint.npz"):
             if (self.out / name).is_dir():
                 raise ValueError(f"--out {self.out}: {name} is a directory")
-        return self
 
     def saver(self, run_id: dict):
         """``on_chunk`` for ``run_batch``: a checkpoint after every chunk (None: no folder)."""

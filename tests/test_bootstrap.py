@@ -87,3 +87,16 @@ def test_bad_config():
         make_learner(TASK, CONFIG, SKILL, es_search(5))
     with pytest.raises(ValueError, match="unknown params"):
         make_params(LEARNER, learning_rate=0.1)
+
+
+def test_warm_start_options_count_every_rollout(key):
+    """start_from_home: the home rollout counts when PS failed; mode "always" too."""
+    for mode in ("when_ps_fails", "always"):
+        config = CONFIG._replace(mode=mode, start_from_home=True, sigma0_rule="uncertainty")
+        learner = make_learner(TASK, config, SKILL, SEARCH)
+        _, hist = jax.jit(learner.run)(key, PARAMS)
+        searched = np.asarray(hist.generations) > 0
+        checks = np.where(searched | (mode == "always"), 2, 1)
+        np.testing.assert_array_equal(hist.rollouts, hist.generations * 6 + checks)
+        assert hist.from_home.dtype == bool and not np.any(hist.from_home & ~searched)
+        assert np.all(hist.sigma0 <= 0.1 + 1e-7) and np.all(hist.sigma0 >= 0.1 * 0.05 - 1e-7)

@@ -66,23 +66,23 @@ def test_blown_up_rollouts_get_the_worst_reward(thetas):
 
 
 def test_mjx_and_the_c_engine_agree():
-    """Random DMPs around the two goals: same success decisions, same final hand."""
+    """Random DMPs around the two goals: same success decisions, same final hand (one MJX
+    compile: the trace; success is the task's test applied to it)."""
     mjx_task = reaching.make_reaching(n_kernels=3, n_steps=60, backend="mjx")
     goals = jnp.asarray([INTO_BAR, THROUGH_OPENING] * 4)
     noise = jax.random.normal(jax.random.key(1), (8, TASK.num_params))
     batch = jax.vmap(theta_with_goal)(goals) + 0.05 * noise
-    tau = jnp.array([-0.325, 0.45])
-
-    def both(task):
-        reward, info = task.rollout_reward(batch, tau)
-        return reward, info.success, jax.vmap(task.simulate)(batch).hand
-
-    r_c, s_c, hand_c = jax.jit(lambda: both(TASK))()
-    r_m, s_m, hand_m = jax.jit(lambda: both(mjx_task))()
-    assert np.mean(np.asarray(s_c) == np.asarray(s_m)) >= 0.95
-    assert np.max(np.linalg.norm(hand_c[:, -1] - hand_m[:, -1], axis=-1)) < 5e-3
-    np.testing.assert_allclose(r_c, r_m, atol=1e-4)  # observed ~1e-6
-    assert 0 < int(np.sum(s_c)) < 8  # the batch has successes and failures
+    target = np.array([reaching.TARGET_X, -0.325, 0.45])
+    sims = [jax.jit(jax.vmap(task.simulate))(batch) for task in (TASK, mjx_task)]
+    success = [(np.linalg.norm(np.asarray(s.hand[:, -1]) - target, axis=-1) <= 0.03)
+               & (np.asarray(s.penetration).max(axis=1) == 0) for s in sims]
+    assert np.mean(success[0] == success[1]) >= 0.95
+    assert 0 < int(np.sum(success[0])) < 8  # the batch has successes and failures
+    assert np.max(np.linalg.norm(sims[0].hand[:, -1] - sims[1].hand[:, -1], axis=-1)) < 5e-3
+    np.testing.assert_allclose(sims[0].hand, sims[1].hand, atol=1e-4)  # observed ~1e-7 m
+    np.testing.assert_allclose(sims[0].penetration, sims[1].penetration, atol=1e-5)
+    reward, info = TASK.rollout_reward(batch, jnp.asarray(target[1:]))  # the C task agrees
+    np.testing.assert_array_equal(np.asarray(info.success), success[0])
 
 
 def test_c_backend_history_is_bit_identical_whatever_the_thread_count():

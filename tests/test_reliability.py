@@ -93,7 +93,8 @@ def _part_entry_points(task):
         ("dtype", ["float16", None, 3, "f64"], lambda v: elm_skill(task, dtype=v)),
         ("capacity", BAD_INTS, lambda v: nearest_skill(task, capacity=v)),
         ("strategy", ["cma", None, 3, "CMA_ES", ""], lambda v: es_search(3, strategy=v)),
-        ("sigma0", BAD_FLOATS, lambda v: es_search(3, sigma0=v)),
+        ("sigma0", [v for v in BAD_FLOATS if v is not None],  # None: the task's σ₀
+         lambda v: es_search(3, sigma0=v)),
         ("learning_rate", [v for v in BAD_FLOATS if v is not None],
          lambda v: es_search(3, "pgpe", learning_rate=v)),
         ("restart_after", [v for v in BAD_INTS if v is not None],

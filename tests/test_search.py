@@ -181,3 +181,20 @@ def test_bad_sizes(kwargs, match):
         es_search(**kwargs)
     with pytest.raises(ValueError, match="unknown search"):
         searches.make("bogus", 3)
+
+
+def test_polish_never_trades_a_solved_result_for_a_nearer_unsolved_one(key):
+    """With α > 0 the objective can prefer a candidate nearer the anchor whose task reward
+    is below r_th; once solved, polishing must keep a solved best."""
+    anchor = jnp.array([1.0, 0.0])
+
+    def fn(thetas):  # R = −|θ|², R_α = R − 1·|θ − anchor|: its optimum |θ| = 0.5 fails r_th
+        reward = -jnp.sum(thetas**2, axis=-1)
+        return reward - jnp.linalg.norm(thetas - anchor, axis=-1), reward
+
+    search = es_search(2, pop_size=8, max_generations=200, polish_generations=30)
+    start = jnp.array([0.05, 0.05])
+    obj0, r0 = fn(start[None])
+    res = jax.jit(lambda k: search.run(k, fn, start, SearchParams(jnp.float32(0.3)), -1e-2,
+                                       (obj0[0], r0[0])))(key)
+    assert bool(res.solved) and float(res.reward) >= -1e-2

@@ -22,6 +22,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxps import validation
 
@@ -125,15 +126,26 @@ def _result(carry: SearchCarry, pop_size: int, reward_threshold) -> SearchResult
     )
 
 
+def _maybe_restart(carry: SearchCarry, key, optimizer: Optimizer, patience: int) -> SearchCarry:
+    """A fresh optimizer at the restart point once the run's best stalled ``patience``
+    generations; the best found so far is kept."""
+    restart = carry.stall >= patience
+    fresh = optimizer.init(key, carry.restart_mean, carry.restart_params)
+    opt_state = jax.tree.map(lambda a, b: jnp.where(restart, a, b), fresh, carry.opt_state)
+    return carry._replace(opt_state=opt_state, stall=jnp.where(restart, 0, carry.stall),
+                          run_best=jnp.where(restart, -jnp.inf, carry.run_best),
+                          n_restarts=carry.n_restarts + restart)
+
+
 def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, pop_size: int,
-                max_generations: int, sigma0: float = 0.1, restart_after: int | None = None,
-                polish_generations: int = 0) -> Search:
+                max_generations: int, sigma0: float | None = None,
+                restart_after: int | None = None, polish_generations: int = 0) -> Search:
     """Wrap an ask-tell optimizer in the shared search loop.
 
     Args:
         name, config: registry name and JSON-able settings (``jaxps.search.make``).
         optimizer: the ask-tell core. num_dims: F. pop_size: Nλ. max_generations: the cap.
-        sigma0: default σ₀ of ``default_params``.
+        sigma0: default σ₀ of ``default_params`` (None: NaN, the task's in ``make_params``).
         restart_after: restart after this many generations without improvement (None: never).
         polish_generations: generations to go on after r_th is reached (0: stop at once).
 
@@ -158,22 +170,21 @@ def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, po
                            jnp.int32(-1), jnp.int32(0), start_obj, jnp.int32(0),
                            restart_mean, restart_params)
 
-    def maybe_restart(carry: SearchCarry, key) -> SearchCarry:
-        restart = carry.stall >= restart_after
-        fresh = optimizer.init(key, carry.restart_mean, carry.restart_params)
-        opt_state = jax.tree.map(lambda a, b: jnp.where(restart, a, b), fresh, carry.opt_state)
-        return carry._replace(opt_state=opt_state, stall=jnp.where(restart, 0, carry.stall),
-                              run_best=jnp.where(restart, -jnp.inf, carry.run_best),
-                              n_restarts=carry.n_restarts + restart)
-
     def generation(carry: SearchCarry, objective_fn, params, reward_threshold) -> SearchCarry:
         key, k_ask, k_tell = jax.random.split(carry.key, 3)
+        if restart_after is not None:
+            key, k_restart = jax.random.split(key)
         thetas, opt_state = optimizer.ask(k_ask, carry.opt_state, params)
         objective, reward = objective_fn(thetas)
         objective, reward = _finite_or_worst(objective), _finite_or_worst(reward)
         opt_state = optimizer.tell(k_tell, thetas, objective, opt_state, params)
-        i = jnp.argmax(objective)
-        better = objective[i] > carry.best_objective
+        # once the best solves the task (polishing, or a start that solves it), a new best
+        # must solve it too: with α > 0 a candidate nearer the anchor can have a higher
+        # objective and a task reward below r_th
+        ranked = jnp.where((carry.best_reward < reward_threshold) | (reward >= reward_threshold),
+                           objective, -jnp.inf)
+        i = jnp.argmax(ranked)
+        better = ranked[i] > carry.best_objective
         best_rew = jnp.where(better, reward[i], carry.best_reward)
         g = carry.generation + 1
         history = jnp.where(jnp.arange(max_generations) >= carry.generation, best_rew,
@@ -183,13 +194,13 @@ def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, po
         carry = carry._replace(
             generation=g, opt_state=opt_state, key=key,
             best_theta=jnp.where(better, thetas[i], carry.best_theta),
-            best_objective=jnp.where(better, objective[i], carry.best_objective),
+            best_objective=jnp.where(better, ranked[i], carry.best_objective),
             best_reward=best_rew, history=history,
             done=(solved_at >= 0) & (g - solved_at >= polish), solved_at=solved_at,
-            stall=jnp.where(objective[i] > carry.run_best, 0, carry.stall + 1),
-            run_best=jnp.maximum(objective[i], carry.run_best))
+            stall=jnp.where(ranked[i] > carry.run_best, 0, carry.stall + 1),
+            run_best=jnp.maximum(ranked[i], carry.run_best))
         if restart_after is not None:
-            carry = maybe_restart(carry, jax.random.fold_in(k_tell, 1))
+            carry = _maybe_restart(carry, k_restart, optimizer, restart_after)
         return carry
 
     def run(key, objective_fn, mean, params, reward_threshold, start, start_done=False,
@@ -202,6 +213,7 @@ def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, po
         )
         return _result(carry, pop_size, reward_threshold)
 
-    default = SearchParams(jnp.float32(validation.positive_float("sigma0", sigma0)))
+    sigma0 = np.nan if sigma0 is None else validation.positive_float("sigma0", sigma0)
+    default = SearchParams(jnp.float32(sigma0))
     return Search(name, dict(config), num_dims, pop_size, max_generations, default, init,
                   generation, run)

@@ -50,21 +50,31 @@ def default_pop_size(num_dims: int) -> int:
     return 4 + int(math.floor(3 * math.log(num_dims)))
 
 
-def _strategy_builder(strategy: str, pop_size: int, num_dims: int, learning_rate: float):
-    """(build(sigma0) -> evosax strategy, params(strategy, sigma0) -> evosax params)."""
+def _strategy_builder(strategy: str, pop_size: int, num_dims: int, learning_rate):
+    """(build(sigma0) -> evosax strategy, params(strategy, sigma0) -> evosax params).
+
+    Strategies whose σ or learning rate depends on a traced σ₀ are built inside the traced
+    functions (evosax takes the schedule and the optimizer in the constructor)."""
     cls = getattr(algorithms, STRATEGIES[strategy])
     solution = jnp.zeros((num_dims,))
-    if strategy == "open_es":
-        adam = optax.adam(learning_rate)
 
+    def adam(sig):
+        return optax.adam(LEARNING_RATE_PER_SIGMA * sig if learning_rate is None
+                          else learning_rate)
+
+    if strategy == "open_es":
         def build(sig):
             schedule = optax.exponential_decay(sig, 1, OPEN_ES_DECAY, end_value=1e-3 * sig)
-            return cls(population_size=pop_size, solution=solution, optimizer=adam,
+            return cls(population_size=pop_size, solution=solution, optimizer=adam(sig),
                        std_schedule=schedule)
 
         return build, lambda es, sig: es.default_params
-    kwargs = {"optimizer": optax.adam(learning_rate)} if strategy == "pgpe" else {}
-    fixed = cls(population_size=pop_size, solution=solution, **kwargs)
+    if strategy == "pgpe":
+        def build_pgpe(sig):
+            return cls(population_size=pop_size, solution=solution, optimizer=adam(sig))
+
+        return build_pgpe, lambda es, sig: es.default_params.replace(std_init=sig)
+    fixed = cls(population_size=pop_size, solution=solution)
     base = fixed.default_params  # computed once: constants of the compiled program
 
     def params(es, sig):
@@ -75,7 +85,7 @@ def _strategy_builder(strategy: str, pop_size: int, num_dims: int, learning_rate
 
 
 def evosax_optimizer(strategy: str, pop_size: int, num_dims: int,
-                     learning_rate: float) -> Optimizer:
+                     learning_rate: float | None = None) -> Optimizer:
     """The ask-tell core for an evosax strategy (its state is the evosax state)."""
     build, es_params = _strategy_builder(strategy, pop_size, num_dims, learning_rate)
 
@@ -96,7 +106,7 @@ def evosax_optimizer(strategy: str, pop_size: int, num_dims: int,
 
 
 def es_search(num_dims: int, strategy: str = "cma_es", pop_size: int | None = None,
-              max_generations: int = 100, sigma0: float = 0.1,
+              max_generations: int = 100, sigma0: float | None = None,
               learning_rate: float | None = None, restart_after: int | None = None,
               polish_generations: int = 0) -> Search:
     """An evosax evolution strategy as a Search.
@@ -106,9 +116,9 @@ def es_search(num_dims: int, strategy: str = "cma_es", pop_size: int | None = No
         strategy: one of ``STRATEGIES`` (default "cma_es").
         pop_size: Nλ; default 4 + floor(3 ln F) (rounded up to even where required).
         max_generations: generation cap G.
-        sigma0: default σ₀ (``SearchParams.sigma0``; learners pass the task's).
+        sigma0: default σ₀ (``SearchParams.sigma0``); None: the task's (``make_params``).
         learning_rate: adam's step of the gradient-following strategies (open_es, pgpe);
-            default ``LEARNING_RATE_PER_SIGMA`` × ``sigma0``.
+            default ``LEARNING_RATE_PER_SIGMA`` × the σ₀ of the search's params.
         restart_after, polish_generations: see ``jaxps.search.base.make_search``.
 
     Returns:
@@ -117,7 +127,6 @@ def es_search(num_dims: int, strategy: str = "cma_es", pop_size: int | None = No
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy must be one of {sorted(STRATEGIES)}, got {strategy!r}")
     num_dims = validation.positive_int("search num_dims", num_dims)
-    sigma0 = validation.positive_float("sigma0", sigma0)
     even = strategy in EVEN_POPULATION
     if pop_size is None:
         pop_size = default_pop_size(num_dims)
@@ -125,9 +134,8 @@ def es_search(num_dims: int, strategy: str = "cma_es", pop_size: int | None = No
     pop_size = validation.positive_int("search pop_size", pop_size, minimum=2, maximum=100_000)
     if even and pop_size % 2:
         raise ValueError(f"pop_size must be even for {strategy}, got {pop_size}")
-    if learning_rate is None:
-        learning_rate = LEARNING_RATE_PER_SIGMA * sigma0
-    learning_rate = validation.positive_float("learning_rate", learning_rate)
+    if learning_rate is not None:
+        learning_rate = validation.positive_float("learning_rate", learning_rate)
     config = dict(pop_size=pop_size, max_generations=max_generations, sigma0=sigma0,
                   learning_rate=learning_rate, restart_after=restart_after,
                   polish_generations=polish_generations)

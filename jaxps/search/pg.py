@@ -77,7 +77,7 @@ def pg_optimizer(num_dims: int, pop_size: int, optimizer: optax.GradientTransfor
 def pg_search(num_dims: int, pop_size: int = 16, max_generations: int = 100,
               optimizer: optax.GradientTransformation | None = None,
               learning_rate: float = 0.2, std_learning_rate: float = 0.3,
-              sigma0: float = 0.1, antithetic: bool = True,
+              sigma0: float | None = None, antithetic: bool = True,
               restart_after: int | None = None, polish_generations: int = 0) -> Search:
     """REINFORCE / PGPE-style search with a diagonal Gaussian, updated by optax.
 
@@ -85,11 +85,11 @@ def pg_search(num_dims: int, pop_size: int = 16, max_generations: int = 100,
         num_dims: F.
         pop_size: Nλ (even when ``antithetic``).
         max_generations: generation cap.
-        optimizer: any optax transformation of the (Δz, Δs) pair; default
-            ``optax.adam(learning_rate)``.
+        optimizer: any optax transformation of the mean's step Δz (log σ takes the plain
+            step below); default ``optax.adam(learning_rate)``.
         learning_rate: used by the default optimizer only (steps in units of σ).
         std_learning_rate: η_s of the log-σ step s ← s + η_s g_s.
-        sigma0: default initial σ (``SearchParams.sigma0``).
+        sigma0: default initial σ (``SearchParams.sigma0``); None: the task's.
         antithetic: sample mirrored pairs ±ε (lower-variance gradients).
         restart_after, polish_generations: see ``make_search``.
 

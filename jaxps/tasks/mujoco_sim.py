@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import atexit
 import os
+import threading
 
 import jax
 import jax.numpy as jnp
@@ -78,10 +79,12 @@ class _Pool:
         self.threads = threads or os.cpu_count() or 1
         self.datas = [mujoco.MjData(mj_model) for _ in range(self.threads)]
         self.pool = rollout.Rollout(nthread=self.threads)
+        self.lock = threading.Lock()  # one batch at a time on these MjData
         atexit.register(self.pool.close)
 
     def run(self, state0, controls):
-        return self.pool.rollout(self.model, self.datas, state0, controls)
+        with self.lock:
+            return self.pool.rollout(self.model, self.datas, state0, controls)
 
 
 def c_tracker(mj_model_xml: str, qpos0, site_name: str, threads: int = 0):

@@ -127,7 +127,7 @@ def sample_targets(key, n: int, margin: float) -> jax.Array:
 
 
 def make_reaching(config: ReachingConfig | None = None, **kwargs) -> Task:
-    """Build the reaching task (MJX, JAX backend).
+    """Build the reaching task (backend "auto": MuJoCo's C engine on a CPU, MJX on a GPU).
 
     Args:
         config: a ReachingConfig, or its fields as keyword arguments.
@@ -156,6 +156,11 @@ def _build(config: ReachingConfig) -> Task:
     margin = validation.positive_float("margin", config.margin, allow_zero=True)
     if margin >= OPENING_HALF:
         raise ValueError(f"margin must be < {OPENING_HALF} m, got {margin}")
+    if CONTACT_FRACTION_WEIGHT / config.n_steps <= config.tolerance**2:
+        raise ValueError(f"tolerance {config.tolerance} m with n_steps {config.n_steps}: one "
+                         "step in contact must cost more than r_th = -tolerance² allows "
+                         f"(need 0.1 / n_steps > tolerance², i.e. tolerance < "
+                         f"{(CONTACT_FRACTION_WEIGHT / config.n_steps) ** 0.5:.3f} m)")
     mj_model = load_model()
     home = jnp.asarray(HOME, jnp.float32)
     dmp = make_dmp(DMPConfig(n_dof=7, n_kernels=config.n_kernels, n_steps=config.n_steps,
