@@ -6,11 +6,8 @@ functions build a figure, write it and close it.
 
 from __future__ import annotations
 
-import matplotlib
-
-matplotlib.use("Agg", force=False)
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt  # headless: matplotlib falls back to Agg by itself
+import numpy as np
 
 
 def _band(ax, x, values, label, color=None, log=False, zorder=2):

@@ -73,7 +73,8 @@ def _write_outputs(out: Path, exp: Experiment, quick, learner, state, batch, his
                    summary, say) -> None:
     """Every file via a unique temporary name and a rename; summary.json last."""
     io.save_history(out / "history.npz", history, batch.params, scratch.n_rollouts)
-    made_by = (f"jaxps run {exp.name}{' --quick' if quick else ''} (learner 0 of "
+    flags = " --quick" * quick + " --efficient" * summary["efficient"]
+    made_by = (f"jaxps run {exp.name}{flags} (learner 0 of "
                f"{summary['n_learners']}, {summary['device']}, {summary['date']})")
     io.save_skill(out / "skill.npz", learner, jax.tree.map(lambda x: x[0], state),
                   extra={"experiment": exp.name, "quick": bool(quick), "made_by": made_by})
@@ -159,6 +160,7 @@ def run_experiment(
         timing["total_wall_s"] = time.perf_counter() - t_start
         summary = report.summarize(name, learner, batch.params, history, scratch, timing,
                                    n_seeds)
+        summary.update(quick=bool(quick), efficient=bool(efficient))
         if out is not None and writer:
             _write_outputs(out, exp, quick, learner, state, batch, history, scratch, summary, say)
     say(report.format_summary(summary))
