@@ -57,26 +57,10 @@ def timed(fn, repeats):
     return first, statistics.median(times)
 
 
-def raw_c_rollout(n_steps: int):
-    """(controls (B, T, 7) -> results) of the bare ``mujoco.rollout`` call jaxps makes."""
-    import mujoco
-
-    xml = Path(reaching.model_path()).read_text()
-    model = mujoco.MjModel.from_xml_string(
-        xml.replace("</mujoco>", mujoco_sim.SENSORS.format(site="hand") + "</mujoco>"))
-    pool = mujoco_sim._Pool(model, 0)
-    data = mujoco.MjData(model)
-    data.qpos[:] = reaching.HOME
-    mujoco.mj_forward(model, data)
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    state0 = np.empty((1, mujoco.mj_stateSize(model, spec)))
-    mujoco.mj_getState(model, data, state0[0], spec)
-
-    def run(controls):
-        controls = np.concatenate([controls, controls[:, -1:]], axis=1)
-        return pool.run(state0, np.ascontiguousarray(controls, np.float64))
-
-    return run, pool.threads
+def raw_c_rollout():
+    """(controls (B, T, 7) -> results, threads) of the bare C call jaxps's C backend makes."""
+    engine = mujoco_sim.c_rollout(Path(reaching.model_path()).read_text(), reaching.HOME, "hand")
+    return engine.run, engine.threads
 
 
 def generation_fn(task, n_learners: int):
@@ -149,7 +133,7 @@ def main(argv=None):
              for b in backends}
     any_task = next(iter(tasks.values()))
     q_des = dmp_controls(n_steps)
-    raw, threads = raw_c_rollout(n_steps)
+    raw, threads = raw_c_rollout()
     rps, compile_s, profile = {}, {}, {}
 
     def record(impl, b, first, t, n=None):

@@ -30,6 +30,8 @@ from __future__ import annotations
 import atexit
 import os
 import threading
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -87,14 +89,19 @@ class _Pool:
             return self.pool.rollout(self.model, self.datas, state0, controls)
 
 
-def c_tracker(mj_model_xml: str, qpos0, site_name: str, threads: int = 0):
-    """``track`` on MuJoCo's C engine (``mujoco.rollout`` through ``jax.pure_callback``).
+class CRollout(NamedTuple):
+    """The bare C-engine call of ``c_tracker`` (what ``benchmarks/throughput.py`` times)."""
 
-    Args:
-        mj_model_xml: the model's XML (sensors for the site and the contacts are added).
-        qpos0: (nq,) rest state.
-        site_name: the site whose position is traced.
-        threads: rollout threads (0: all cores); results are identical for any count.
+    run: Callable  # controls (R, T, nu) -> (state (R, T + 1, nstate), sensors (R, T + 1, 5))
+    threads: int
+    nq: int
+
+
+def c_rollout(mj_model_xml: str, qpos0, site_name: str, threads: int = 0) -> CRollout:
+    """MuJoCo's C engine from rest at ``qpos0``, with the site and contact sensors added.
+
+    ``run`` steps T + 1 times (the last control repeated), so that the sensors, which
+    MuJoCo evaluates before each step, also see the pose after step T.
     """
     import mujoco
 
@@ -107,11 +114,28 @@ def c_tracker(mj_model_xml: str, qpos0, site_name: str, threads: int = 0):
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     state0 = np.empty((1, mujoco.mj_stateSize(model, spec)))
     mujoco.mj_getState(model, data, state0[0], spec)
-    nq = model.nq
+
+    def run(controls):
+        controls = np.concatenate([controls, controls[:, -1:]], axis=1)
+        return pool.run(state0, np.ascontiguousarray(controls, np.float64))
+
+    return CRollout(run, pool.threads, model.nq)
+
+
+def c_tracker(mj_model_xml: str, qpos0, site_name: str, threads: int = 0):
+    """``track`` on MuJoCo's C engine (``mujoco.rollout`` through ``jax.pure_callback``).
+
+    Args:
+        mj_model_xml: the model's XML (sensors for the site and the contacts are added).
+        qpos0: (nq,) rest state.
+        site_name: the site whose position is traced.
+        threads: rollout threads (0: all cores); results are identical for any count.
+    """
+    engine = c_rollout(mj_model_xml, qpos0, site_name, threads)
+    nq = engine.nq
 
     def host(controls):  # (R, T, nu) for every rollout of the batch
-        controls = np.concatenate([controls, controls[:, -1:]], axis=1).astype(np.float64)
-        state, sensors = pool.run(state0, np.ascontiguousarray(controls))
+        state, sensors = engine.run(controls)
         site_pos, found, dist = sensors[:, 1:, 0:3], sensors[:, 1:, 3], sensors[:, 1:, 4]
         pen = np.maximum(-np.where(found > 0, dist, 0.0), 0.0)
         return site_pos, pen, state[:, :-1, 1:1 + nq]
