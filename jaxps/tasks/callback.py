@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxps import validation
 from jaxps.tasks.base import RolloutInfo, Task, make_task
 
 
@@ -67,7 +68,9 @@ def from_callback(name: str, fn: Callable, task_low, task_high, theta_home,
     Returns:
         Task; its ``rollout_reward`` works under ``jit`` and ``vmap`` like any other.
     """
-    threshold = float(reward_threshold)
+    threshold = validation.finite_float("reward_threshold", reward_threshold)
+    if not callable(fn):
+        raise TypeError(f"fn of task {name!r} must be callable, got {type(fn).__name__}")
 
     def rows(thetas, taus):
         out = fn(thetas, taus)
