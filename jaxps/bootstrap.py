@@ -60,6 +60,9 @@ class LearnerConfig(NamedTuple):
             θ(τ′) = θ_home + PS(τ′) on the task, then the full-space search from the
             best θ(τ′) if that still misses r_th; 0 (default, the seed) switches it off.
         manifold_sigma: σ₀ of that search, as a fraction of the task box.
+        alpha_once_learned: apply α only once a search result has been consolidated
+            (before, θ_PS is home and there is nothing to stay close to); False (the
+            seed): from the first task.
 
     Restarts and polishing are options of the search (``restart_after``,
     ``polish_generations``); a restart starts from home with the task's σ₀.
@@ -73,6 +76,7 @@ class LearnerConfig(NamedTuple):
     start_from_home: bool = False
     manifold_generations: int = 0
     manifold_sigma: float = 0.1
+    alpha_once_learned: bool = False
 
 
 class LearnerParams(NamedTuple):
@@ -290,7 +294,8 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
     search = es_search(task.num_params) if search is None else search
     _check_parts(task, skill, search, config)
     home = task.theta_home
-    manifold = (make_manifold_search(task, config.manifold_generations, config.manifold_sigma)
+    manifold = (make_manifold_search(task, config.manifold_generations, config.manifold_sigma,
+                                     bool(search.config.get("solved_first", False)))
                 if config.manifold_generations else None)
 
     def init(key, params: LearnerParams) -> LearnerState:
@@ -306,6 +311,9 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
         # the hybrid search's first stage draws its own key; off, the search keeps ``key``
         k_manifold, k_search = (None, key) if manifold is None else jax.random.split(key)
         theta_ps = predict(state, tau)
+        empty = state.stats.count == 0  # no search consolidated yet: PS is (near) home
+        alpha = (jnp.where(empty, 0.0, params.alpha).astype(params.alpha.dtype)
+                 if config.alpha_once_learned else params.alpha)
         r_ps, start, r_start, at_home = choose_start(config.start_from_home, task.rollout_reward,
                                                      tau, theta_ps, home, params.reward_threshold)
         skip = ((r_ps >= params.reward_threshold) if config.mode == "when_ps_fails"
@@ -313,13 +321,13 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
         checks = 1 + (jnp.int32(~skip) if config.start_from_home else 0)
         start, r_start, at_home, skip, n_manifold = start_on_manifold(
             task, manifold, lambda t: predict(state, t), k_manifold, tau, theta_ps, r_ps,
-            (start, r_start, at_home), skip, params.alpha, params.reward_threshold)
+            (start, r_start, at_home), skip, alpha, params.reward_threshold, empty)
         u_tau = skill.uncertainty(state.ps, tau)
         sigma = initial_sigma(config.sigma0_rule, state.stats, u_tau, params.search.sigma0,
                               config.sigma0_min)
         sigma = jnp.where(at_home, params.search.sigma0, sigma)
-        objective_fn = regularized_objective(task, tau, theta_ps, params.alpha)  # Eq. (3.3)
-        obj_start = r_start - params.alpha * jnp.linalg.norm(start - theta_ps)
+        objective_fn = regularized_objective(task, tau, theta_ps, alpha)  # Eq. (3.3)
+        obj_start = r_start - alpha * jnp.linalg.norm(start - theta_ps)
         result = search.run(k_search, objective_fn, start,
                             params.search._replace(sigma0=sigma), params.reward_threshold,
                             (obj_start, r_start), skip, restart=(home, params.search))

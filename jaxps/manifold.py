@@ -23,11 +23,14 @@ from jaxps.search import Search, SearchResult, es_search
 from jaxps.tasks.base import Task
 
 
-def make_manifold_search(task: Task, generations: int, sigma: float) -> Search:
-    """CMA-ES over u ∈ [0, 1]^E (Nλ = 4 + ⌊3 ln E⌋), at most ``generations``."""
+def make_manifold_search(task: Task, generations: int, sigma: float,
+                         solved_first: bool = False) -> Search:
+    """CMA-ES over u ∈ [0, 1]^E (Nλ = 4 + ⌊3 ln E⌋), at most ``generations``;
+    ``solved_first`` as in ``jaxps.search.make_search`` (the learner passes its search's)."""
     validation.positive_int("manifold_generations", generations)
     validation.positive_float("manifold_sigma", sigma)
-    return es_search(task.task_dim, "cma_es", max_generations=generations, sigma0=sigma)
+    return es_search(task.task_dim, "cma_es", max_generations=generations, sigma0=sigma,
+                     solved_first=solved_first)
 
 
 def search_manifold(task: Task, search: Search, predict_fn, key, tau, theta_ps, r_ps,
@@ -61,13 +64,15 @@ def search_manifold(task: Task, search: Search, predict_fn, key, tau, theta_ps, 
 
 
 def start_on_manifold(task: Task, search: Search | None, predict_fn, key, tau, theta_ps, r_ps,
-                      start, skip, alpha, reward_threshold):
+                      start, skip, alpha, reward_threshold, empty=False):
     """Stage one inside the learner: the better of ``start`` and the manifold's best
     (``search`` None: hybrid search off, ``start`` unchanged, 0 rollouts).
 
     Args:
         start: (θ (F,), its task reward (), started at home ()) chosen so far.
         skip: () bool, PS already solves τ (no search, no rollouts).
+        empty: () bool, no search has been consolidated yet: the manifold is (nearly) the
+            single point home, so stage one is skipped too (0 rollouts).
 
     Returns:
         (θ_start, its reward, at home, skip the full-space search, manifold rollouts).
@@ -76,7 +81,7 @@ def start_on_manifold(task: Task, search: Search | None, predict_fn, key, tau, t
     if search is None:
         return theta0, r0, at_home, skip, jnp.int32(0)
     theta_m, res = search_manifold(task, search, predict_fn, key, tau, theta_ps, r_ps, alpha,
-                                   reward_threshold, skip)
+                                   reward_threshold, skip | empty)
     better = res.reward > r0
     return (jnp.where(better, theta_m, theta0), jnp.where(better, res.reward, r0),
             at_home & ~better, skip | res.solved, res.n_rollouts)

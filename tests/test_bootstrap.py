@@ -112,5 +112,21 @@ def test_hybrid_search_counts_its_manifold_rollouts(key):
     assert np.all(manifold % 6 == 0) and np.all(manifold <= 12) and manifold.sum() > 0
     ps_solved = np.asarray(hist.r_ps) >= float(PARAMS.reward_threshold)
     assert np.all(manifold[ps_solved] == 0)
+    assert manifold[0] == 0 and not ps_solved[0]  # an empty skill's manifold is one point
     with pytest.raises(ValueError, match="manifold_generations"):
         make_learner(TASK, CONFIG._replace(manifold_generations=-1), SKILL, SEARCH)
+
+
+def test_alpha_once_learned_leaves_the_first_search_unregularized(key):
+    """alpha_once_learned: the first task (empty PS, θ_PS = home) is searched as with α = 0;
+    later tasks are regularized again."""
+    once = make_learner(TASK, CONFIG._replace(alpha_once_learned=True), SKILL, SEARCH)
+    strong = PARAMS._replace(alpha=jnp.float32(0.3))
+    _, a = jax.jit(once.run)(key, strong)
+    _, b = jax.jit(LEARNER.run)(key, PARAMS._replace(alpha=jnp.float32(0.0)))
+    _, c = jax.jit(LEARNER.run)(key, strong)
+    assert int(a.generations[0]) > 0
+    np.testing.assert_array_equal(a.rollouts[0], b.rollouts[0])
+    np.testing.assert_allclose(a.theta_opt[0], b.theta_opt[0], rtol=1e-6, atol=1e-7)
+    assert not np.allclose(a.theta_opt[0], c.theta_opt[0])  # the seed regularizes task 1
+    assert not np.array_equal(a.rollouts[1:], b.rollouts[1:])  # α is back from task 2 on

@@ -198,3 +198,32 @@ def test_polish_never_trades_a_solved_result_for_a_nearer_unsolved_one(key):
     res = jax.jit(lambda k: search.run(k, fn, start, SearchParams(jnp.float32(0.3)), -1e-2,
                                        (obj0[0], r0[0])))(key)
     assert bool(res.solved) and float(res.reward) >= -1e-2
+
+
+def test_solved_first_stops_at_the_first_success_and_equals_the_default_without_alpha(key):
+    """solved_first ranks by (solves r_th, objective). R = −|θ|², R_α = R − 0.4|θ − (1, 0)|:
+    the objective's optimum |θ| = 0.2 misses r_th = −0.1², so ranking by the objective
+    alone never takes a solving candidate; solved_first stops at the first one."""
+    anchor = jnp.array([1.0, 0.0])
+
+    def fn(thetas):
+        reward = -jnp.sum(thetas**2, axis=-1)
+        return reward - 0.4 * jnp.linalg.norm(thetas - anchor, axis=-1), reward
+
+    start = jnp.array([0.2, 0.0])
+    obj0, r0 = fn(start[None])
+    params = SearchParams(jnp.float32(0.1))
+    results = {}
+    for first in (False, True):
+        search = es_search(2, pop_size=8, max_generations=60, solved_first=first)
+        results[first] = jax.jit(lambda k, s=search: s.run(k, fn, start, params, -1e-2,
+                                                          (obj0[0], r0[0])))(key)
+    assert not bool(results[False].solved) and int(results[False].n_generations) == 60
+    assert bool(results[True].solved) and int(results[True].n_generations) < 60
+    assert float(jnp.sum(results[True].theta ** 2)) <= 1e-2
+    # without regularization the two rankings agree bit for bit
+    plain = es_search(F, pop_size=8, max_generations=150, solved_first=True)
+    a = jax.jit(lambda k: run_sphere(k, jnp.ones(F), jnp.zeros(F), -1e-2))(key)
+    b = jax.jit(lambda k: run_sphere(k, jnp.ones(F), jnp.zeros(F), -1e-2, search=plain))(key)
+    assert int(a.n_generations) == int(b.n_generations)
+    np.testing.assert_array_equal(a.theta, b.theta)

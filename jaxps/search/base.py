@@ -6,7 +6,9 @@ generation at a time: ask Nλ candidates, score all of them in ONE call of
 the bookkeeping every search needs, so that any optimizer gets the same accounting:
 
 * it stops when the best candidate's *task reward* reaches r_th (after
-  ``polish_generations`` more, if set) or after ``max_generations``;
+  ``polish_generations`` more, if set) or after ``max_generations``; the best is the
+  candidate of the highest objective, or (``solved_first``) of the highest objective
+  among those that solve the task, if any do;
 * rollouts = generations × Nλ; non-finite objectives rank worst (−inf);
 * under ``vmap`` the ``lax.while_loop`` runs until every search of the batch stopped and
   keeps the carry of a stopped one unchanged, so it neither changes nor counts rollouts;
@@ -139,7 +141,8 @@ def _maybe_restart(carry: SearchCarry, key, optimizer: Optimizer, patience: int)
 
 def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, pop_size: int,
                 max_generations: int, sigma0: float | None = None,
-                restart_after: int | None = None, polish_generations: int = 0) -> Search:
+                restart_after: int | None = None, polish_generations: int = 0,
+                solved_first: bool = False) -> Search:
     """Wrap an ask-tell optimizer in the shared search loop.
 
     Args:
@@ -148,6 +151,11 @@ def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, po
         sigma0: default σ₀ of ``default_params`` (None: NaN, the task's in ``make_params``).
         restart_after: restart after this many generations without improvement (None: never).
         polish_generations: generations to go on after r_th is reached (0: stop at once).
+        solved_first: rank candidates by (task reward ≥ r_th, objective): the first
+            candidate that solves the task becomes the best however far it is from the
+            regularization's anchor, so with α > 0 the search stops at the first success
+            (False: by objective alone; a best that solves the task is replaced only by
+            another that solves it).
 
     Returns:
         Search; its ``run`` works under ``jit`` and ``vmap``.
@@ -178,13 +186,19 @@ def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, po
         objective, reward = objective_fn(thetas)
         objective, reward = _finite_or_worst(objective), _finite_or_worst(reward)
         opt_state = optimizer.tell(k_tell, thetas, objective, opt_state, params)
-        # once the best solves the task (polishing, or a start that solves it), a new best
-        # must solve it too: with α > 0 a candidate nearer the anchor can have a higher
-        # objective and a task reward below r_th
-        ranked = jnp.where((carry.best_reward < reward_threshold) | (reward >= reward_threshold),
-                           objective, -jnp.inf)
-        i = jnp.argmax(ranked)
-        better = ranked[i] > carry.best_objective
+        solves, best_solves = reward >= reward_threshold, carry.best_reward >= reward_threshold
+        if solved_first:  # rank by (solves the task, objective)
+            ranked = jnp.where(solves | ~jnp.any(solves), objective, -jnp.inf)
+            i = jnp.argmax(ranked)
+            better = jnp.where(solves[i] == best_solves, ranked[i] > carry.best_objective,
+                               solves[i])
+        else:
+            # once the best solves the task (polishing, or a start that solves it), a new
+            # best must solve it too: with α > 0 a candidate nearer the anchor can have a
+            # higher objective and a task reward below r_th
+            ranked = jnp.where(~best_solves | solves, objective, -jnp.inf)
+            i = jnp.argmax(ranked)
+            better = ranked[i] > carry.best_objective
         best_rew = jnp.where(better, reward[i], carry.best_reward)
         g = carry.generation + 1
         history = jnp.where(jnp.arange(max_generations) >= carry.generation, best_rew,

@@ -108,7 +108,7 @@ def evosax_optimizer(strategy: str, pop_size: int, num_dims: int,
 def es_search(num_dims: int, strategy: str = "cma_es", pop_size: int | None = None,
               max_generations: int = 100, sigma0: float | None = None,
               learning_rate: float | None = None, restart_after: int | None = None,
-              polish_generations: int = 0) -> Search:
+              polish_generations: int = 0, solved_first: bool = False) -> Search:
     """An evosax evolution strategy as a Search.
 
     Args:
@@ -119,7 +119,8 @@ def es_search(num_dims: int, strategy: str = "cma_es", pop_size: int | None = No
         sigma0: default σ₀ (``SearchParams.sigma0``); None: the task's (``make_params``).
         learning_rate: adam's step of the gradient-following strategies (open_es, pgpe);
             default ``LEARNING_RATE_PER_SIGMA`` × the σ₀ of the search's params.
-        restart_after, polish_generations: see ``jaxps.search.base.make_search``.
+        restart_after, polish_generations, solved_first: see
+            ``jaxps.search.base.make_search``.
 
     Returns:
         Search named ``strategy``.
@@ -138,7 +139,7 @@ def es_search(num_dims: int, strategy: str = "cma_es", pop_size: int | None = No
         learning_rate = validation.positive_float("learning_rate", learning_rate)
     config = dict(pop_size=pop_size, max_generations=max_generations, sigma0=sigma0,
                   learning_rate=learning_rate, restart_after=restart_after,
-                  polish_generations=polish_generations)
+                  polish_generations=polish_generations, solved_first=solved_first)
     core = evosax_optimizer(strategy, pop_size, num_dims, learning_rate)
     return make_search(strategy, config, core, num_dims, pop_size, max_generations, sigma0,
-                       restart_after, polish_generations)
+                       restart_after, polish_generations, solved_first)
