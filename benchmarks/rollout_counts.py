@@ -17,7 +17,8 @@ Every method's learners run in one jitted, vmapped call (PS with both α values 
 batch; ``wall_s`` is that call's time for both). Writes the JSON
 (``rollouts[method][task_index] = {median, q25, q75}``, ``total[method]``,
 ``success_rate[method]``), a PNG of the curves (log y) next to it, and prints the totals
-with the ratios total(scratch)/total(ps) and total(nearest)/total(ps).
+with the ratios total(scratch)/total(ps) and total(nearest)/total(ps), and per method the
+searches that hit the generation cap (all, and those on a task scratch solved).
 """
 
 from __future__ import annotations
@@ -71,8 +72,9 @@ def main(argv=None):
         "ps": (setting, (0.0, BEST_ALPHA)),
         **({"ps_efficient": (setting.efficient(), (BEST_ALPHA,))} if args.efficient else {}),
     }
+    cap = setting.search.get("max_generations", 100)
     chunk = 10 if config.n_train_tasks % 10 == 0 else None
-    per_task, totals, success, walls = {}, {}, {}, {}
+    per_task, totals, success, walls, capped = {}, {}, {}, {}, {}
     for run_name, (run_setting, alphas) in runs.items():
         learner = run_setting.build()
         extra = {} if run_name == "nearest" else exp.params  # the ELM's ridge
@@ -86,6 +88,7 @@ def main(argv=None):
         for c, alpha in enumerate(alphas):  # learner b = seed * C + condition
             name = run_name if run_name != "ps" else f"ps_alpha{alpha:g}"
             per_task[name] = np.asarray(hist.rollouts)[c :: len(alphas)]
+            capped[name] = np.asarray(hist.generations)[c :: len(alphas)] >= cap
             success[name] = float(np.mean(solved[c :: len(alphas)]))
             walls[name] = wall
         print(f"  {run_name}: {wall:.1f} s for {batch.keys.shape[0]} learners", flush=True)
@@ -96,6 +99,10 @@ def main(argv=None):
     walls["scratch"] = time.perf_counter() - t0
     per_task = {"scratch": np.asarray(scratch.n_rollouts), **per_task}
     success["scratch"] = float(np.mean(scratch.solved))
+    scratch_solved = np.asarray(scratch.solved)
+    capped = {"scratch": ~scratch_solved, **capped}
+    # searches that hit the cap on a task that scratch (the same task, same seed) solved
+    capped_solvable = {m: int(np.sum(c & scratch_solved)) for m, c in capped.items()}
     totals = {m: float(np.median(r.sum(axis=1))) for m, r in per_task.items()}
     n3 = max(1, config.n_train_tasks // 3)
     mean_last = {m: float(np.mean(r[:, -n3:])) for m, r in per_task.items()}
@@ -120,7 +127,11 @@ def main(argv=None):
         "mean_last_third": mean_last,
         "first_10": first10,
         "success_rate": success,
+        "capped": {m: int(np.sum(c)) for m, c in capped.items()},
+        "capped_where_scratch_solved": capped_solvable,
         "ratio_scratch_over_ps": totals["scratch"] / totals[best],
+        **({"ratio_scratch_over_ps_efficient": totals["scratch"] / totals["ps_efficient"]}
+           if args.efficient else {}),
         "ratio_nearest_over_ps": totals["nearest"] / totals[best],
     }
     out = _common.write_json(args.out, payload)
@@ -141,10 +152,11 @@ def main(argv=None):
     fig.savefig(out.with_suffix(".png"), dpi=120)
     plt.close(fig)
 
-    rows = [[m, totals[m], mean_last[m], first10[m], success[m], totals[m] / totals[best]]
-            for m in per_task]
+    rows = [[m, totals[m], mean_last[m], first10[m], success[m], int(np.sum(capped[m])),
+             capped_solvable[m], totals["scratch"] / totals[m]] for m in per_task]
     print(_common.table(rows, ["method", "total rollouts (median)", "mean, last third",
-                               "first 10", "success rate", f"total / total({best})"]))
+                               "first 10", "success rate", "capped", "capped, scratch solved",
+                               "scratch / total"]))
     print(f"scratch/ps = {payload['ratio_scratch_over_ps']:.1f}, "
           f"nearest/ps = {payload['ratio_nearest_over_ps']:.1f}; wrote {out}")
 

@@ -16,15 +16,21 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
 * ``home_start``: when PS fails, also roll out home and start from the better;
 * ``restarts``: a search stalled for 10 generations restarts from home (task's σ₀);
 * ``polish``: 3 generations more after r_th;
+* ``alpha_once``: no regularization before the first consolidated search (θ_PS = home);
+* ``solved_first``: a candidate that solves the task beats any that does not (the
+  search stops at its first success even with α > 0);
 * ``hybrid``: the hybrid search: 5 CMA-ES generations over the task manifold first
   (``LearnerConfig.manifold_generations``, ``jaxps.manifold``);
 * ``hybrid_uncertainty``: the hybrid search with σ₀ from the skill's uncertainty;
 * ``tiled``: the preset's skill, one copy per cell of a 2 × … × 2 grid over the task box
   (``jaxps.skills.tiled``);
-* ``warm_starts``: σ₀ from the uncertainty + home start + polish (``--efficient`` before
-  the hybrid search);
-* ``efficient``: ``jaxps.EFFICIENT``, what ``--efficient`` turns on: warm_starts + hybrid;
-* ``efficient_tiled``: that with the tiled skill (the reaching preset's ``--efficient``).
+* ``warm_starts``: σ₀ from the uncertainty + home start + polish (session 3's
+  ``--efficient``);
+* ``common``: ``jaxps.EFFICIENT``, what ``--efficient`` turns on for every task: σ₀ from
+  the uncertainty + home start + hybrid + alpha_once + solved_first;
+* ``common_tiled``: that with the tiled skill;
+* ``efficient``: exactly what ``jaxps run TASK --efficient`` runs (``Setting.efficient()``:
+  ``common`` and the preset's own additions; reaching: the tiled skill and polish).
 """
 
 from __future__ import annotations
@@ -57,13 +63,16 @@ VARIANTS = {
     "home_start": ({"start_from_home": True}, {}),
     "restarts": ({}, {"restart_after": 10}),
     "polish": ({}, {"polish_generations": 3}),
+    "alpha_once": ({"alpha_once_learned": True}, {}),
+    "solved_first": ({}, {"solved_first": True}),
     "hybrid": ({"manifold_generations": 5}, {}),
     "hybrid_uncertainty": ({"manifold_generations": 5, "sigma0_rule": "uncertainty"}, {}),
     "tiled": ({}, {}, "tiled"),
     "warm_starts": ({"sigma0_rule": "uncertainty", "start_from_home": True},
                     {"polish_generations": 3}),
-    "efficient": EFFICIENT,
-    "efficient_tiled": (*EFFICIENT, "tiled"),
+    "common": EFFICIENT,
+    "common_tiled": (*EFFICIENT, "tiled"),
+    "efficient": None,  # the preset's own: Setting.efficient()
 }
 ALPHA = 1e-3
 
@@ -73,6 +82,24 @@ def tiled_skill(setting) -> dict:
     dim = tasks.make(**setting.task).task_dim
     return {**setting.skill, "name": "tiled", "cells": [2] * dim,
             "base": setting.skill.get("name", "elm")}
+
+
+def variant_setting(base, name: str):
+    """The setting of variant ``name`` on the preset ``base``."""
+    if VARIANTS[name] is None:
+        return base.efficient()
+    learner_opts, search_opts, *tiled = VARIANTS[name]
+    return dataclasses.replace(base, config=base.config._replace(**learner_opts),
+                               search={**base.search, **search_opts},
+                               skill=tiled_skill(base) if tiled else base.skill)
+
+
+def variant_spec(base, name: str) -> dict:
+    """JSON of what a variant changes: learner options, search, skill."""
+    setting = variant_setting(base, name)
+    changed = {k: v for k, v in setting.config._asdict().items()
+               if getattr(base.config, k) != v}
+    return {"learner": changed, "search": setting.search, "skill": setting.skill}
 
 
 def summary(rollouts, capped, success, reference=None) -> dict:
@@ -105,10 +132,7 @@ def main(argv=None):
     results, curves = {}, {}
     scratch_solved = None
     for name in args.variants:
-        learner_opts, search_opts, *tiled = VARIANTS[name]
-        setting = dataclasses.replace(base, config=base.config._replace(**learner_opts),
-                                      search={**base.search, **search_opts},
-                                      skill=tiled_skill(base) if tiled else base.skill)
+        setting = variant_setting(base, name)
         learner = setting.build()
         batch = make_batch(learner, args.seed, args.seeds,
                            make_params(learner, alpha=ALPHA, **exp.params))
@@ -138,8 +162,7 @@ def main(argv=None):
               f"({wall:.1f} s)", flush=True)
     payload = {**_common.provenance(args), "task": task_spec, "n_seeds": args.seeds,
                "n_train_tasks": n_tasks, "alpha": ALPHA, "max_generations": cap,
-               "variants": {k: {"learner": v[0], "search": v[1], "tiled": len(v) > 2}
-                            for k, v in VARIANTS.items()},
+               "variants": {k: variant_spec(base, k) for k in args.variants},
                "results": results}
     out = _common.write_json(args.out, payload)
     fig, ax = plt.subplots(figsize=(8, 4))
