@@ -271,13 +271,27 @@ def _check_parts(task: Task, skill: Skill, search: Search, config: LearnerConfig
                          f"F={task.num_params}")
 
 
+def _alpha(config: LearnerConfig, empty, alpha):
+    """α of this task's search: 0 while PS holds nothing (``alpha_once_learned``)."""
+    if not config.alpha_once_learned:
+        return alpha
+    return jnp.where(empty, 0.0, alpha).astype(alpha.dtype)
+
+
+def _manifold_search(task: Task, config: LearnerConfig, search: Search) -> Search | None:
+    """The hybrid search's first stage (None: off); it ranks like the main search."""
+    if not config.manifold_generations:
+        return None
+    return make_manifold_search(task, config.manifold_generations, config.manifold_sigma,
+                                bool(search.config.get("solved_first", False)))
+
+
 def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill | None = None,
                  search: Search | None = None) -> Learner:
     """Build the bootstrapping learner from its parts.
 
     Args:
-        task: a Task (``jaxps.tasks``).
-        config: static LearnerConfig.
+        task, config: a Task (``jaxps.tasks``) and the static LearnerConfig.
         skill: a Skill for ``task``; default ``elm_skill(task)`` (N_H = 30).
         search: a Search with F = ``task.num_params``; default CMA-ES (``es_search(F)``:
             Nλ = 4 + floor(3 ln F), 100 generations, the task's σ₀).
@@ -286,17 +300,14 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
         Learner with ``init(key, params) -> LearnerState``, ``predict(state, tau) -> θ``,
         ``step(state, tau (E,), eval_taus (M, E), params) -> (state, TaskRecord)``,
         ``run_tasks(state, taus (N, E), eval_taus, params) -> (state, history)`` (a
-        ``lax.scan`` of ``step``) and ``run(key, params) -> (state, history)``, which
-        samples its own tasks.
+        ``lax.scan`` of ``step``) and ``run(key, params) -> (state, history)`` (own tasks).
     """
     config = LearnerConfig() if config is None else config
     skill = elm_skill(task) if skill is None else skill
     search = es_search(task.num_params) if search is None else search
     _check_parts(task, skill, search, config)
     home = task.theta_home
-    manifold = (make_manifold_search(task, config.manifold_generations, config.manifold_sigma,
-                                     bool(search.config.get("solved_first", False)))
-                if config.manifold_generations else None)
+    manifold = _manifold_search(task, config, search)
 
     def init(key, params: LearnerParams) -> LearnerState:
         k_skill, k_run = jax.random.split(key)
@@ -312,8 +323,7 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
         k_manifold, k_search = (None, key) if manifold is None else jax.random.split(key)
         theta_ps = predict(state, tau)
         empty = state.stats.count == 0  # no search consolidated yet: PS is (near) home
-        alpha = (jnp.where(empty, 0.0, params.alpha).astype(params.alpha.dtype)
-                 if config.alpha_once_learned else params.alpha)
+        alpha = _alpha(config, empty, params.alpha)
         r_ps, start, r_start, at_home = choose_start(config.start_from_home, task.rollout_reward,
                                                      tau, theta_ps, home, params.reward_threshold)
         skip = ((r_ps >= params.reward_threshold) if config.mode == "when_ps_fails"

@@ -20,6 +20,23 @@ def test_list_names_experiments(capsys):
     assert "planar-arm" in capsys.readouterr().out
 
 
+def test_efficient_adds_the_common_options_and_the_presets_own():
+    """--efficient = EFFICIENT's learner and search options on every preset, plus what a
+    preset adds (reaching: the tiled skill and polish); the seed's setting is untouched."""
+    from jaxps import EFFICIENT, get_experiment
+
+    learner_opts, search_opts = EFFICIENT
+    for name in ("planar-arm", "reaching"):
+        exp = get_experiment(name)
+        plain, efficient = exp.setting(True), exp.setting(True, efficient=True)
+        assert all(getattr(efficient.config, k) == v for k, v in learner_opts.items())
+        assert efficient.search == {**plain.search, **search_opts, **plain.efficient_search}
+        assert not plain.config.alpha_once_learned and "solved_first" not in plain.search
+    reaching = get_experiment("reaching").setting(False, efficient=True)
+    assert reaching.skill["name"] == "tiled" and reaching.search["polish_generations"] == 3
+    assert "polish_generations" not in get_experiment("planar-arm").setting(False, True).search
+
+
 @pytest.mark.parametrize("args,needle", [
     (["run", "no-such-experiment"], "unknown experiment 'no-such-experiment'"),
     (["run", "planar-arm", "--seeds", "0"], "--seeds"),

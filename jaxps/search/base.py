@@ -139,6 +139,22 @@ def _maybe_restart(carry: SearchCarry, key, optimizer: Optimizer, patience: int)
                           n_restarts=carry.n_restarts + restart)
 
 
+def _best_candidate(objective, reward, carry: SearchCarry, reward_threshold, solved_first):
+    """(index i, ranked (N,), candidate i replaces the best) of one generation."""
+    solves, best_solves = reward >= reward_threshold, carry.best_reward >= reward_threshold
+    if solved_first:  # rank by (solves the task, objective)
+        ranked = jnp.where(solves | ~jnp.any(solves), objective, -jnp.inf)
+        i = jnp.argmax(ranked)
+        return i, ranked, jnp.where(solves[i] == best_solves,
+                                    ranked[i] > carry.best_objective, solves[i])
+    # once the best solves the task (polishing, or a start that solves it), a new best must
+    # solve it too: with α > 0 a candidate nearer the anchor can have a higher objective
+    # and a task reward below r_th
+    ranked = jnp.where(~best_solves | solves, objective, -jnp.inf)
+    i = jnp.argmax(ranked)
+    return i, ranked, ranked[i] > carry.best_objective
+
+
 def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, pop_size: int,
                 max_generations: int, sigma0: float | None = None,
                 restart_after: int | None = None, polish_generations: int = 0,
@@ -151,11 +167,9 @@ def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, po
         sigma0: default σ₀ of ``default_params`` (None: NaN, the task's in ``make_params``).
         restart_after: restart after this many generations without improvement (None: never).
         polish_generations: generations to go on after r_th is reached (0: stop at once).
-        solved_first: rank candidates by (task reward ≥ r_th, objective): the first
-            candidate that solves the task becomes the best however far it is from the
-            regularization's anchor, so with α > 0 the search stops at the first success
-            (False: by objective alone; a best that solves the task is replaced only by
-            another that solves it).
+        solved_first: rank by (task reward ≥ r_th, objective): with α > 0 the search
+            stops at its first success (False: by objective; a best that solves the task
+            is replaced only by another that solves it).
 
     Returns:
         Search; its ``run`` works under ``jit`` and ``vmap``.
@@ -186,19 +200,8 @@ def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, po
         objective, reward = objective_fn(thetas)
         objective, reward = _finite_or_worst(objective), _finite_or_worst(reward)
         opt_state = optimizer.tell(k_tell, thetas, objective, opt_state, params)
-        solves, best_solves = reward >= reward_threshold, carry.best_reward >= reward_threshold
-        if solved_first:  # rank by (solves the task, objective)
-            ranked = jnp.where(solves | ~jnp.any(solves), objective, -jnp.inf)
-            i = jnp.argmax(ranked)
-            better = jnp.where(solves[i] == best_solves, ranked[i] > carry.best_objective,
-                               solves[i])
-        else:
-            # once the best solves the task (polishing, or a start that solves it), a new
-            # best must solve it too: with α > 0 a candidate nearer the anchor can have a
-            # higher objective and a task reward below r_th
-            ranked = jnp.where(~best_solves | solves, objective, -jnp.inf)
-            i = jnp.argmax(ranked)
-            better = ranked[i] > carry.best_objective
+        i, ranked, better = _best_candidate(objective, reward, carry, reward_threshold,
+                                            solved_first)
         best_rew = jnp.where(better, reward[i], carry.best_reward)
         g = carry.generation + 1
         history = jnp.where(jnp.arange(max_generations) >= carry.generation, best_rew,
