@@ -30,7 +30,9 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
   the uncertainty + home start + hybrid + alpha_once + solved_first;
 * ``common_tiled``: that with the tiled skill;
 * ``efficient``: exactly what ``jaxps run TASK --efficient`` runs (``Setting.efficient()``:
-  ``common`` and the preset's own additions; reaching: the tiled skill and polish).
+  ``common`` and the preset's own additions; reaching: the tiled skill and polish);
+* ``efficient_s4``: the reaching ``--efficient`` before ``alpha_once`` and
+  ``solved_first`` (warm_starts + hybrid + tiled).
 """
 
 from __future__ import annotations
@@ -73,6 +75,9 @@ VARIANTS = {
     "common": EFFICIENT,
     "common_tiled": (*EFFICIENT, "tiled"),
     "efficient": None,  # the preset's own: Setting.efficient()
+    # session 4's reaching --efficient, for a before/after on one table
+    "efficient_s4": ({"sigma0_rule": "uncertainty", "start_from_home": True,
+                      "manifold_generations": 5}, {"polish_generations": 3}, "tiled"),
 }
 ALPHA = 1e-3
 
@@ -105,6 +110,8 @@ def variant_spec(base, name: str) -> dict:
 def summary(rollouts, capped, success, reference=None) -> dict:
     n3 = max(1, rollouts.shape[1] // 3)
     out = {"total": float(np.median(rollouts.sum(axis=1))),
+           "mean_total": float(np.mean(rollouts.sum(axis=1))),
+           "total_per_seed": rollouts.sum(axis=1).astype(int).tolist(),
            "mean_last_third": float(np.mean(rollouts[:, -n3:])),
            "median_last_third": float(np.median(rollouts[:, -n3:])),
            "first_10": float(np.median(rollouts[:, :10].sum(axis=1))),
@@ -129,8 +136,16 @@ def main(argv=None):
     base = dataclasses.replace(base, task=task_spec,
                                config=base.config._replace(n_train_tasks=n_tasks))
     cap = base.search.get("max_generations", 100)
-    results, curves = {}, {}
-    scratch_solved = None
+    # the reference: the preset's own search (no restarts, no polish) from home
+    t1 = time.perf_counter()
+    learner = base.build()
+    scratch = run_scratch(learner, make_batch(learner, args.seed, args.seeds, make_params(
+        learner, alpha=ALPHA, **exp.params)), 1, args.seed)
+    scratch_solved = np.asarray(scratch.solved)
+    ref = np.asarray(scratch.n_rollouts)
+    results = {"scratch": summary(ref, np.sum(~scratch_solved), 0.0)}
+    results["scratch"]["wall_s"] = time.perf_counter() - t1
+    curves = {"scratch": ref}
     for name in args.variants:
         setting = variant_setting(base, name)
         learner = setting.build()
@@ -139,14 +154,6 @@ def main(argv=None):
         t0 = time.perf_counter()
         _, hist, _ = run_batch(learner, batch, progress=None)
         wall = time.perf_counter() - t0
-        if scratch_solved is None:
-            t1 = time.perf_counter()
-            scratch = run_scratch(learner, batch, 1, args.seed)
-            scratch_solved = np.asarray(scratch.solved)
-            ref = np.asarray(scratch.n_rollouts)
-            results["scratch"] = summary(ref, np.sum(~scratch_solved), 0.0)
-            results["scratch"]["wall_s"] = time.perf_counter() - t1
-            curves["scratch"] = ref
         rollouts = np.asarray(hist.rollouts)
         capped = np.asarray(hist.generations) >= cap
         results[name] = summary(rollouts, capped.sum(), float(np.median(
@@ -180,11 +187,12 @@ def main(argv=None):
     fig.tight_layout()
     fig.savefig(out.with_suffix(".png"), dpi=120)
     plt.close(fig)
-    rows = [[k, r["total"], r["mean_last_third"], r["first_10"], r["capped"],
+    rows = [[k, r["total"], r["mean_total"], r["mean_last_third"], r["first_10"], r["capped"],
              r.get("capped_where_scratch_solved", ""), r["final_eval_success_rate"]]
             for k, r in results.items()]
-    print(_common.table(rows, ["variant", "total", "mean last third", "first 10", "capped",
-                               "capped, scratch solved", "held-out success"]))
+    print(_common.table(rows, ["variant", "total (median)", "total (mean)", "mean last third",
+                               "first 10", "capped", "capped, scratch solved",
+                               "held-out success"]))
     print(f"wrote {out}")
 
 
