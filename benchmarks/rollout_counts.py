@@ -10,8 +10,9 @@ reach the task's reward threshold (median and IQR over seeds) when CMA-ES starts
 * ``ps_alpha0``: the bootstrapped PS with α = 0;
 * ``ps_alphaX``: the bootstrapped PS with the regularization study's best α (1e-3);
 * ``ps_efficient`` (with ``--efficient``): that PS with what ``--efficient`` turns on
-  (``Setting.efficient()``: ``jaxps.EFFICIENT``'s warm starts and hybrid search, and the
-  preset's ``efficient_skill``; see benchmarks/warm_start.py).
+  (``Setting.efficient()``: ``jaxps.EFFICIENT``'s warm starts, hybrid search,
+  ``alpha_once_learned`` and ``solved_first``, and the preset's ``efficient_skill`` and
+  ``efficient_search``; see benchmarks/warm_start.py).
 
 Every method's learners run in one jitted, vmapped call (PS with both α values in one
 batch; ``wall_s`` is that call's time for both). Writes the JSON
@@ -88,7 +89,8 @@ def main(argv=None):
         for c, alpha in enumerate(alphas):  # learner b = seed * C + condition
             name = run_name if run_name != "ps" else f"ps_alpha{alpha:g}"
             per_task[name] = np.asarray(hist.rollouts)[c :: len(alphas)]
-            capped[name] = np.asarray(hist.generations)[c :: len(alphas)] >= cap
+            # hit the cap without solving (polish may end a solved search at the cap)
+            capped[name] = ((np.asarray(hist.generations) >= cap) & ~solved)[c :: len(alphas)]
             success[name] = float(np.mean(solved[c :: len(alphas)]))
             walls[name] = wall
         print(f"  {run_name}: {wall:.1f} s for {batch.keys.shape[0]} learners", flush=True)

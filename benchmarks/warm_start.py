@@ -32,7 +32,9 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
 * ``efficient``: exactly what ``jaxps run TASK --efficient`` runs (``Setting.efficient()``:
   ``common`` and the preset's own additions; reaching: the tiled skill and polish);
 * ``efficient_s4``: the reaching ``--efficient`` before ``alpha_once`` and
-  ``solved_first`` (warm_starts + hybrid + tiled).
+  ``solved_first`` (warm_starts + hybrid + tiled; on today's code, which also skips the
+  hybrid search's first stage while PS is empty).
+Capped: a search that hit the generation cap without solving its task.
 """
 
 from __future__ import annotations
@@ -136,7 +138,7 @@ def main(argv=None):
     base = dataclasses.replace(base, task=task_spec,
                                config=base.config._replace(n_train_tasks=n_tasks))
     cap = base.search.get("max_generations", 100)
-    # the reference: the preset's own search (no restarts, no polish) from home
+    # the reference: the preset's own search from home (the variants' options are not in it)
     t1 = time.perf_counter()
     learner = base.build()
     scratch = run_scratch(learner, make_batch(learner, args.seed, args.seeds, make_params(
@@ -155,7 +157,9 @@ def main(argv=None):
         _, hist, _ = run_batch(learner, batch, progress=None)
         wall = time.perf_counter() - t0
         rollouts = np.asarray(hist.rollouts)
-        capped = np.asarray(hist.generations) >= cap
+        # hit the cap without solving (a search solved during polish may end at the cap)
+        capped = (np.asarray(hist.generations) >= cap) & ~np.asarray(
+            hist.r_opt >= batch.params.reward_threshold[:, None])
         results[name] = summary(rollouts, capped.sum(), float(np.median(
             hist.eval_success_rate[:, -1])), np.sum(capped & scratch_solved))
         results[name].update(wall_s=wall, restarts=int(np.sum(hist.restarts)),

@@ -59,6 +59,8 @@ class LearnerConfig(NamedTuple):
             up to this many CMA-ES generations over the task manifold τ′ scoring
             θ(τ′) = θ_home + PS(τ′) on the task, then the full-space search from the
             best θ(τ′) if that still misses r_th; 0 (default, the seed) switches it off.
+            Stage one is skipped while no search has been consolidated (an empty
+            skill's manifold is the single point home).
         manifold_sigma: σ₀ of that search, as a fraction of the task box.
         alpha_once_learned: apply α only once a search result has been consolidated
             (before, θ_PS is home and there is nothing to stay close to); False (the
@@ -275,7 +277,7 @@ def _alpha(config: LearnerConfig, empty, alpha):
     """α of this task's search: 0 while PS holds nothing (``alpha_once_learned``)."""
     if not config.alpha_once_learned:
         return alpha
-    return jnp.where(empty, 0.0, alpha).astype(alpha.dtype)
+    return jnp.where(empty, jnp.zeros_like(alpha), alpha)
 
 
 def _manifold_search(task: Task, config: LearnerConfig, search: Search) -> Search | None:

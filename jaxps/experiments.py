@@ -16,10 +16,10 @@ from jaxps.bootstrap import Learner, LearnerConfig, build_learner
 # combination that paid in the warm-start ablation (benchmarks/warm_start.py,
 # benchmarks/README.md): a start from home when PS fails, σ₀ from the skill's
 # uncertainty, the hybrid search (5 generations on the task manifold first), no
-# regularization toward a PS that holds nothing yet, and a search that stops at its first
-# success. Restarts are left out: they cost more than they save on every task. A setting
-# may add search options and name its own skill (reaching: one ELM per opening of the
-# grid and 3 generations of polish).
+# regularization toward a PS that holds nothing yet, and a search whose first success
+# becomes its best (it stops there unless the preset polishes). Restarts are left out:
+# they cost more than they save on every task. A setting may add search options and name
+# its own skill (reaching: one ELM per opening of the grid and 3 generations of polish).
 EFFICIENT = ({"sigma0_rule": "uncertainty", "start_from_home": True, "manifold_generations": 5,
               "alpha_once_learned": True},
              {"solved_first": True})

@@ -134,7 +134,12 @@ def run_experiment(
     n_learners = n_seeds * len(exp.alphas)
     run_id = dict(experiment=name, quick=bool(quick), efficient=bool(efficient),
                   backend=backend, n_seeds=n_seeds, seed=int(seed), chunk=chunk,
-                  n_learners=n_learners)
+                  n_learners=n_learners,
+                  # the parts themselves, so that a preset changed since the checkpoint
+                  # is not resumed silently
+                  parts=json.loads(json.dumps(dict(config=setting.config._asdict(),
+                                                   skill=setting.skill,
+                                                   search=setting.search))))
     out = None if out_dir is None else Path(out_dir)
     with OutputFolder(out, resume, writer) as folder:
         if resume:

@@ -7,8 +7,9 @@ the bookkeeping every search needs, so that any optimizer gets the same accounti
 
 * it stops when the best candidate's *task reward* reaches r_th (after
   ``polish_generations`` more, if set) or after ``max_generations``; the best is the
-  candidate of the highest objective, or (``solved_first``) of the highest objective
-  among those that solve the task, if any do;
+  candidate of the highest objective (once the best solves the task, only another that
+  solves it replaces it), or (``solved_first``) of the highest objective among those
+  that solve the task, if any do;
 * rollouts = generations × Nλ; non-finite objectives rank worst (−inf);
 * under ``vmap`` the ``lax.while_loop`` runs until every search of the batch stopped and
   keeps the carry of a stopped one unchanged, so it neither changes nor counts rollouts;
@@ -53,7 +54,7 @@ class Optimizer(NamedTuple):
 class SearchResult(NamedTuple):
     """Outcome of one search."""
 
-    theta: jax.Array  # (F,) best candidate by objective (the start point if none beat it)
+    theta: jax.Array  # (F,) best candidate (see the module doc; the start if none beat it)
     objective: jax.Array  # () its objective (regularized reward)
     reward: jax.Array  # () its task reward
     solved: jax.Array  # () bool, reward >= threshold
@@ -167,14 +168,17 @@ def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, po
         sigma0: default σ₀ of ``default_params`` (None: NaN, the task's in ``make_params``).
         restart_after: restart after this many generations without improvement (None: never).
         polish_generations: generations to go on after r_th is reached (0: stop at once).
-        solved_first: rank by (task reward ≥ r_th, objective): with α > 0 the search
-            stops at its first success (False: by objective; a best that solves the task
-            is replaced only by another that solves it).
+        solved_first: rank by (task reward ≥ r_th, objective): with α > 0 the first
+            success becomes the best and the search stops there (after
+            ``polish_generations``); False: by objective, and a best that solves the task
+            is replaced only by another that solves it. The stall count of restarts
+            follows the objective either way.
 
     Returns:
         Search; its ``run`` works under ``jit`` and ``vmap``.
     """
     max_generations = validation.positive_int("search max_generations", max_generations)
+    config = {**config, "solved_first": bool(solved_first)}
     if restart_after is not None:
         restart_after = validation.positive_int("search restart_after", restart_after)
     polish = validation.positive_int("search polish_generations", polish_generations, minimum=0)
