@@ -47,6 +47,13 @@ def _check_arguments(exp, setting, quick, n_seeds, checkpoint_every, resume, out
     return n_seeds, _chunk(exp, quick, checkpoint_every)
 
 
+def _parts(setting: Setting) -> dict:
+    """The learner's parts as JSON data: a checkpoint keeps them, so that a preset changed
+    since it was written is not resumed silently."""
+    return json.loads(json.dumps(dict(config=setting.config._asdict(), skill=setting.skill,
+                                      search=setting.search)))
+
+
 def _reference(exp: Experiment, quick, backend, batch, seed, timing):
     """The seed's search from home (no warm-start options) on the batch's tasks."""
     t0 = time.perf_counter()
@@ -134,12 +141,7 @@ def run_experiment(
     n_learners = n_seeds * len(exp.alphas)
     run_id = dict(experiment=name, quick=bool(quick), efficient=bool(efficient),
                   backend=backend, n_seeds=n_seeds, seed=int(seed), chunk=chunk,
-                  n_learners=n_learners,
-                  # the parts themselves, so that a preset changed since the checkpoint
-                  # is not resumed silently
-                  parts=json.loads(json.dumps(dict(config=setting.config._asdict(),
-                                                   skill=setting.skill,
-                                                   search=setting.search))))
+                  n_learners=n_learners, parts=_parts(setting))
     out = None if out_dir is None else Path(out_dir)
     with OutputFolder(out, resume, writer) as folder:
         if resume:

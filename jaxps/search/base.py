@@ -163,19 +163,17 @@ def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, po
     """Wrap an ask-tell optimizer in the shared search loop.
 
     Args:
-        name, config: registry name and JSON-able settings (``jaxps.search.make``).
-        optimizer: the ask-tell core. num_dims: F. pop_size: Nλ. max_generations: the cap.
+        name, config: registry name and JSON-able settings (``jaxps.search.make``);
+            optimizer: the ask-tell core; num_dims: F; pop_size: Nλ; max_generations: cap.
         sigma0: default σ₀ of ``default_params`` (None: NaN, the task's in ``make_params``).
-        restart_after: restart after this many generations without improvement (None: never).
-        polish_generations: generations to go on after r_th is reached (0: stop at once).
+        restart_after: restart after this many generations without improvement (None:
+            never); polish_generations: go on after r_th is reached (0: stop at once).
         solved_first: rank by (task reward ≥ r_th, objective): with α > 0 the first
-            success becomes the best and the search stops there (after
-            ``polish_generations``); False: by objective, and a best that solves the task
-            is replaced only by another that solves it. The stall count of restarts
-            follows the objective either way.
+            success becomes the best and the search stops there (after the polish);
+            False: by objective (see the module doc). Restarts' stall count follows the
+            objective either way.
 
-    Returns:
-        Search; its ``run`` works under ``jit`` and ``vmap``.
+    Returns: Search; its ``run`` works under ``jit`` and ``vmap``.
     """
     max_generations = validation.positive_int("search max_generations", max_generations)
     config = {**config, "solved_first": bool(solved_first)}
