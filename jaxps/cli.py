@@ -74,9 +74,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="simulator of MuJoCo tasks: MJX (GPU), MuJoCo's C engine (CPU), "
                           "auto = C on a CPU, MJX on a GPU (default)")
     run.add_argument("--efficient", action="store_true",
-                     help="turn on what paid in the ablation: home start, σ₀ from the skill's "
-                          "uncertainty, the hybrid search, polish (reaching: one ELM per "
-                          "opening); see benchmarks/README.md")
+                     help="turn on what paid in the ablation: the first success becomes the "
+                          "best, no α toward an empty PS, home start, σ₀ from the skill's "
+                          "uncertainty, the hybrid search (reaching: one ELM per opening and "
+                          "polish); see benchmarks/README.md")
     run.add_argument("--distributed", action="store_true",
                      help="one of several processes (hosts): jax.distributed from SLURM or "
                           "JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID; "

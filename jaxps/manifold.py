@@ -61,8 +61,6 @@ def search_manifold(task: Task, search: Search, predict_fn, key, tau, theta_ps, 
     return policy(result.theta), result
 
 
-
-
 def start_on_manifold(task: Task, search: Search | None, predict_fn, key, tau, theta_ps, r_ps,
                       start, skip, alpha, reward_threshold, empty=False):
     """Stage one inside the learner: the better of ``start`` and the manifold's best

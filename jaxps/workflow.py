@@ -122,8 +122,8 @@ def run_experiment(
             error, never a silent restart).
         devices: None, "all" or N: shard the learners over devices (``run_batch``).
         backend: simulator of a MuJoCo task ("auto", "mjx", "c"); default the preset's.
-        efficient: turn on ``EFFICIENT`` (warm starts, hybrid search, polish) and the
-            setting's ``efficient_skill``.
+        efficient: ``Setting.efficient()``: ``EFFICIENT`` and the setting's
+            ``efficient_skill`` and ``efficient_search``.
         distributed: one of several processes (after ``jaxps.distributed.initialize``):
             learners sharded over all their devices; process 0 prints and writes.
 

@@ -139,7 +139,7 @@ def es_search(num_dims: int, strategy: str = "cma_es", pop_size: int | None = No
         learning_rate = validation.positive_float("learning_rate", learning_rate)
     config = dict(pop_size=pop_size, max_generations=max_generations, sigma0=sigma0,
                   learning_rate=learning_rate, restart_after=restart_after,
-                  polish_generations=polish_generations, solved_first=solved_first)
+                  polish_generations=polish_generations)  # make_search adds solved_first
     core = evosax_optimizer(strategy, pop_size, num_dims, learning_rate)
     return make_search(strategy, config, core, num_dims, pop_size, max_generations, sigma0,
                        restart_after, polish_generations, solved_first)

@@ -104,8 +104,7 @@ def pg_search(num_dims: int, pop_size: int = 16, max_generations: int = 100,
     std_learning_rate = validation.positive_float("std_learning_rate", std_learning_rate)
     config = dict(pop_size=pop_size, max_generations=max_generations, sigma0=sigma0,
                   std_learning_rate=std_learning_rate, antithetic=antithetic,
-                  restart_after=restart_after, polish_generations=polish_generations,
-                  solved_first=solved_first)
+                  restart_after=restart_after, polish_generations=polish_generations)
     if optimizer is None:
         optimizer = optax.adam(validation.positive_float("learning_rate", learning_rate))
         config["learning_rate"] = learning_rate
