@@ -14,6 +14,8 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
 * ``seed``: the seed's algorithm (start at θ_PS with the task's σ₀);
 * ``sigma_residual`` / ``sigma_uncertainty``: σ₀ from earlier corrections (/ and u(τ));
 * ``home_start``: when PS fails, also roll out home and start from the better;
+* ``nearest_start``: when PS fails, also roll out the θ* of the nearest solved task (in
+  τ's own cell for a tiled skill) and start from the better; one that solves τ is its θ*;
 * ``restarts``: a search stalled for 10 generations restarts from home (task's σ₀);
 * ``polish``: 3 generations more after r_th;
 * ``alpha_once``: no regularization before the first consolidated search (θ_PS = home);
@@ -31,6 +33,7 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
 * ``common_tiled``: that with the tiled skill;
 * ``efficient``: exactly what ``jaxps run TASK --efficient`` runs (``Setting.efficient()``:
   ``common`` and the preset's own additions; reaching: the tiled skill and polish);
+* ``efficient_nearest``: ``efficient`` with ``nearest_start``;
 * ``efficient_s4``: the reaching ``--efficient`` before ``alpha_once`` and
   ``solved_first`` (warm_starts + hybrid + tiled; on today's code, which also skips the
   hybrid search's first stage while PS is empty).
@@ -65,6 +68,7 @@ VARIANTS = {
     "sigma_residual": ({"sigma0_rule": "residual"}, {}),
     "sigma_uncertainty": ({"sigma0_rule": "uncertainty"}, {}),
     "home_start": ({"start_from_home": True}, {}),
+    "nearest_start": ({"start_from_nearest": True}, {}),
     "restarts": ({}, {"restart_after": 10}),
     "polish": ({}, {"polish_generations": 3}),
     "alpha_once": ({"alpha_once_learned": True}, {}),
@@ -77,6 +81,7 @@ VARIANTS = {
     "common": EFFICIENT,
     "common_tiled": (*EFFICIENT, "tiled"),
     "efficient": None,  # the preset's own: Setting.efficient()
+    "efficient_nearest": ("efficient", {"start_from_nearest": True}, {}),
     # session 4's reaching --efficient, for a before/after on one table
     "efficient_s4": ({"sigma0_rule": "uncertainty", "start_from_home": True,
                       "manifold_generations": 5}, {"polish_generations": 3}, "tiled"),
@@ -95,6 +100,11 @@ def variant_setting(base, name: str):
     """The setting of variant ``name`` on the preset ``base``."""
     if VARIANTS[name] is None:
         return base.efficient()
+    if VARIANTS[name][0] == "efficient":  # the preset's --efficient with more options
+        _, learner_opts, search_opts = VARIANTS[name]
+        eff = base.efficient()
+        return dataclasses.replace(eff, config=eff.config._replace(**learner_opts),
+                                   search={**eff.search, **search_opts})
     learner_opts, search_opts, *tiled = VARIANTS[name]
     return dataclasses.replace(base, config=base.config._replace(**learner_opts),
                                search={**base.search, **search_opts},
@@ -164,6 +174,7 @@ def main(argv=None):
             hist.eval_success_rate[:, -1])), np.sum(capped & scratch_solved))
         results[name].update(wall_s=wall, restarts=int(np.sum(hist.restarts)),
                              from_home=int(np.sum(hist.from_home)),
+                             from_nearest=int(np.sum(hist.from_nearest)),
                              median_sigma0=float(np.median(hist.sigma0[hist.generations > 0]))
                              if np.any(hist.generations > 0) else None)
         curves[name] = rollouts

@@ -30,10 +30,13 @@ from jaxps import skills, validation
 from jaxps.elm import as_task
 from jaxps.manifold import make_manifold_search, start_on_manifold
 from jaxps.search import Search, SearchParams, SearchResult, es_search
-from jaxps.skills import Skill, elm_skill
+from jaxps.skills import Skill, elm_skill, nearest_skill, tiled_skill
 from jaxps.tasks.base import Task
 from jaxps.warm_start import (
     SIGMA0_RULES,
+    START_HOME,
+    START_NEAREST,
+    START_PS,
     StartStats,
     choose_start,
     init_stats,
@@ -55,16 +58,20 @@ class LearnerConfig(NamedTuple):
             "residual" or "uncertainty" (from what PS knows; ``jaxps.warm_start``).
         sigma0_min: lower clip of an adaptive σ₀, as a fraction of the task's.
         start_from_home: when PS fails, also roll out home and start from the better.
+        start_from_nearest: when PS fails, also roll out the θ* of the nearest task
+            solved so far (a memory of consolidated pairs in ``LearnerState.memory``) and
+            start from the best; a start that reaches r_th needs no search.
         manifold_generations: hybrid search (``jaxps.manifold``): when PS fails, first
             up to this many CMA-ES generations over the task manifold τ′ scoring
             θ(τ′) = θ_home + PS(τ′) on the task, then the full-space search from the
             best θ(τ′) if that still misses r_th; 0 (default, the seed) switches it off.
-            Stage one is skipped while no search has been consolidated (an empty
-            skill's manifold is the single point home).
+            Stage one is skipped while PS knows nothing at τ (see below).
         manifold_sigma: σ₀ of that search, as a fraction of the task box.
-        alpha_once_learned: apply α only once a search result has been consolidated
-            (before, θ_PS is home and there is nothing to stay close to); False (the
-            seed): from the first task.
+        alpha_once_learned: apply α only once PS knows something at τ (before, θ_PS is
+            home and there is nothing to stay close to); False (the seed): always.
+
+    "PS knows nothing at τ": the skill's ``count(state, τ)`` is 0 (a tiled skill counts
+    τ's own cell), or, for a skill without ``count``, no search has been consolidated.
 
     Restarts and polishing are options of the search (``restart_after``,
     ``polish_generations``); a restart starts from home with the task's σ₀.
@@ -76,6 +83,7 @@ class LearnerConfig(NamedTuple):
     sigma0_rule: str = "task"
     sigma0_min: float = 0.05
     start_from_home: bool = False
+    start_from_nearest: bool = False
     manifold_generations: int = 0
     manifold_sigma: float = 0.1
     alpha_once_learned: bool = False
@@ -103,6 +111,7 @@ class LearnerState(NamedTuple):
     ps: Any  # the skill's state (ELMState, NearestState, ...)
     key: jax.Array  # PRNG key for the searches still to come
     stats: StartStats  # what earlier searches corrected (for an adaptive σ₀)
+    memory: Any = None  # NearestState of consolidated (τ, θ* − home) (``start_from_nearest``)
 
 
 class TaskRecord(NamedTuple):
@@ -113,6 +122,7 @@ class TaskRecord(NamedTuple):
     generations: jax.Array  # () int32
     sigma0: jax.Array  # () initial step size of the search
     from_home: jax.Array  # () bool, the search started at home (``start_from_home``)
+    from_nearest: jax.Array  # () bool, ... at the nearest solved θ* (``start_from_nearest``)
     restarts: jax.Array  # () int32, restarts of the search
     manifold_rollouts: jax.Array  # () int32, rollouts of the hybrid search's first stage
     r_ps: jax.Array  # () task reward of θ_PS
@@ -244,10 +254,11 @@ def scratch(learner: Learner, key, taus, params: LearnerParams) -> SearchResult:
                                              params))(keys, taus)
 
 
-def _record(tau, result: SearchResult, checks, n_manifold, sigma, at_home, r_ps, consolidate,
+def _record(tau, result: SearchResult, checks, n_manifold, sigma, source, r_ps, consolidate,
             complexity, success, error) -> TaskRecord:
     return TaskRecord(tau=tau, rollouts=result.n_rollouts + checks + n_manifold,
-                      generations=result.n_generations, sigma0=sigma, from_home=at_home,
+                      generations=result.n_generations, sigma0=sigma,
+                      from_home=source == START_HOME, from_nearest=source == START_NEAREST,
                       restarts=result.n_restarts, manifold_rollouts=n_manifold, r_ps=r_ps,
                       r_opt=result.reward, consolidated=consolidate, w_out_norm=complexity,
                       eval_success_rate=success, eval_error=error, theta_opt=result.theta)
@@ -274,10 +285,74 @@ def _check_parts(task: Task, skill: Skill, search: Search, config: LearnerConfig
 
 
 def _alpha(config: LearnerConfig, empty, alpha):
-    """α of this task's search: 0 while PS holds nothing (``alpha_once_learned``)."""
+    """α of this task's search: 0 while PS knows nothing at τ (``alpha_once_learned``)."""
     if not config.alpha_once_learned:
         return alpha
     return jnp.where(empty, jnp.zeros_like(alpha), alpha)
+
+
+def _knows_nothing(skill: Skill, state, tau):
+    """() bool, PS knows nothing at τ (it predicts home): the skill's count at τ is 0 (a
+    tiled skill counts τ's cell); for a skill without ``count``: no search consolidated."""
+    if skill.count is None:
+        return state.stats.count == 0
+    return skill.count(state.ps, tau) == 0
+
+
+def _first_rollouts(task: Task, config: LearnerConfig, alternatives, tau, theta_ps, threshold):
+    """θ_PS and the alternative starts rolled out: (r_PS, start, its reward, its source,
+    skip the search, rollouts paid). The alternatives count only where PS failed and they
+    were available; an alternative that reaches r_th is the task's solution."""
+    r_ps, start, r_start, source = choose_start(task.rollout_reward, tau, theta_ps, threshold,
+                                                alternatives)
+    skip = (r_ps >= threshold) if config.mode == "when_ps_fails" else jnp.bool_(False)
+    checks = 1 + jnp.where(skip, 0, sum(jnp.int32(alt[2]) for alt in alternatives))
+    skip = skip | ((source != START_PS) & (r_start >= threshold))
+    return r_ps, start, r_start, source, skip, checks
+
+
+def _masked(keep_new, new, old):
+    """``new`` where ``keep_new`` (() bool), else ``old``, leaf by leaf."""
+    return jax.tree.map(lambda a, b: jnp.where(keep_new, a, b), new, old)
+
+
+def _consolidate(skill: Skill, memory: Skill | None, state, consolidate, tau,
+                 result: SearchResult, offset, theta_ps, u_tau, params: LearnerParams):
+    """Seed line 12: (τ, θ* − θ_home) into the skill (and the memory of solved tasks)
+    where ``consolidate``; the σ₀ statistics learn from a consolidated search."""
+    ps = _masked(consolidate, skill.update(state.ps, tau, offset, params.skill), state.ps)
+    stats = update_stats(state.stats, consolidate & (result.n_generations > 0),
+                         result.theta, theta_ps, u_tau)
+    solved = state.memory if memory is None else _masked(
+        consolidate, memory.update(state.memory, tau, offset, memory.default_params),
+        state.memory)
+    return LearnerState(ps, state.key, stats, solved)
+
+
+def _solved_memory(task: Task, config: LearnerConfig, skill: Skill) -> Skill | None:
+    """The memory of solved tasks behind ``start_from_nearest`` (None: off): a nearest-
+    neighbour skill, tiled like ``skill`` if that is tiled, so that the nearest solved
+    task is looked up in τ's own cell (the θ* of a task in another cell — through another
+    opening of the grid — scores better than a colliding θ_PS and starts a search that
+    cannot reach τ)."""
+    if not config.start_from_nearest:
+        return None
+    if skill.name == "tiled":
+        return tiled_skill(task, skill.config["cells"], base="nearest",
+                           capacity=config.n_train_tasks)
+    return nearest_skill(task, config.n_train_tasks)
+
+
+def _alternative_starts(config: LearnerConfig, home, memory: Skill | None, state, tau):
+    """The starts ``choose_start`` weighs against θ_PS: ((θ, source, available), ...)."""
+    alternatives = []
+    if config.start_from_home:
+        alternatives.append((home, START_HOME, jnp.bool_(True)))
+    if memory is not None:
+        theta = home + memory.predict(state.memory, tau).astype(home.dtype)
+        known = jnp.isfinite(memory.uncertainty(state.memory, tau))  # +inf: nothing solved
+        alternatives.append((theta, START_NEAREST, known))
+    return tuple(alternatives)
 
 
 def _manifold_search(task: Task, config: LearnerConfig, search: Search) -> Search | None:
@@ -310,10 +385,13 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
     _check_parts(task, skill, search, config)
     home = task.theta_home
     manifold = _manifold_search(task, config, search)
+    memory = _solved_memory(task, config, skill)
 
     def init(key, params: LearnerParams) -> LearnerState:
         k_skill, k_run = jax.random.split(key)
-        return LearnerState(skill.init(k_skill, params.skill), k_run, init_stats())
+        solved = (None if memory is None else
+                  memory.init(jax.random.fold_in(k_skill, 1), memory.default_params))
+        return LearnerState(skill.init(k_skill, params.skill), k_run, init_stats(), solved)
 
     def predict(state: LearnerState, tau):
         """θ_PS = θ_home + PS(τ) for one task τ (E,) (an array, list or tuple)."""
@@ -324,40 +402,35 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
         # the hybrid search's first stage draws its own key; off, the search keeps ``key``
         k_manifold, k_search = (None, key) if manifold is None else jax.random.split(key)
         theta_ps = predict(state, tau)
-        empty = state.stats.count == 0  # no search consolidated yet: PS is (near) home
+        empty = _knows_nothing(skill, state, tau)
         alpha = _alpha(config, empty, params.alpha)
-        r_ps, start, r_start, at_home = choose_start(config.start_from_home, task.rollout_reward,
-                                                     tau, theta_ps, home, params.reward_threshold)
-        skip = ((r_ps >= params.reward_threshold) if config.mode == "when_ps_fails"
-                else jnp.bool_(False))
-        checks = 1 + (jnp.int32(~skip) if config.start_from_home else 0)
-        start, r_start, at_home, skip, n_manifold = start_on_manifold(
+        r_ps, start, r_start, source, skip, checks = _first_rollouts(
+            task, config, _alternative_starts(config, home, memory, state, tau), tau, theta_ps,
+            params.reward_threshold)
+        start, r_start, source, skip, n_manifold = start_on_manifold(
             task, manifold, lambda t: predict(state, t), k_manifold, tau, theta_ps, r_ps,
-            (start, r_start, at_home), skip, alpha, params.reward_threshold, empty)
+            (start, r_start, source), skip, alpha, params.reward_threshold, empty)
         u_tau = skill.uncertainty(state.ps, tau)
         sigma = initial_sigma(config.sigma0_rule, state.stats, u_tau, params.search.sigma0,
                               config.sigma0_min)
-        sigma = jnp.where(at_home, params.search.sigma0, sigma)
+        sigma = jnp.where(source == START_HOME, params.search.sigma0, sigma)
         objective_fn = regularized_objective(task, tau, theta_ps, alpha)  # Eq. (3.3)
         obj_start = r_start - alpha * jnp.linalg.norm(start - theta_ps)
         result = search.run(k_search, objective_fn, start,
                             params.search._replace(sigma0=sigma), params.reward_threshold,
                             (obj_start, r_start), skip, restart=(home, params.search))
-        return theta_ps, r_ps, u_tau, sigma, at_home, result, checks, n_manifold
+        return theta_ps, r_ps, u_tau, sigma, source, result, checks, n_manifold
 
     def step(state: LearnerState, tau, eval_taus, params: LearnerParams):
         key, k_search = jax.random.split(state.key)
-        theta_ps, r_ps, u_tau, sigma, at_home, result, checks, n_manifold = search_from_ps(
+        theta_ps, r_ps, u_tau, sigma, source, result, checks, n_manifold = search_from_ps(
             k_search, state, tau, params)
         consolidate = result.reward >= params.reward_threshold  # seed line 11
-        updated = skill.update(state.ps, tau, result.theta - home, params.skill)
-        ps = jax.tree.map(lambda a, b: jnp.where(consolidate, a, b), updated, state.ps)
-        stats = update_stats(state.stats, consolidate & (result.n_generations > 0),
-                             result.theta, theta_ps, u_tau)
-        state = LearnerState(ps, key, stats)
+        state = _consolidate(skill, memory, state._replace(key=key), consolidate, tau,
+                             result, result.theta - home, theta_ps, u_tau, params)
         success, error = evaluate(task, predict, state, eval_taus)
-        return state, _record(tau, result, checks, n_manifold, sigma, at_home, r_ps,
-                              consolidate, skill.complexity(ps), success, error)
+        return state, _record(tau, result, checks, n_manifold, sigma, source, r_ps,
+                              consolidate, skill.complexity(state.ps), success, error)
 
     def run_tasks(state: LearnerState, taus, eval_taus, params: LearnerParams):
         return jax.lax.scan(lambda carry, tau: step(carry, tau, eval_taus, params), state, taus)

@@ -143,6 +143,8 @@ def save_skill(path, learner: Learner, state: LearnerState, extra=None) -> None:
     }
     arrays = {f"skill_{i}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(state.ps))}
     arrays.update({f"stats_{i}": np.asarray(x) for i, x in enumerate(state.stats)})
+    arrays.update({f"memory_{i}": np.asarray(x)
+                   for i, x in enumerate(jax.tree.leaves(state.memory))})
     arrays["key_data"] = np.asarray(jax.random.key_data(state.key))
     write_atomically(path, lambda f: np.savez(f, meta=np.asarray(json.dumps(meta)), **arrays))
 
@@ -187,14 +189,15 @@ def load_skill(path, task=None) -> tuple[Learner, LearnerState, dict]:
                          ) from None
     template = jax.eval_shape(learner.init, jax.random.key(0), make_params(learner))
     parts = []
-    for prefix, part in (("skill", template.ps), ("stats", template.stats)):
+    for prefix, part in (("skill", template.ps), ("stats", template.stats),
+                         ("memory", template.memory)):
         n = len(jax.tree.leaves(part))
         leaves = [arrays.get(f"{prefix}_{i}") for i in range(n)]
         if any(x is None for x in leaves):
             raise ValueError(f"{path}: skill file lacks the {prefix} arrays of this learner")
         parts.append(jax.tree.unflatten(jax.tree.structure(part),
                                         _leaves_matching(path, part, leaves)))
-    return learner, LearnerState(parts[0], key, parts[1]), meta
+    return learner, LearnerState(parts[0], key, parts[1], parts[2]), meta
 
 
 def _flatten_state(state: LearnerState) -> list[np.ndarray]:

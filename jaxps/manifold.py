@@ -21,6 +21,7 @@ import jax.numpy as jnp
 from jaxps import validation
 from jaxps.search import Search, SearchResult, es_search
 from jaxps.tasks.base import Task
+from jaxps.warm_start import START_MANIFOLD
 
 
 def make_manifold_search(task: Task, generations: int, sigma: float,
@@ -67,19 +68,21 @@ def start_on_manifold(task: Task, search: Search | None, predict_fn, key, tau, t
     (``search`` None: hybrid search off, ``start`` unchanged, 0 rollouts).
 
     Args:
-        start: (θ (F,), its task reward (), started at home ()) chosen so far.
+        start: (θ (F,), its task reward (), its source ``START_*``) chosen so far.
         skip: () bool, PS already solves τ (no search, no rollouts).
-        empty: () bool, no search has been consolidated yet: the manifold is (nearly) the
-            single point home, so stage one is skipped too (0 rollouts).
+        empty: () bool, PS knows nothing at τ (``LearnerConfig``): its manifold is the
+            single point home, or (a tiled skill) points of other cells, so stage one is
+            skipped too (0 rollouts).
 
     Returns:
-        (θ_start, its reward, at home, skip the full-space search, manifold rollouts).
+        (θ_start, its reward, its source (``START_MANIFOLD`` if the manifold's best is
+        better), skip the full-space search, manifold rollouts).
     """
-    theta0, r0, at_home = start
+    theta0, r0, source = start
     if search is None:
-        return theta0, r0, at_home, skip, jnp.int32(0)
+        return theta0, r0, source, skip, jnp.int32(0)
     theta_m, res = search_manifold(task, search, predict_fn, key, tau, theta_ps, r_ps, alpha,
                                    reward_threshold, skip | empty)
     better = res.reward > r0
     return (jnp.where(better, theta_m, theta0), jnp.where(better, res.reward, r0),
-            at_home & ~better, skip | res.solved, res.n_rollouts)
+            jnp.where(better, START_MANIFOLD, source), skip | res.solved, res.n_rollouts)

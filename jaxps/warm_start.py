@@ -9,10 +9,12 @@ The seed starts every search at θ_PS with the task's σ₀. Two options here:
   σ₀ = 2·s·sqrt(u(τ)/ū). Both are clipped to [``min_fraction``·σ_task, σ_task] and fall
   back to σ_task until a search has been consolidated. A skill that misses by a little
   then pays a small search instead of a full one.
-* **a better start** (``start_from_home``): when PS fails, the home θ is rolled out too
-  and the search starts from whichever has the higher task reward (from home with the
-  task's σ₀). The home rollout is counted (only when PS failed: a sequential algorithm
-  would not run it otherwise).
+* **a better start** (``start_from_home``, ``start_from_nearest``): when PS fails, the
+  home θ and/or the θ* of the nearest task solved so far (in τ) are rolled out too, and
+  the search starts from whichever has the highest task reward (from home with the task's
+  σ₀; from the nearest θ* with the rule's σ₀); a start that already reaches r_th is the
+  task's solution (no search). These rollouts are counted (only when PS failed: a
+  sequential algorithm would not run them otherwise).
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ import jax.numpy as jnp
 from jaxps.tasks.base import finite_or_worst
 
 SIGMA0_RULES = ("task", "residual", "uncertainty")
+# where a task's search started (``TaskRecord.from_home`` / ``from_nearest``)
+START_PS, START_HOME, START_NEAREST, START_MANIFOLD = 0, 1, 2, 3
 RATE = 0.3  # of the moving averages
 SCALE = 2.0  # σ₀ = SCALE · s
 
@@ -67,13 +71,29 @@ def update_stats(stats: StartStats, searched, theta_opt, theta_ps, u_tau) -> Sta
     return jax.tree.map(lambda a, b: jnp.where(searched, a, b), new, stats)
 
 
-def choose_start(start_from_home: bool, rollout_reward, tau, theta_ps, home, threshold):
-    """Roll out θ_PS (and home, in the same call); returns (r_PS, start θ, its reward,
-    started at home). Home is chosen only when PS fails (r_PS < r_th) and home's task
-    reward is higher; rewards are finite or −inf."""
-    if not start_from_home:
-        r_ps = finite_or_worst(rollout_reward(theta_ps[None], tau)[0][0])
-        return r_ps, theta_ps, r_ps, jnp.bool_(False)
-    r_ps, r_home = finite_or_worst(rollout_reward(jnp.stack([theta_ps, home]), tau)[0])
-    at_home = (r_ps < threshold) & (r_home > r_ps)
-    return r_ps, jnp.where(at_home, home, theta_ps), jnp.where(at_home, r_home, r_ps), at_home
+def choose_start(rollout_reward, tau, theta_ps, threshold, alternatives=()):
+    """Roll out θ_PS and the alternative starts in one call; pick where the search starts.
+
+    Args:
+        theta_ps: (F,) the skill's prediction.
+        alternatives: ((θ (F,), source, available () bool), ...): e.g. home
+            (``START_HOME``) and the nearest solved task's θ* (``START_NEAREST``); one
+            not available is never chosen.
+
+    Returns:
+        (r_PS, start θ, its task reward, source ``START_*``). An alternative is chosen only
+        when PS fails (r_PS < r_th) and its task reward is higher (the first of the best);
+        rewards are finite or −inf.
+    """
+    thetas = jnp.stack([theta_ps, *(alt[0] for alt in alternatives)])
+    rewards = finite_or_worst(rollout_reward(thetas, tau)[0])
+    r_ps = rewards[0]
+    if not alternatives:
+        return r_ps, theta_ps, r_ps, jnp.int32(START_PS)
+    available = jnp.stack([jnp.asarray(alt[2]) for alt in alternatives])
+    r_alt = jnp.where(available, rewards[1:], -jnp.inf)
+    i = jnp.argmax(r_alt)
+    switch = (r_ps < threshold) & (r_alt[i] > r_ps)
+    source = jnp.asarray([alt[1] for alt in alternatives], jnp.int32)[i]
+    return (r_ps, jnp.where(switch, thetas[1 + i], theta_ps), jnp.where(switch, r_alt[i], r_ps),
+            jnp.where(switch, source, START_PS))

@@ -130,3 +130,63 @@ def test_alpha_once_learned_leaves_the_first_search_unregularized(key):
     np.testing.assert_allclose(a.theta_opt[0], b.theta_opt[0], rtol=1e-6, atol=1e-7)
     assert not np.allclose(a.theta_opt[0], c.theta_opt[0])  # the seed regularizes task 1
     assert not np.array_equal(a.rollouts[1:], b.rollouts[1:])  # α is back from task 2 on
+
+
+def test_start_from_nearest_reuses_a_solved_theta(key, tmp_path):
+    """start_from_nearest: a PS that cannot learn (γ = 1e6: θ_PS stays near home) fails
+    the same task again, and the θ* remembered from its first solution solves it: 2
+    rollouts (θ_PS and the nearest θ*), no search, θ* consolidated again."""
+    from jaxps import load_skill, save_skill
+
+    learner = make_learner(TASK, CONFIG._replace(start_from_nearest=True), SKILL, SEARCH)
+    params = PARAMS._replace(skill=PARAMS.skill._replace(ridge=jnp.float32(1e6)))
+    tau = jnp.asarray([0.5, 0.2], jnp.float32)
+    _, eval_taus = sample_tasks(learner, jax.random.key(1))
+    state, hist = jax.jit(learner.run_tasks)(learner.init(key, params), jnp.stack([tau] * 3),
+                                             eval_taus, params)
+    assert int(hist.generations[0]) > 0 and not hist.from_nearest[0]  # memory empty: 1 check
+    assert int(hist.rollouts[0]) == int(hist.generations[0]) * 6 + 1
+    assert np.all(hist.r_ps[1:] < float(params.reward_threshold))
+    np.testing.assert_array_equal(hist.rollouts[1:], 2)
+    np.testing.assert_array_equal(hist.generations[1:], 0)
+    assert np.all(hist.from_nearest[1:]) and np.all(hist.consolidated)
+    np.testing.assert_array_equal(hist.theta_opt[1], hist.theta_opt[0])
+    assert int(state.memory.count) == 3
+    # the memory travels with a saved skill
+    save_skill(tmp_path / "s.npz", learner, state)
+    _, loaded, _ = load_skill(tmp_path / "s.npz", task=TASK)
+    jax.tree.map(np.testing.assert_array_equal, loaded.memory, state.memory)
+
+
+def test_choose_start_takes_an_alternative_only_where_ps_fails():
+    from jaxps.warm_start import START_HOME, START_NEAREST, START_PS, choose_start
+
+    def rollout_reward(thetas, tau):  # reward = the first parameter
+        return thetas[:, 0], None
+
+    ps, home, near = (jnp.array([x, 0.0]) for x in (-2.0, -1.0, -0.5))
+    alts = ((home, START_HOME, jnp.bool_(True)), (near, START_NEAREST, jnp.bool_(True)))
+    r_ps, start, r_start, source = choose_start(rollout_reward, None, ps, -0.1, alts)
+    assert (float(r_ps), float(r_start), int(source)) == (-2.0, -0.5, START_NEAREST)
+    np.testing.assert_array_equal(start, near)
+    unavailable = (alts[0], (near, START_NEAREST, jnp.bool_(False)))
+    assert int(choose_start(rollout_reward, None, ps, -0.1, unavailable)[3]) == START_HOME
+    assert int(choose_start(rollout_reward, None, ps, -3.0, alts)[3]) == START_PS  # PS solves
+    tie = ((ps, START_HOME, jnp.bool_(True)),)
+    assert int(choose_start(rollout_reward, None, ps, -0.1, tie)[3]) == START_PS
+
+
+def test_a_tiled_skill_is_empty_cell_by_cell(key):
+    """With a tiled skill, "PS knows nothing at τ" is decided in τ's cell (Skill.count): the
+    first task of a second cell skips the hybrid search's first stage although another
+    cell has learned (its manifold points belong to the other cell)."""
+    from jaxps import tiled_skill
+
+    skill = tiled_skill(TASK, cells=(2, 1), n_hidden=8)
+    learner = make_learner(TASK, CONFIG._replace(manifold_generations=1), skill, SEARCH)
+    taus = jnp.asarray([[0.45, 0.2], [0.55, 0.2]], jnp.float32)  # cell 0, then cell 1
+    _, eval_taus = sample_tasks(learner, jax.random.key(1))
+    _, hist = jax.jit(learner.run_tasks)(learner.init(key, PARAMS), taus, eval_taus, PARAMS)
+    assert np.all(hist.consolidated) and np.all(hist.generations > 0)
+    np.testing.assert_array_equal(hist.manifold_rollouts, 0)
+    np.testing.assert_array_equal(hist.rollouts, hist.generations * 6 + 1)

@@ -44,6 +44,9 @@ def test_tiled_skill_equals_one_sub_skill_per_cell(key, rng):
                                    base.predict(subs[c], local), rtol=1e-4, atol=1e-5)
         np.testing.assert_allclose(tiled.uncertainty(state, jnp.asarray(tau, jnp.float32)),
                                    base.uncertainty(subs[c], local), rtol=1e-4)
+        # count: the pairs consolidated in τ's own cell (the sub-skill's n_updates)
+        assert int(tiled.count(state, jnp.asarray(tau, jnp.float32))) == int(subs[c].n_updates)
+    assert int(tiled.count(tiled.init(key, params), jnp.asarray(LOW, jnp.float32))) == 0
     norms = np.array([base.complexity(s) for s in subs])
     np.testing.assert_allclose(tiled.complexity(state), np.sqrt(np.sum(norms**2)), rtol=1e-5)
     assert int(np.sum(norms > 0)) == 6  # 40 random tasks reached every cell

@@ -30,6 +30,9 @@ class Skill(NamedTuple):
         complexity: (state) -> () model complexity (‖W_out‖ for the ELM).
         param_ranges: {param name: (low, high, why)}: the values ``make_params`` accepts
             (closed interval), with the reason given when it refuses one.
+        count: optional (state, tau (E,)) -> () int32, the consolidated pairs that the
+            prediction at τ rests on (0: it is home); a tiled skill counts τ's cell. None:
+            the learner counts its consolidated searches instead.
     """
 
     name: str
@@ -41,3 +44,4 @@ class Skill(NamedTuple):
     uncertainty: Callable[[Any, jax.Array], jax.Array]
     complexity: Callable[[Any], jax.Array]
     param_ranges: dict = {}
+    count: Callable[[Any, jax.Array], jax.Array] | None = None

@@ -61,7 +61,7 @@ def elm_skill(task: Task, n_hidden: int = 30, input_scale: float = 2.0,
 
     default = ELMParams(jnp.float32(ridge), jnp.float32(forgetting))
     return Skill("elm", config, default, init, elm.predict, update, uncertainty, readout_norm,
-                 param_ranges=param_ranges(dtype))
+                 param_ranges=param_ranges(dtype), count=lambda state, tau: state.n_updates)
 
 
 MIN_RIDGE = {"float32": 1e-6, "float64": 1e-12}

@@ -59,4 +59,4 @@ def nearest_skill(task: Task, capacity: int = 100) -> Skill:
         return jnp.float32(0.0)  # no readout
 
     return Skill("nearest", dict(capacity=capacity), NearestParams(), init, predict, update,
-                 uncertainty, complexity)
+                 uncertainty, complexity, count=lambda state, tau: state.count)

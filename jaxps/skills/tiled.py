@@ -11,8 +11,8 @@ consolidated only by its own cell's sub-skill:
     τ̃ = low + (u n − c(τ)) (high − low)   (the cell stretched to the whole box).
 
 Every sub-skill has the base skill's settings and params; their states are stacked with
-a leading axis C = Π n_e. Uncertainty is the cell's; complexity is √(Σ_c complexity_c²)
-(for ELMs the Frobenius norm of all readouts).
+a leading axis C = Π n_e. Uncertainty and count are the cell's; complexity is
+√(Σ_c complexity_c²) (for ELMs the Frobenius norm of all readouts).
 """
 
 from __future__ import annotations
@@ -85,6 +85,11 @@ def tiled_skill(task: Task, cells=(2, 2), base: str = "elm", **base_config) -> S
     def complexity(state):
         return jnp.sqrt(jnp.sum(jax.vmap(sub.complexity)(state) ** 2))
 
+    def count(state, tau):
+        c, local = locate(tau)
+        return sub.count(cell_state(state, c), local)
+
     config = dict(cells=list(cells), base=base, **sub.config)
     return Skill("tiled", config, sub.default_params, init, predict, update, uncertainty,
-                 complexity, param_ranges=sub.param_ranges)
+                 complexity, param_ranges=sub.param_ranges,
+                 count=None if sub.count is None else count)
