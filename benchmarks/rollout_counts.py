@@ -11,8 +11,8 @@ reach the task's reward threshold (median and IQR over seeds) when CMA-ES starts
 * ``ps_alphaX``: the bootstrapped PS with the regularization study's best α (1e-3);
 * ``ps_efficient`` (with ``--efficient``): that PS with what ``--efficient`` turns on
   (``Setting.efficient()``: ``jaxps.EFFICIENT``'s warm starts, hybrid search,
-  ``alpha_once_learned`` and ``solved_first``, and the preset's ``efficient_skill`` and
-  ``efficient_search``; see benchmarks/warm_start.py).
+  ``alpha_once_learned`` and ``solved_first``, and the preset's ``efficient_skill``,
+  ``efficient_config`` and ``efficient_search``; see benchmarks/warm_start.py).
 
 Every method's learners run in one jitted, vmapped call (PS with both α values in one
 batch; ``wall_s`` is that call's time for both). Writes the JSON

@@ -33,7 +33,8 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
 * ``common_tiled``: that with the tiled skill;
 * ``efficient``: exactly what ``jaxps run TASK --efficient`` runs (``Setting.efficient()``:
   ``common`` and the preset's own additions; reaching: the tiled skill and polish);
-* ``efficient_nearest``: ``efficient`` with ``nearest_start``;
+* ``efficient_nearest``: ``efficient`` with ``nearest_start`` (reaching: = ``efficient``);
+* ``efficient_s5``: ``efficient`` without it (reaching: session 5's ``--efficient``);
 * ``efficient_s4``: the reaching ``--efficient`` before ``alpha_once`` and
   ``solved_first`` (warm_starts + hybrid + tiled; on today's code, which also skips the
   hybrid search's first stage while PS is empty).
@@ -82,6 +83,9 @@ VARIANTS = {
     "common_tiled": (*EFFICIENT, "tiled"),
     "efficient": None,  # the preset's own: Setting.efficient()
     "efficient_nearest": ("efficient", {"start_from_nearest": True}, {}),
+    # the reaching --efficient of session 5 (no nearest start; on today's code, which
+    # decides "PS knows nothing at τ" per cell of a tiled skill)
+    "efficient_s5": ("efficient", {"start_from_nearest": False}, {}),
     # session 4's reaching --efficient, for a before/after on one table
     "efficient_s4": ({"sigma0_rule": "uncertainty", "start_from_home": True,
                       "manifold_generations": 5}, {"polish_generations": 3}, "tiled"),

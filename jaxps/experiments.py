@@ -18,8 +18,9 @@ from jaxps.bootstrap import Learner, LearnerConfig, build_learner
 # uncertainty, the hybrid search (5 generations on the task manifold first), no
 # regularization toward a PS that holds nothing yet, and a search whose first success
 # becomes its best (it stops there unless the preset polishes). Restarts are left out:
-# they cost more than they save on every task. A setting may add search options and name
-# its own skill (reaching: one ELM per opening of the grid and 3 generations of polish).
+# they cost more than they save on every task. A setting may add learner and search
+# options and name its own skill (reaching: one ELM per opening of the grid, a start from
+# the nearest solved target of the same opening, and 3 generations of polish).
 EFFICIENT = ({"sigma0_rule": "uncertainty", "start_from_home": True, "manifold_generations": 5,
               "alpha_once_learned": True},
              {"solved_first": True})
@@ -38,6 +39,7 @@ class Setting:
         seeds: default number of seeds.
         chunk_size: tasks per compiled chunk (progress and checkpoint granularity).
         efficient_skill: the skill ``efficient()`` uses (default: ``skill``).
+        efficient_config: LearnerConfig options ``efficient()`` adds to ``EFFICIENT``'s.
         efficient_search: search options ``efficient()`` adds to ``EFFICIENT``'s.
     """
 
@@ -48,14 +50,15 @@ class Setting:
     seeds: int = 8
     chunk_size: int = 10
     efficient_skill: dict | None = None
+    efficient_config: dict = dataclasses.field(default_factory=dict)
     efficient_search: dict = dataclasses.field(default_factory=dict)
 
     def efficient(self) -> Setting:
         """This setting with the warm-start options of ``EFFICIENT`` (and its
-        ``efficient_skill`` and ``efficient_search``) turned on."""
+        ``efficient_skill``, ``efficient_config`` and ``efficient_search``) turned on."""
         learner_opts, search_opts = EFFICIENT
         return dataclasses.replace(
-            self, config=self.config._replace(**learner_opts),
+            self, config=self.config._replace(**learner_opts, **self.efficient_config),
             search={**self.search, **search_opts, **self.efficient_search},
             skill=self.efficient_skill or self.skill)
 
@@ -130,18 +133,20 @@ _REACHING_SKILL = {"name": "elm", "n_hidden": 50}  # the seed's N_H for joint sp
 _REACHING_SEARCH = {"name": "cma_es", "max_generations": 200}
 # --efficient: one ELM per opening of the 2 x 2 grid (a 2 x 2 tiling of the target box),
 # so that no prediction blends the solutions of two openings, and 3 generations of polish
-# (the first success is a rough solution; a polished θ* keeps PS consistent)
+# (the first success is a rough solution; a polished θ* keeps PS consistent), and where PS
+# fails, a start from the θ* of the nearest solved target of the same opening too
 _REACHING_TILED = {"name": "tiled", "cells": [2, 2], "n_hidden": 50}
 _REACHING_POLISH = {"polish_generations": 3}
+_REACHING_NEAREST = {"start_from_nearest": True}
 register(Experiment(
     name="reaching",
     description="humanoid upper body reaching through a grid, MuJoCo C or MJX (seed Fig. 3.2)",
     full=Setting(task=_REACHING_TASK, skill=_REACHING_SKILL, efficient_skill=_REACHING_TILED,
-                 efficient_search=_REACHING_POLISH,
+                 efficient_config=_REACHING_NEAREST, efficient_search=_REACHING_POLISH,
                  search=_REACHING_SEARCH, seeds=8,
                  config=LearnerConfig(n_train_tasks=50, n_eval_tasks=20)),
     quick=Setting(task=_REACHING_TASK, skill=_REACHING_SKILL, efficient_skill=_REACHING_TILED,
-                  efficient_search=_REACHING_POLISH,
+                  efficient_config=_REACHING_NEAREST, efficient_search=_REACHING_POLISH,
                   search=_REACHING_SEARCH, seeds=3,
                   config=LearnerConfig(n_train_tasks=40, n_eval_tasks=10)),
     alphas=(1e-3,),

@@ -123,7 +123,7 @@ def run_experiment(
         devices: None, "all" or N: shard the learners over devices (``run_batch``).
         backend: simulator of a MuJoCo task ("auto", "mjx", "c"); default the preset's.
         efficient: ``Setting.efficient()``: ``EFFICIENT`` and the setting's
-            ``efficient_skill`` and ``efficient_search``.
+            ``efficient_skill``, ``efficient_config`` and ``efficient_search``.
         distributed: one of several processes (after ``jaxps.distributed.initialize``):
             learners sharded over all their devices; process 0 prints and writes.
 

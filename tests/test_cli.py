@@ -22,18 +22,21 @@ def test_list_names_experiments(capsys):
 
 def test_efficient_adds_the_common_options_and_the_presets_own():
     """--efficient = EFFICIENT's learner and search options on every preset, plus what a
-    preset adds (reaching: the tiled skill and polish); the seed's setting is untouched."""
+    preset adds (reaching: the tiled skill, the nearest start and polish); the seed's
+    setting is untouched."""
     from jaxps import EFFICIENT, get_experiment
 
     learner_opts, search_opts = EFFICIENT
     for name in ("planar-arm", "reaching"):
         exp = get_experiment(name)
         plain, efficient = exp.setting(True), exp.setting(True, efficient=True)
-        assert all(getattr(efficient.config, k) == v for k, v in learner_opts.items())
+        assert efficient.config == plain.config._replace(**learner_opts,
+                                                         **plain.efficient_config)
         assert efficient.search == {**plain.search, **search_opts, **plain.efficient_search}
         assert not plain.config.alpha_once_learned and "solved_first" not in plain.search
     reaching = get_experiment("reaching").setting(False, efficient=True)
     assert reaching.skill["name"] == "tiled" and reaching.search["polish_generations"] == 3
+    assert reaching.config.start_from_nearest
     assert "polish_generations" not in get_experiment("planar-arm").setting(False, True).search
 
 
