@@ -18,7 +18,8 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
   τ's own cell for a tiled skill) and start from the better; one that solves τ is its θ*;
 * ``restarts``: a search stalled for 10 generations restarts from home (task's σ₀);
 * ``polish``: 3 generations more after r_th;
-* ``alpha_once``: no regularization before the first consolidated search (θ_PS = home);
+* ``alpha_once``: no regularization while PS knows nothing at τ (θ_PS = home: before
+  the first consolidation; with a tiled skill, in τ's cell);
 * ``solved_first``: a candidate that solves the task beats any that does not (the
   search stops at its first success even with α > 0);
 * ``hybrid``: the hybrid search: 5 CMA-ES generations over the task manifold first

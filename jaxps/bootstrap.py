@@ -59,8 +59,10 @@ class LearnerConfig(NamedTuple):
         sigma0_min: lower clip of an adaptive σ₀, as a fraction of the task's.
         start_from_home: when PS fails, also roll out home and start from the better.
         start_from_nearest: when PS fails, also roll out the θ* of the nearest task
-            solved so far (a memory of consolidated pairs in ``LearnerState.memory``) and
-            start from the best; a start that reaches r_th needs no search.
+            solved so far (a memory of consolidated pairs in ``LearnerState.memory``,
+            tiled like the skill) and start from the best.
+            With either, a start that reaches r_th is the task's solution (no search;
+            mode "when_ps_fails").
         manifold_generations: hybrid search (``jaxps.manifold``): when PS fails, first
             up to this many CMA-ES generations over the task manifold τ′ scoring
             θ(τ′) = θ_home + PS(τ′) on the task, then the full-space search from the
@@ -301,11 +303,15 @@ def _knows_nothing(skill: Skill, state, tau):
 
 def _first_rollouts(task: Task, config: LearnerConfig, alternatives, tau, theta_ps, threshold):
     """θ_PS and the alternative starts rolled out: (r_PS, start, its reward, its source,
-    skip the search, rollouts paid). The alternatives count only where PS failed and they
-    were available; an alternative that reaches r_th is the task's solution."""
+    skip the search, rollouts paid). The alternatives count where a search is due (PS
+    failed, or mode "always") and they were available; in mode "when_ps_fails" an
+    alternative that reaches r_th is the task's solution (no search)."""
     r_ps, start, r_start, source = choose_start(task.rollout_reward, tau, theta_ps, threshold,
                                                 alternatives)
-    skip = (r_ps >= threshold) if config.mode == "when_ps_fails" else jnp.bool_(False)
+    if config.mode != "when_ps_fails":  # "always": every task is searched
+        return (r_ps, start, r_start, source, jnp.bool_(False),
+                1 + sum(jnp.int32(alt[2]) for alt in alternatives))
+    skip = r_ps >= threshold
     checks = 1 + jnp.where(skip, 0, sum(jnp.int32(alt[2]) for alt in alternatives))
     skip = skip | ((source != START_PS) & (r_start >= threshold))
     return r_ps, start, r_start, source, skip, checks

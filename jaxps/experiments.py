@@ -58,7 +58,7 @@ class Setting:
         ``efficient_skill``, ``efficient_config`` and ``efficient_search``) turned on."""
         learner_opts, search_opts = EFFICIENT
         return dataclasses.replace(
-            self, config=self.config._replace(**learner_opts, **self.efficient_config),
+            self, config=self.config._replace(**{**learner_opts, **self.efficient_config}),
             search={**self.search, **search_opts, **self.efficient_search},
             skill=self.efficient_skill or self.skill)
 

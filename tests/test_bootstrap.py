@@ -156,6 +156,13 @@ def test_start_from_nearest_reuses_a_solved_theta(key, tmp_path):
     save_skill(tmp_path / "s.npz", learner, state)
     _, loaded, _ = load_skill(tmp_path / "s.npz", task=TASK)
     jax.tree.map(np.testing.assert_array_equal, loaded.memory, state.memory)
+    # mode "always" searches every task, from the nearest θ*, and pays its rollout
+    always = make_learner(TASK, CONFIG._replace(start_from_nearest=True, mode="always"),
+                          SKILL, SEARCH)
+    _, hist = jax.jit(always.run_tasks)(always.init(key, params), jnp.stack([tau] * 3),
+                                        eval_taus, params)
+    assert np.all(hist.generations > 0) and np.all(hist.from_nearest[1:])
+    np.testing.assert_array_equal(hist.rollouts, np.asarray(hist.generations) * 6 + [1, 2, 2])
 
 
 def test_choose_start_takes_an_alternative_only_where_ps_fails():
@@ -179,11 +186,13 @@ def test_choose_start_takes_an_alternative_only_where_ps_fails():
 def test_a_tiled_skill_is_empty_cell_by_cell(key):
     """With a tiled skill, "PS knows nothing at τ" is decided in τ's cell (Skill.count): the
     first task of a second cell skips the hybrid search's first stage although another
-    cell has learned (its manifold points belong to the other cell)."""
+    cell has learned (its manifold points belong to the other cell), and the memory of
+    solved tasks is tiled too (no nearest θ* from the other cell, no rollout paid)."""
     from jaxps import tiled_skill
 
     skill = tiled_skill(TASK, cells=(2, 1), n_hidden=8)
-    learner = make_learner(TASK, CONFIG._replace(manifold_generations=1), skill, SEARCH)
+    config = CONFIG._replace(manifold_generations=1, start_from_nearest=True)
+    learner = make_learner(TASK, config, skill, SEARCH)
     taus = jnp.asarray([[0.45, 0.2], [0.55, 0.2]], jnp.float32)  # cell 0, then cell 1
     _, eval_taus = sample_tasks(learner, jax.random.key(1))
     _, hist = jax.jit(learner.run_tasks)(learner.init(key, PARAMS), taus, eval_taus, PARAMS)

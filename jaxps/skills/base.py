@@ -31,8 +31,8 @@ class Skill(NamedTuple):
         param_ranges: {param name: (low, high, why)}: the values ``make_params`` accepts
             (closed interval), with the reason given when it refuses one.
         count: optional (state, tau (E,)) -> () int32, the consolidated pairs that the
-            prediction at τ rests on (0: it is home); a tiled skill counts τ's cell. None:
-            the learner counts its consolidated searches instead.
+            prediction at τ rests on (0: PS predicts home there); a tiled skill counts τ's
+            cell. None: the learner counts its consolidated searches instead.
     """
 
     name: str
