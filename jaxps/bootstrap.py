@@ -113,7 +113,8 @@ class LearnerState(NamedTuple):
     ps: Any  # the skill's state (ELMState, NearestState, ...)
     key: jax.Array  # PRNG key for the searches still to come
     stats: StartStats  # what earlier searches corrected (for an adaptive σ₀)
-    memory: Any = None  # NearestState of consolidated (τ, θ* − home) (``start_from_nearest``)
+    memory: Any = None  # nearest-neighbour state of solved (τ, θ* − home), tiled like ps
+    # (``start_from_nearest``; None when off)
 
 
 class TaskRecord(NamedTuple):
@@ -308,13 +309,12 @@ def _first_rollouts(task: Task, config: LearnerConfig, alternatives, tau, theta_
     alternative that reaches r_th is the task's solution (no search)."""
     r_ps, start, r_start, source = choose_start(task.rollout_reward, tau, theta_ps, threshold,
                                                 alternatives)
+    paid = sum(jnp.int32(alt[2]) for alt in alternatives)
     if config.mode != "when_ps_fails":  # "always": every task is searched
-        return (r_ps, start, r_start, source, jnp.bool_(False),
-                1 + sum(jnp.int32(alt[2]) for alt in alternatives))
+        return r_ps, start, r_start, source, jnp.bool_(False), 1 + paid
     skip = r_ps >= threshold
-    checks = 1 + jnp.where(skip, 0, sum(jnp.int32(alt[2]) for alt in alternatives))
-    skip = skip | ((source != START_PS) & (r_start >= threshold))
-    return r_ps, start, r_start, source, skip, checks
+    solved = (source != START_PS) & (r_start >= threshold)
+    return r_ps, start, r_start, source, skip | solved, 1 + jnp.where(skip, 0, paid)
 
 
 def _masked(keep_new, new, old):
@@ -356,8 +356,7 @@ def _alternative_starts(config: LearnerConfig, home, memory: Skill | None, state
         alternatives.append((home, START_HOME, jnp.bool_(True)))
     if memory is not None:
         theta = home + memory.predict(state.memory, tau).astype(home.dtype)
-        known = jnp.isfinite(memory.uncertainty(state.memory, tau))  # +inf: nothing solved
-        alternatives.append((theta, START_NEAREST, known))
+        alternatives.append((theta, START_NEAREST, memory.count(state.memory, tau) > 0))
     return tuple(alternatives)
 
 

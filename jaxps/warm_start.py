@@ -10,11 +10,12 @@ The seed starts every search at θ_PS with the task's σ₀. Two options here:
   back to σ_task until a search has been consolidated. A skill that misses by a little
   then pays a small search instead of a full one.
 * **a better start** (``start_from_home``, ``start_from_nearest``): when PS fails, the
-  home θ and/or the θ* of the nearest task solved so far (in τ) are rolled out too, and
-  the search starts from whichever has the highest task reward (from home with the task's
-  σ₀; from the nearest θ* with the rule's σ₀); a start that already reaches r_th is the
-  task's solution (no search). These rollouts are counted (only when PS failed: a
-  sequential algorithm would not run them otherwise).
+  home θ and/or the θ* of the nearest task solved so far (in τ; in τ's cell for a tiled
+  skill) are rolled out too, and the search starts from whichever has the highest task
+  reward (from home with the task's σ₀; from the nearest θ* with the rule's σ₀); a start
+  that already reaches r_th is the task's solution (no search). These rollouts are
+  counted where a search is due (PS failed, or mode "always": a sequential algorithm
+  would not run them otherwise).
 """
 
 from __future__ import annotations
