@@ -76,7 +76,8 @@ class LearnerConfig(NamedTuple):
     τ's own cell), or, for a skill without ``count``, no search has been consolidated.
 
     Restarts and polishing are options of the search (``restart_after``,
-    ``polish_generations``); a restart starts from home with the task's σ₀.
+    ``restart_window``, ``restart_progress``, ``max_restarts``, ``polish_generations``); a
+    restart starts from home with the task's σ₀.
     """
 
     n_train_tasks: int = 30

@@ -99,6 +99,12 @@ def _part_entry_points(task):
          lambda v: es_search(3, "pgpe", learning_rate=v)),
         ("restart_after", [v for v in BAD_INTS if v is not None],
          lambda v: es_search(3, restart_after=v)),
+        ("restart_window", [v for v in BAD_INTS if v is not None],
+         lambda v: es_search(3, restart_window=v)),
+        ("restart_progress", BAD_FLOATS, lambda v: es_search(3, restart_window=5,
+                                                             restart_progress=v)),
+        ("max_restarts", [v for v in BAD_INTS if v is not None],
+         lambda v: pg_search(4, restart_after=3, max_restarts=v)),
         ("polish_generations", [-1, 2.5, "3", 10**12], lambda v: es_search(
             3, polish_generations=v)),
         ("pop_size", [3, 5, 7], lambda v: pg_search(3, pop_size=v)),

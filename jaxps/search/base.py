@@ -13,9 +13,17 @@ the bookkeeping every search needs, so that any optimizer gets the same accounti
 * rollouts = generations × Nλ; non-finite objectives rank worst (−inf);
 * under ``vmap`` the ``lax.while_loop`` runs until every search of the batch stopped and
   keeps the carry of a stopped one unchanged, so it neither changes nor counts rollouts;
-* optionally, a search whose best objective has not improved for ``restart_after``
-  generations restarts its optimizer from a given mean and params (e.g. home, the task's
-  σ₀) within the same generation cap, keeping the best found so far.
+* optionally, a search restarts its optimizer from a given mean and params (e.g. home,
+  the task's σ₀) within the same generation cap, keeping the best found so far, when its
+  run (since the start or the last restart) has
+  - not improved its best objective for ``restart_after`` generations (a stall), or
+  - progressed too slowly (``restart_window`` W, ``restart_progress`` p): with R*_g the
+    highest task reward of any candidate of the run after generation g (the first run
+    counts its start), restart when R*_g − R*_{g−W} < p · (r_th − R*_g), i.e. the last W
+    generations gained less than p times the gap still left (p = 0.5: less than a third
+    of the gap at the window's start); tested once the run has run more than W
+    generations, never once the task is solved;
+  at most ``max_restarts`` times in all (None: no limit).
 """
 
 from __future__ import annotations
@@ -81,6 +89,10 @@ class SearchCarry(NamedTuple):
     n_restarts: jax.Array  # () int32
     restart_mean: jax.Array  # (F,) where a restart starts
     restart_params: Any  # params a restart starts with
+    run_start: jax.Array  # () int32, generations run before this run's (re)start
+    run_reward: jax.Array  # () R*: highest task reward of any candidate since the (re)start
+    # (the first run counts its start; a restarted run starts at −inf)
+    run_rewards: jax.Array  # (G,) ``run_reward`` after each generation
 
 
 class Search(NamedTuple):
@@ -94,7 +106,7 @@ class Search(NamedTuple):
         reward_threshold: () stop once the best candidate's task reward reaches it.
         start: (objective, reward) of ``mean`` itself, the initial best.
         start_done: () bool, skip the search (0 generations, 0 rollouts).
-        restart: optional (mean (F,), params) a stalled search restarts from.
+        restart: optional (mean (F,), params) a restarting search restarts from.
 
     ``init(key, mean, params, start, start_done, restart) -> SearchCarry`` and
     ``generation(carry, objective_fn, params, reward_threshold) -> SearchCarry`` are the
@@ -129,15 +141,63 @@ def _result(carry: SearchCarry, pop_size: int, reward_threshold) -> SearchResult
     )
 
 
-def _maybe_restart(carry: SearchCarry, key, optimizer: Optimizer, patience: int) -> SearchCarry:
-    """A fresh optimizer at the restart point once the run's best stalled ``patience``
-    generations; the best found so far is kept."""
-    restart = carry.stall >= patience
+class RestartRule(NamedTuple):
+    """When a search restarts (``make_search``'s restart options; static)."""
+
+    after: int | None = None  # stall patience (generations without a better objective)
+    window: int | None = None  # W of the slow-progress test
+    progress: float = 0.5  # p of the slow-progress test
+    maximum: int | None = None  # restarts per search (None: no limit)
+
+    @property
+    def active(self) -> bool:
+        return self.after is not None or self.window is not None
+
+    def config(self) -> dict:
+        """``make_search``'s slow-progress options that differ from their defaults (a
+        search's config names them only where set, so that older configs stay as they
+        were)."""
+        default = RestartRule()
+        pairs = (("restart_window", self.window, default.window),
+                 ("restart_progress", self.progress, default.progress),
+                 ("max_restarts", self.maximum, default.maximum))
+        return {name: value for name, value, base in pairs if value != base}
+
+
+def _slow_progress(carry: SearchCarry, rule: RestartRule, reward_threshold):
+    """() bool: R*_g − R*_{g−W} < p · (r_th − R*_g), the run has run more than W
+    generations and the task is not solved. R*: ``run_rewards``. All −inf (every rollout
+    blew up) compares False: the stall rule covers that case."""
+    g, w = carry.generation, rule.window
+    now = carry.run_rewards[g - 1]
+    before = carry.run_rewards[jnp.maximum(g - 1 - w, 0)]
+    gap = reward_threshold - now
+    return ((g - 1 - w >= carry.run_start) & (carry.solved_at < 0) & (gap > 0)
+            & (now - before < rule.progress * gap))
+
+
+def _maybe_restart(carry: SearchCarry, key, optimizer: Optimizer, rule: RestartRule,
+                   reward_threshold, reward) -> SearchCarry:
+    """Track the run's best task reward (``reward`` (N,): this generation's), then a
+    fresh optimizer at the restart point once the run stalled or progresses too slowly
+    (``RestartRule``); the best found so far is kept."""
+    run_reward = jnp.maximum(carry.run_reward, jnp.max(reward))
+    carry = carry._replace(run_reward=run_reward, run_rewards=carry.run_rewards.at[
+        carry.generation - 1].set(run_reward))
+    restart = jnp.bool_(False)
+    if rule.after is not None:
+        restart = restart | (carry.stall >= rule.after)
+    if rule.window is not None:
+        restart = restart | _slow_progress(carry, rule, reward_threshold)
+    if rule.maximum is not None:
+        restart = restart & (carry.n_restarts < rule.maximum)
     fresh = optimizer.init(key, carry.restart_mean, carry.restart_params)
     opt_state = jax.tree.map(lambda a, b: jnp.where(restart, a, b), fresh, carry.opt_state)
     return carry._replace(opt_state=opt_state, stall=jnp.where(restart, 0, carry.stall),
                           run_best=jnp.where(restart, -jnp.inf, carry.run_best),
-                          n_restarts=carry.n_restarts + restart)
+                          n_restarts=carry.n_restarts + restart,
+                          run_start=jnp.where(restart, carry.generation, carry.run_start),
+                          run_reward=jnp.where(restart, -jnp.inf, carry.run_reward))
 
 
 def _best_candidate(objective, reward, carry: SearchCarry, reward_threshold, solved_first):
@@ -156,10 +216,44 @@ def _best_candidate(objective, reward, carry: SearchCarry, reward_threshold, sol
     return i, ranked, ranked[i] > carry.best_objective
 
 
+def _restart_rule(after, window, progress, maximum) -> RestartRule:
+    """The validated restart options of ``make_search``."""
+    if after is not None:
+        after = validation.positive_int("search restart_after", after)
+    if window is not None:
+        window = validation.positive_int("search restart_window", window)
+    progress = validation.positive_float("search restart_progress", progress)
+    if maximum is not None:
+        maximum = validation.positive_int("search max_restarts", maximum)
+        if after is None and window is None:
+            raise ValueError("search max_restarts needs a restart rule: restart_after or "
+                             "restart_window")
+    return RestartRule(after, window, progress, maximum)
+
+
+def _init_carry(optimizer: Optimizer, max_generations: int, key, mean, params, start,
+                start_done, restart) -> SearchCarry:
+    """The carry before the first generation: the start (its (objective, reward)) is the
+    best so far; a restart goes to ``restart`` = (mean, params), default the start's."""
+    dtype = jax.dtypes.canonicalize_dtype(jnp.float64)  # float64 under jax.enable_x64
+    mean = jnp.asarray(mean, dtype)
+    key, k_init = jax.random.split(key)
+    opt_state = optimizer.init(k_init, mean, params)
+    start_obj, start_rew = (_finite_or_worst(jnp.asarray(v, dtype)) for v in start)
+    restart_mean, restart_params = (mean, params) if restart is None else restart
+    restart_mean = jnp.asarray(restart_mean, dtype)
+    history = jnp.full((max_generations,), start_rew)
+    return SearchCarry(jnp.int32(0), opt_state, key, mean, start_obj, start_rew, history,
+                       jnp.asarray(start_done), jnp.int32(-1), jnp.int32(0), start_obj,
+                       jnp.int32(0), restart_mean, restart_params, jnp.int32(0), start_rew,
+                       history)
+
+
 def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, pop_size: int,
                 max_generations: int, sigma0: float | None = None,
                 restart_after: int | None = None, polish_generations: int = 0,
-                solved_first: bool = False) -> Search:
+                solved_first: bool = False, restart_window: int | None = None,
+                restart_progress: float = 0.5, max_restarts: int | None = None) -> Search:
     """Wrap an ask-tell optimizer in the shared search loop.
 
     Args:
@@ -167,7 +261,11 @@ def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, po
             optimizer: the ask-tell core; num_dims: F; pop_size: Nλ; max_generations: cap.
         sigma0: default σ₀ of ``default_params`` (None: NaN, the task's in ``make_params``).
         restart_after: restart after this many generations without improvement (None:
-            never); polish_generations: go on after r_th is reached (0: stop at once).
+            never); restart_window (None: never), restart_progress: restart when the last
+            W = ``restart_window`` generations gained less than p = ``restart_progress``
+            times the gap to r_th still left (the module doc); max_restarts: at most this
+            many restarts per search, of either rule (None: no limit; needs a rule).
+        polish_generations: go on after r_th is reached (0: stop at once).
         solved_first: rank by (task reward ≥ r_th, objective): with α > 0 the first
             success becomes the best and the search stops there (after the polish);
             False: by objective (see the module doc). Restarts' stall count follows the
@@ -177,26 +275,17 @@ def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, po
     """
     max_generations = validation.positive_int("search max_generations", max_generations)
     config = {**config, "solved_first": bool(solved_first)}
-    if restart_after is not None:
-        restart_after = validation.positive_int("search restart_after", restart_after)
+    rule = _restart_rule(restart_after, restart_window, restart_progress, max_restarts)
+    config.update(rule.config())
     polish = validation.positive_int("search polish_generations", polish_generations, minimum=0)
 
     def init(key, mean, params, start, start_done=False, restart=None) -> SearchCarry:
-        dtype = jax.dtypes.canonicalize_dtype(jnp.float64)  # float64 under jax.enable_x64
-        mean = jnp.asarray(mean, dtype)
-        key, k_init = jax.random.split(key)
-        opt_state = optimizer.init(k_init, mean, params)
-        start_obj, start_rew = (_finite_or_worst(jnp.asarray(v, dtype)) for v in start)
-        restart_mean, restart_params = (mean, params) if restart is None else restart
-        restart_mean = jnp.asarray(restart_mean, dtype)
-        return SearchCarry(jnp.int32(0), opt_state, key, mean, start_obj, start_rew,
-                           jnp.full((max_generations,), start_rew), jnp.asarray(start_done),
-                           jnp.int32(-1), jnp.int32(0), start_obj, jnp.int32(0),
-                           restart_mean, restart_params)
+        return _init_carry(optimizer, max_generations, key, mean, params, start, start_done,
+                           restart)
 
     def generation(carry: SearchCarry, objective_fn, params, reward_threshold) -> SearchCarry:
         key, k_ask, k_tell = jax.random.split(carry.key, 3)
-        if restart_after is not None:
+        if rule.active:
             key, k_restart = jax.random.split(key)
         thetas, opt_state = optimizer.ask(k_ask, carry.opt_state, params)
         objective, reward = objective_fn(thetas)
@@ -218,8 +307,8 @@ def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, po
             done=(solved_at >= 0) & (g - solved_at >= polish), solved_at=solved_at,
             stall=jnp.where(ranked[i] > carry.run_best, 0, carry.stall + 1),
             run_best=jnp.maximum(ranked[i], carry.run_best))
-        if restart_after is not None:
-            carry = _maybe_restart(carry, k_restart, optimizer, restart_after)
+        if rule.active:
+            carry = _maybe_restart(carry, k_restart, optimizer, rule, reward_threshold, reward)
         return carry
 
     def run(key, objective_fn, mean, params, reward_threshold, start, start_done=False,

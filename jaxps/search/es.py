@@ -108,7 +108,9 @@ def evosax_optimizer(strategy: str, pop_size: int, num_dims: int,
 def es_search(num_dims: int, strategy: str = "cma_es", pop_size: int | None = None,
               max_generations: int = 100, sigma0: float | None = None,
               learning_rate: float | None = None, restart_after: int | None = None,
-              polish_generations: int = 0, solved_first: bool = False) -> Search:
+              polish_generations: int = 0, solved_first: bool = False,
+              restart_window: int | None = None, restart_progress: float = 0.5,
+              max_restarts: int | None = None) -> Search:
     """An evosax evolution strategy as a Search.
 
     Args:
@@ -119,7 +121,8 @@ def es_search(num_dims: int, strategy: str = "cma_es", pop_size: int | None = No
         sigma0: default σ₀ (``SearchParams.sigma0``); None: the task's (``make_params``).
         learning_rate: adam's step of the gradient-following strategies (open_es, pgpe);
             default ``LEARNING_RATE_PER_SIGMA`` × the σ₀ of the search's params.
-        restart_after, polish_generations, solved_first: see
+        restart_after, polish_generations, solved_first, restart_window,
+            restart_progress, max_restarts: see
             ``jaxps.search.base.make_search``.
 
     Returns:
@@ -142,4 +145,5 @@ def es_search(num_dims: int, strategy: str = "cma_es", pop_size: int | None = No
                   polish_generations=polish_generations)  # make_search adds solved_first
     core = evosax_optimizer(strategy, pop_size, num_dims, learning_rate)
     return make_search(strategy, config, core, num_dims, pop_size, max_generations, sigma0,
-                       restart_after, polish_generations, solved_first)
+                       restart_after, polish_generations, solved_first,
+                       restart_window, restart_progress, max_restarts)

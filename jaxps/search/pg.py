@@ -79,7 +79,9 @@ def pg_search(num_dims: int, pop_size: int = 16, max_generations: int = 100,
               learning_rate: float = 0.2, std_learning_rate: float = 0.3,
               sigma0: float | None = None, antithetic: bool = True,
               restart_after: int | None = None, polish_generations: int = 0,
-              solved_first: bool = False) -> Search:
+              solved_first: bool = False,
+              restart_window: int | None = None, restart_progress: float = 0.5,
+              max_restarts: int | None = None) -> Search:
     """REINFORCE / PGPE-style search with a diagonal Gaussian, updated by optax.
 
     Args:
@@ -92,7 +94,8 @@ def pg_search(num_dims: int, pop_size: int = 16, max_generations: int = 100,
         std_learning_rate: η_s of the log-σ step s ← s + η_s g_s.
         sigma0: default initial σ (``SearchParams.sigma0``); None: the task's.
         antithetic: sample mirrored pairs ±ε (lower-variance gradients).
-        restart_after, polish_generations, solved_first: see ``make_search``.
+        restart_after, polish_generations, solved_first, restart_window,
+            restart_progress, max_restarts: see ``make_search``.
 
     Returns:
         Search named ``pg``.
@@ -112,4 +115,5 @@ def pg_search(num_dims: int, pop_size: int = 16, max_generations: int = 100,
         config["optimizer"] = "custom"  # not rebuildable from the config alone
     core = pg_optimizer(num_dims, pop_size, optimizer, std_learning_rate, antithetic)
     return make_search("pg", config, core, num_dims, pop_size, max_generations, sigma0,
-                       restart_after, polish_generations, solved_first)
+                       restart_after, polish_generations, solved_first,
+                       restart_window, restart_progress, max_restarts)
