@@ -17,6 +17,9 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
 * ``nearest_start``: when PS fails, also roll out the θ* of the nearest solved task (in
   τ's own cell for a tiled skill) and start from the better; one that solves τ is its θ*;
 * ``restarts``: a search stalled for 10 generations restarts from home (task's σ₀);
+* ``progress_restarts``: a search whose last 40 generations gained less than half the
+  gap to r_th still left (a third of the gap 40 generations before) restarts from home
+  (task's σ₀), once;
 * ``polish``: 3 generations more after r_th;
 * ``alpha_once``: no regularization while PS knows nothing at τ (θ_PS = home: before
   the first consolidation; with a tiled skill, in τ's cell);
@@ -36,6 +39,7 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
   ``common`` and the preset's own additions; reaching: the tiled skill and polish);
 * ``efficient_nearest``: ``efficient`` with ``nearest_start`` (reaching: = ``efficient``);
 * ``efficient_s5``: ``efficient`` without it (reaching: session 5's ``--efficient``);
+* ``efficient_restarts``: ``efficient`` with ``progress_restarts``;
 * ``efficient_s4``: the reaching ``--efficient`` before ``alpha_once`` and
   ``solved_first`` (warm_starts + hybrid + tiled; on today's code, which also skips the
   hybrid search's first stage while PS is empty).
@@ -72,6 +76,7 @@ VARIANTS = {
     "home_start": ({"start_from_home": True}, {}),
     "nearest_start": ({"start_from_nearest": True}, {}),
     "restarts": ({}, {"restart_after": 10}),
+    "progress_restarts": ({}, {"restart_window": 40, "max_restarts": 1}),
     "polish": ({}, {"polish_generations": 3}),
     "alpha_once": ({"alpha_once_learned": True}, {}),
     "solved_first": ({}, {"solved_first": True}),
@@ -87,6 +92,7 @@ VARIANTS = {
     # the reaching --efficient of session 5 (no nearest start; on today's code, which
     # decides "PS knows nothing at τ" per cell of a tiled skill)
     "efficient_s5": ("efficient", {"start_from_nearest": False}, {}),
+    "efficient_restarts": ("efficient", {}, {"restart_window": 40, "max_restarts": 1}),
     # session 4's reaching --efficient, for a before/after on one table
     "efficient_s4": ({"sigma0_rule": "uncertainty", "start_from_home": True,
                       "manifold_generations": 5}, {"polish_generations": 3}, "tiled"),
