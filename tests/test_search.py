@@ -280,6 +280,8 @@ def test_restart_defaults_agree():
                                            "restart_after"),
                                           ({"num_dims": 3, "restart_window": 0},
                                            "restart_window"),
+                                          ({"num_dims": 3, "max_generations": 20,
+                                            "restart_window": 19}, "restart_window"),
                                           ({"num_dims": 3, "restart_progress": -1.0},
                                            "restart_progress"),
                                           ({"num_dims": 3, "max_restarts": 0},

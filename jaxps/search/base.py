@@ -276,6 +276,10 @@ def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, po
     max_generations = validation.positive_int("search max_generations", max_generations)
     config = {**config, "solved_first": bool(solved_first)}
     rule = _restart_rule(restart_after, restart_window, restart_progress, max_restarts)
+    if rule.window is not None and rule.window >= max_generations - 1:
+        raise ValueError(f"search restart_window must be below max_generations - 1 = "
+                         f"{max_generations - 1} (a run is tested after W + 1 generations), "
+                         f"got {rule.window}")
     config.update(rule.config())
     polish = validation.positive_int("search polish_generations", polish_generations, minimum=0)
 
