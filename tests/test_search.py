@@ -1,6 +1,8 @@
 """Policy searches: thresholds, masking under vmap, bookkeeping, non-finite rewards, every
 search on a shifted sphere and a rotated ellipsoid, restarts and polishing."""
 
+import inspect
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -8,6 +10,7 @@ import pytest
 
 from jaxps import search as searches
 from jaxps.search import SearchParams, default_pop_size, es_search, pg_search
+from jaxps.search.base import RestartRule, make_search
 
 F = 5
 SEARCH = es_search(F, pop_size=8, max_generations=150)
@@ -259,10 +262,6 @@ def test_slow_progress_restarts_where_the_reference_says(key):
 
 def test_restart_defaults_agree():
     # the signatures' defaults are the RestartRule's (a search's config leaves them out)
-    import inspect
-
-    from jaxps.search.base import RestartRule, make_search
-
     rule = RestartRule()
     for fn in (es_search, pg_search, make_search):
         params = inspect.signature(fn).parameters

@@ -216,12 +216,17 @@ def _best_candidate(objective, reward, carry: SearchCarry, reward_threshold, sol
     return i, ranked, ranked[i] > carry.best_objective
 
 
-def _restart_rule(after, window, progress, maximum) -> RestartRule:
-    """The validated restart options of ``make_search``."""
+def _restart_rule(after, window, progress, maximum, max_generations: int) -> RestartRule:
+    """The validated restart options of ``make_search`` (a window that could never fire
+    within ``max_generations`` is an error: a run is tested after W + 1 generations)."""
     if after is not None:
         after = validation.positive_int("search restart_after", after)
     if window is not None:
         window = validation.positive_int("search restart_window", window)
+        if window >= max_generations - 1:
+            raise ValueError(f"search restart_window must be below max_generations - 1 = "
+                             f"{max_generations - 1} (a run is tested after W + 1 "
+                             f"generations), got {window}")
     progress = validation.positive_float("search restart_progress", progress)
     if maximum is not None:
         maximum = validation.positive_int("search max_restarts", maximum)
@@ -275,11 +280,8 @@ def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, po
     """
     max_generations = validation.positive_int("search max_generations", max_generations)
     config = {**config, "solved_first": bool(solved_first)}
-    rule = _restart_rule(restart_after, restart_window, restart_progress, max_restarts)
-    if rule.window is not None and rule.window >= max_generations - 1:
-        raise ValueError(f"search restart_window must be below max_generations - 1 = "
-                         f"{max_generations - 1} (a run is tested after W + 1 generations), "
-                         f"got {rule.window}")
+    rule = _restart_rule(restart_after, restart_window, restart_progress, max_restarts,
+                         max_generations)
     config.update(rule.config())
     polish = validation.positive_int("search polish_generations", polish_generations, minimum=0)
 
