@@ -69,6 +69,7 @@ class LearnerConfig(NamedTuple):
             best θ(τ′) if that still misses r_th; 0 (default, the seed) switches it off.
             Stage one is skipped while PS knows nothing at τ (see below).
         manifold_sigma: σ₀ of that search, as a fraction of the task box.
+        manifold_pop_size: its rollouts per generation; None: 4 + ⌊3 ln E⌋.
         alpha_once_learned: apply α only once PS knows something at τ (before, θ_PS is
             home and there is nothing to stay close to); False (the seed): always.
 
@@ -89,6 +90,7 @@ class LearnerConfig(NamedTuple):
     start_from_nearest: bool = False
     manifold_generations: int = 0
     manifold_sigma: float = 0.1
+    manifold_pop_size: int | None = None
     alpha_once_learned: bool = False
 
 
@@ -366,7 +368,8 @@ def _manifold_search(task: Task, config: LearnerConfig, search: Search) -> Searc
     if not config.manifold_generations:
         return None
     return make_manifold_search(task, config.manifold_generations, config.manifold_sigma,
-                                bool(search.config.get("solved_first", False)))
+                                bool(search.config.get("solved_first", False)),
+                                config.manifold_pop_size)
 
 
 def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill | None = None,

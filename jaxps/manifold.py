@@ -25,13 +25,16 @@ from jaxps.warm_start import START_MANIFOLD
 
 
 def make_manifold_search(task: Task, generations: int, sigma: float,
-                         solved_first: bool = False) -> Search:
-    """CMA-ES over u ∈ [0, 1]^E (Nλ = 4 + ⌊3 ln E⌋), at most ``generations``;
-    ``solved_first`` as in ``jaxps.search.make_search`` (the learner passes its search's)."""
+                         solved_first: bool = False, pop_size: int | None = None) -> Search:
+    """CMA-ES over u ∈ [0, 1]^E, at most ``generations`` of ``pop_size`` rollouts (None:
+    Nλ = 4 + ⌊3 ln E⌋); ``solved_first`` as in ``jaxps.search.make_search`` (the learner
+    passes its search's)."""
     validation.positive_int("manifold_generations", generations)
     validation.positive_float("manifold_sigma", sigma)
-    return es_search(task.task_dim, "cma_es", max_generations=generations, sigma0=sigma,
-                     solved_first=solved_first)
+    if pop_size is not None:
+        validation.positive_int("manifold_pop_size", pop_size, minimum=2, maximum=100_000)
+    return es_search(task.task_dim, "cma_es", pop_size=pop_size, max_generations=generations,
+                     sigma0=sigma, solved_first=solved_first)
 
 
 def search_manifold(task: Task, search: Search, predict_fn, key, tau, theta_ps, r_ps,

@@ -49,8 +49,10 @@ def _check_arguments(exp, setting, quick, n_seeds, checkpoint_every, resume, out
 
 def _parts(setting: Setting) -> dict:
     """The learner's parts as JSON data: a checkpoint keeps them, so that a preset changed
-    since it was written is not resumed silently."""
-    return json.loads(json.dumps(dict(config=setting.config._asdict(), skill=setting.skill,
+    since it was written is not resumed silently. An option left unset (None) is left out,
+    so that adding one keeps the identity of the runs that do not set it."""
+    config = {k: v for k, v in setting.config._asdict().items() if v is not None}
+    return json.loads(json.dumps(dict(config=config, skill=setting.skill,
                                       search=setting.search)))
 
 

@@ -104,17 +104,21 @@ def test_warm_start_options_count_every_rollout(key):
 
 def test_hybrid_search_counts_its_manifold_rollouts(key):
     """manifold_generations: stage one runs only where PS fails, in whole generations of
-    Nλ = 4 + ⌊3 ln E⌋ = 6, and every one of its rollouts is in ``rollouts``."""
-    learner = make_learner(TASK, CONFIG._replace(manifold_generations=2), SKILL, SEARCH)
+    ``manifold_pop_size`` rollouts (here 4; 6 by default), and every one of its rollouts is
+    in ``rollouts``."""
+    config = CONFIG._replace(manifold_generations=2, manifold_pop_size=4)
+    learner = make_learner(TASK, config, SKILL, SEARCH)
     _, hist = jax.jit(learner.run)(key, PARAMS)
     manifold = np.asarray(hist.manifold_rollouts)
     np.testing.assert_array_equal(hist.rollouts, hist.generations * 6 + 1 + manifold)
-    assert np.all(manifold % 6 == 0) and np.all(manifold <= 12) and manifold.sum() > 0
+    assert np.all(manifold % 4 == 0) and np.all(manifold <= 8) and manifold.sum() > 0
     ps_solved = np.asarray(hist.r_ps) >= float(PARAMS.reward_threshold)
     assert np.all(manifold[ps_solved] == 0)
     assert manifold[0] == 0 and not ps_solved[0]  # an empty skill's manifold is one point
     with pytest.raises(ValueError, match="manifold_generations"):
         make_learner(TASK, CONFIG._replace(manifold_generations=-1), SKILL, SEARCH)
+    with pytest.raises(ValueError, match="manifold_pop_size"):
+        make_learner(TASK, config._replace(manifold_pop_size=1), SKILL, SEARCH)
 
 
 def test_alpha_once_learned_leaves_the_first_search_unregularized(key):

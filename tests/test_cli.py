@@ -73,3 +73,19 @@ def test_quick_main_job_bootstraps(tmp_path):
     assert summary["final_eval_success_rate"] >= 0.8
     for name in ("history.npz", "skill.npz", "rollouts.png"):
         assert (out / name).stat().st_size > 0
+
+
+def test_a_run_identity_leaves_out_unset_options():
+    """A checkpoint keeps the learner's parts (``workflow._parts``); an option left unset
+    (None) is not among them, so adding an option keeps older checkpoints resumable."""
+    import dataclasses
+
+    from jaxps import LearnerConfig, get_experiment
+    from jaxps.workflow import _parts
+
+    setting = get_experiment("planar-arm").setting(True)
+    config = _parts(setting)["config"]
+    assert set(config) == set(LearnerConfig._fields) - {"manifold_pop_size"}
+    assert config["n_train_tasks"] == setting.config.n_train_tasks
+    set_once = dataclasses.replace(setting, config=setting.config._replace(manifold_pop_size=4))
+    assert _parts(set_once)["config"]["manifold_pop_size"] == 4
