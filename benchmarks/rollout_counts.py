@@ -12,7 +12,9 @@ reach the task's reward threshold (median and IQR over seeds) when CMA-ES starts
 * ``ps_efficient`` (with ``--efficient``): that PS with what ``--efficient`` turns on
   (``Setting.efficient()``: ``jaxps.EFFICIENT``'s warm starts, hybrid search,
   ``alpha_once_learned`` and ``solved_first``, and the preset's ``efficient_skill``,
-  ``efficient_config`` and ``efficient_search``; see benchmarks/warm_start.py).
+  ``efficient_config`` and ``efficient_search``; see benchmarks/warm_start.py);
+* ``scratch_efficient_population`` (with ``--efficient``, where it changes the search's
+  Nλ: the planar arm): the search from home with that Nλ, the fair reference for it.
 
 Every method's learners run in one jitted, vmapped call (PS with both α values in one
 batch; ``wall_s`` is that call's time for both). Writes the JSON
@@ -94,15 +96,22 @@ def main(argv=None):
             success[name] = float(np.mean(solved[c :: len(alphas)]))
             walls[name] = wall
         print(f"  {run_name}: {wall:.1f} s for {batch.keys.shape[0]} learners", flush=True)
-    t0 = time.perf_counter()  # the seed's search from home on the same tasks
-    learner = setting.build()
-    scratch = run_scratch(learner, make_batch(learner, args.seed, n_seeds, make_params(
-        learner, alpha=BEST_ALPHA, **exp.params)), 1, args.seed)
-    walls["scratch"] = time.perf_counter() - t0
-    per_task = {"scratch": np.asarray(scratch.n_rollouts), **per_task}
-    success["scratch"] = float(np.mean(scratch.solved))
-    scratch_solved = np.asarray(scratch.solved)
-    capped = {"scratch": ~scratch_solved, **capped}
+    # the seed's search from home on the same tasks (and with --efficient's Nλ, if other)
+    references = {"scratch": setting}
+    pop = setting.efficient().search.get("pop_size")
+    if args.efficient and pop != setting.search.get("pop_size"):
+        references["scratch_efficient_population"] = dataclasses.replace(
+            setting, search={**setting.search, "pop_size": pop})
+    for name, ref_setting in reversed(references.items()):
+        t0 = time.perf_counter()
+        learner = ref_setting.build()
+        scratch = run_scratch(learner, make_batch(learner, args.seed, n_seeds, make_params(
+            learner, alpha=BEST_ALPHA, **exp.params)), 1, args.seed)
+        walls[name] = time.perf_counter() - t0
+        per_task = {name: np.asarray(scratch.n_rollouts), **per_task}
+        success[name] = float(np.mean(scratch.solved))
+        capped = {name: ~np.asarray(scratch.solved), **capped}
+    scratch_solved = ~capped["scratch"]
     # searches that hit the cap on a task that scratch (the same task, same seed) solved
     capped_solvable = {m: int(np.sum(c & scratch_solved)) for m, c in capped.items()}
     totals = {m: float(np.median(r.sum(axis=1))) for m, r in per_task.items()}
@@ -134,6 +143,9 @@ def main(argv=None):
         "ratio_scratch_over_ps": totals["scratch"] / totals[best],
         **({"ratio_scratch_over_ps_efficient": totals["scratch"] / totals["ps_efficient"]}
            if args.efficient else {}),
+        **({"ratio_scratch_efficient_population_over_ps_efficient":
+            totals["scratch_efficient_population"] / totals["ps_efficient"]}
+           if "scratch_efficient_population" in totals else {}),
         "ratio_nearest_over_ps": totals["nearest"] / totals[best],
     }
     out = _common.write_json(args.out, payload)

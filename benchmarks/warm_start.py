@@ -25,25 +25,32 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
   the first consolidation; with a tiled skill, in τ's cell);
 * ``solved_first``: a candidate that solves the task beats any that does not (the
   search stops at its first success even with α > 0);
+* ``small_population``: Nλ = 4 instead of 4 + ⌊3 ln F⌋ (search option ``pop_size``; the
+  planar arm's ``--efficient``);
 * ``hybrid``: the hybrid search: 5 CMA-ES generations over the task manifold first
-  (``LearnerConfig.manifold_generations``, ``jaxps.manifold``);
+  (``LearnerConfig.manifold_generations``, ``jaxps.manifold``; Nλ = 4 + ⌊3 ln E⌋ = 6,
+  σ₀ 10 % of the task box: session 7's);
+* ``small_manifold``: that with Nλ = 4 and σ₀ 5 % of the box (``EFFICIENT``'s);
 * ``hybrid_uncertainty``: the hybrid search with σ₀ from the skill's uncertainty;
 * ``tiled``: the preset's skill, one copy per cell of a 2 × … × 2 grid over the task box
   (``jaxps.skills.tiled``);
 * ``warm_starts``: σ₀ from the uncertainty + home start + polish (session 3's
   ``--efficient``);
 * ``common``: ``jaxps.EFFICIENT``, what ``--efficient`` turns on for every task: σ₀ from
-  the uncertainty + home start + hybrid + alpha_once + solved_first;
+  the uncertainty + home start + small_manifold + alpha_once + solved_first;
 * ``common_tiled``: that with the tiled skill;
 * ``efficient``: exactly what ``jaxps run TASK --efficient`` runs (``Setting.efficient()``:
   ``common`` and the preset's own additions; reaching: the tiled skill and polish);
 * ``efficient_nearest``: ``efficient`` with ``nearest_start`` (reaching: = ``efficient``);
 * ``efficient_s5``: ``efficient`` without it (reaching: session 5's ``--efficient``);
 * ``efficient_restarts``: ``efficient`` with ``progress_restarts``;
+* ``efficient_s7``: session 7's ``--efficient`` (``hybrid``'s first stage, the default Nλ);
 * ``efficient_s4``: the reaching ``--efficient`` before ``alpha_once`` and
   ``solved_first`` (warm_starts + hybrid + tiled; on today's code, which also skips the
   hybrid search's first stage while PS is empty).
-Capped: a search that hit the generation cap without solving its task.
+Capped: a search that hit the generation cap without solving its task. Where
+``--efficient`` changes the search's Nλ (planar arm), ``scratch_efficient_population`` is
+the search from home with that Nλ too (the ratio to scratch, with either reference).
 """
 
 from __future__ import annotations
@@ -80,7 +87,10 @@ VARIANTS = {
     "polish": ({}, {"polish_generations": 3}),
     "alpha_once": ({"alpha_once_learned": True}, {}),
     "solved_first": ({}, {"solved_first": True}),
+    "small_population": ({}, {"pop_size": 4}),
     "hybrid": ({"manifold_generations": 5}, {}),
+    "small_manifold": ({"manifold_generations": 5, "manifold_pop_size": 4,
+                        "manifold_sigma": 0.05}, {}),
     "hybrid_uncertainty": ({"manifold_generations": 5, "sigma0_rule": "uncertainty"}, {}),
     "tiled": ({}, {}, "tiled"),
     "warm_starts": ({"sigma0_rule": "uncertainty", "start_from_home": True},
@@ -93,6 +103,9 @@ VARIANTS = {
     # decides "PS knows nothing at τ" per cell of a tiled skill)
     "efficient_s5": ("efficient", {"start_from_nearest": False}, {}),
     "efficient_restarts": ("efficient", {}, {"restart_window": 40, "max_restarts": 1}),
+    # session 7's --efficient: the first stage of hybrid, the search's default Nλ
+    "efficient_s7": ("efficient", {"manifold_pop_size": None, "manifold_sigma": 0.1},
+                     {"pop_size": None}),
     # session 4's reaching --efficient, for a before/after on one table
     "efficient_s4": ({"sigma0_rule": "uncertainty", "start_from_home": True,
                       "manifold_generations": 5}, {"polish_generations": 3}, "tiled"),
@@ -144,6 +157,20 @@ def summary(rollouts, capped, success, reference=None) -> dict:
     return out
 
 
+def scratch_reference(setting, exp, args, name: str, results: dict, curves: dict):
+    """Run ``setting``'s search from home on the seeds' tasks into ``results[name]`` and
+    ``curves[name]``; returns which of the (seeds, tasks) it solved."""
+    t1 = time.perf_counter()
+    learner = setting.build()
+    scratch = run_scratch(learner, make_batch(learner, args.seed, args.seeds, make_params(
+        learner, alpha=ALPHA, **exp.params)), 1, args.seed)
+    solved = np.asarray(scratch.solved)
+    curves[name] = np.asarray(scratch.n_rollouts)
+    results[name] = {**summary(curves[name], np.sum(~solved), 0.0),
+                     "wall_s": time.perf_counter() - t1}
+    return solved
+
+
 def main(argv=None):
     p = _common.parser(__doc__.splitlines()[0], "results/warm_start.json")
     p.add_argument("--task", choices=["planar-arm", "reaching"], default="planar-arm")
@@ -160,15 +187,13 @@ def main(argv=None):
                                config=base.config._replace(n_train_tasks=n_tasks))
     cap = base.search.get("max_generations", 100)
     # the reference: the preset's own search from home (the variants' options are not in it)
-    t1 = time.perf_counter()
-    learner = base.build()
-    scratch = run_scratch(learner, make_batch(learner, args.seed, args.seeds, make_params(
-        learner, alpha=ALPHA, **exp.params)), 1, args.seed)
-    scratch_solved = np.asarray(scratch.solved)
-    ref = np.asarray(scratch.n_rollouts)
-    results = {"scratch": summary(ref, np.sum(~scratch_solved), 0.0)}
-    results["scratch"]["wall_s"] = time.perf_counter() - t1
-    curves = {"scratch": ref}
+    results, curves = {}, {}
+    scratch_solved = scratch_reference(base, exp, args, "scratch", results, curves)
+    pop = base.efficient().search.get("pop_size")
+    if pop != base.search.get("pop_size") and {"efficient", "small_population"} & set(
+            args.variants):
+        scratch_reference(dataclasses.replace(base, search={**base.search, "pop_size": pop}),
+                          exp, args, "scratch_efficient_population", results, curves)
     for name in args.variants:
         setting = variant_setting(base, name)
         learner = setting.build()
@@ -201,8 +226,8 @@ def main(argv=None):
     fig, ax = plt.subplots(figsize=(8, 4))
     x = np.arange(1, n_tasks + 1)
     for name, r in curves.items():
-        ax.plot(x, np.mean(r, axis=0), label=name, color="0.4" if name == "scratch" else None,
-                lw=1.2)
+        grey = "0.4" if name == "scratch" else "0.7" if name.startswith("scratch") else None
+        ax.plot(x, np.mean(r, axis=0), label=name, color=grey, lw=1.2)
     ax.set_yscale("log")
     ax.set_xlabel("training task")
     ax.set_ylabel(f"rollouts (mean of {args.seeds} seeds)")

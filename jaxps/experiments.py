@@ -15,14 +15,15 @@ from jaxps.bootstrap import Learner, LearnerConfig, build_learner
 # What ``--efficient`` turns on for every task (learner options, search options): the
 # combination that paid in the warm-start ablation (benchmarks/warm_start.py,
 # benchmarks/README.md): a start from home when PS fails, σ₀ from the skill's
-# uncertainty, the hybrid search (5 generations on the task manifold first), no
-# regularization toward a PS that holds nothing yet, and a search whose first success
-# becomes its best (it stops there unless the preset polishes). Restarts are left out:
-# they cost more than they save on every task. A setting may add learner and search
-# options and name its own skill (reaching: one ELM per opening of the grid, a start from
-# the nearest solved target of the same opening, and 3 generations of polish).
+# uncertainty, the hybrid search (up to 5 generations of 4 rollouts on the task manifold
+# first, σ₀ 5 % of the task box: PS's misses are near), no regularization toward a PS that
+# holds nothing yet, and a search whose first success becomes its best (it stops there
+# unless the preset polishes). Restarts are left out: they cost more than they save on
+# every task. A setting may add learner and search options and name its own skill
+# (planar arm: Nλ = 4; reaching: one ELM per opening of the grid, a start from the nearest
+# solved target of the same opening, and 3 generations of polish).
 EFFICIENT = ({"sigma0_rule": "uncertainty", "start_from_home": True, "manifold_generations": 5,
-              "alpha_once_learned": True},
+              "manifold_pop_size": 4, "manifold_sigma": 0.05, "alpha_once_learned": True},
              {"solved_first": True})
 
 
@@ -115,12 +116,19 @@ def get_experiment(name: str) -> Experiment:
 
 
 _ARM_SEARCH = {"name": "cma_es", "max_generations": 200}
+# --efficient: Nλ = 4 instead of 4 + ⌊3 ln F⌋ = 10 (the reward is smooth: CMA-ES from home
+# needs 207 rollouts per task instead of 320; it needs solved_first, which EFFICIENT has).
+# Not on reaching: there Nλ = 8 solves 82.5 % of the targets from home within the cap
+# against 95 % (a probe, benchmarks/README.md "Session 8")
+_ARM_SMALL_POPULATION = {"pop_size": 4}
 register(Experiment(
     name="planar-arm",
     description="10-DOF planar arm, static postures reaching 2-D targets (seed Fig. 3.6/3.7)",
     full=Setting(task={"name": "planar-arm"}, search=_ARM_SEARCH, seeds=16,
+                 efficient_search=_ARM_SMALL_POPULATION,
                  config=LearnerConfig(n_train_tasks=100, n_eval_tasks=64)),
     quick=Setting(task={"name": "planar-arm"}, search=_ARM_SEARCH, seeds=4,
+                  efficient_search=_ARM_SMALL_POPULATION,
                   config=LearnerConfig(n_train_tasks=60, n_eval_tasks=32)),
     alphas=(0.0, 1e-3),
     params={"ridge": 1e-5},
