@@ -38,8 +38,16 @@ def write_json(path, payload: dict) -> Path:
     return path
 
 
+def _cell(c) -> str:
+    """A float as 3 significant digits, but never in e-notation from 1,000 to 1e9 (a
+    total of 10,570 rollouts prints as 10,570, not 1.06e+04)."""
+    if isinstance(c, float) and 999.5 <= abs(c) < 1e9:
+        return f"{c:,.0f}"
+    return f"{c:.3g}" if isinstance(c, float) else str(c)
+
+
 def table(rows: list[list], header: list[str]) -> str:
-    cells = [header] + [[f"{c:.3g}" if isinstance(c, float) else str(c) for c in r] for r in rows]
+    cells = [header] + [[_cell(c) for c in r] for r in rows]
     widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
     lines = ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in cells]
     lines.insert(1, "  ".join("-" * w for w in widths))

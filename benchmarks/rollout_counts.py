@@ -77,9 +77,10 @@ def main(argv=None):
     }
     cap = setting.search.get("max_generations", 100)
     chunk = 10 if config.n_train_tasks % 10 == 0 else None
-    per_task, totals, success, walls, capped = {}, {}, {}, {}, {}
+    per_task, totals, success, walls, capped, pops = {}, {}, {}, {}, {}, {}
     for run_name, (run_setting, alphas) in runs.items():
         learner = run_setting.build()
+        pops[run_name] = int(learner.pop_size)
         extra = {} if run_name == "nearest" else exp.params  # the ELM's ridge
         batch = make_batch(learner, args.seed, n_seeds,
                            make_params(learner, alpha=jnp.asarray(alphas), **extra))
@@ -105,6 +106,7 @@ def main(argv=None):
     for name, ref_setting in reversed(references.items()):
         t0 = time.perf_counter()
         learner = ref_setting.build()
+        pops[name] = int(learner.pop_size)
         scratch = run_scratch(learner, make_batch(learner, args.seed, n_seeds, make_params(
             learner, alpha=BEST_ALPHA, **exp.params)), 1, args.seed)
         walls[name] = time.perf_counter() - t0
@@ -130,7 +132,8 @@ def main(argv=None):
         "task": args.task,
         "n_seeds": n_seeds,
         "n_train_tasks": int(config.n_train_tasks),
-        "pop_size": int(learner.pop_size),
+        "pop_size": pops["scratch"],  # the seed's Nλ; per run (ps: both α) below
+        "pop_size_by_run": pops,
         "max_generations": int(learner.search.max_generations),
         "wall_s": walls,
         "rollouts": {m: curve(r) for m, r in per_task.items()},

@@ -42,15 +42,18 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
 * ``efficient``: exactly what ``jaxps run TASK --efficient`` runs (``Setting.efficient()``:
   ``common`` and the preset's own additions; reaching: the tiled skill and polish);
 * ``efficient_nearest``: ``efficient`` with ``nearest_start`` (reaching: = ``efficient``);
-* ``efficient_s5``: ``efficient`` without it (reaching: session 5's ``--efficient``);
+* ``efficient_s5``: ``efficient`` without it (reaching: session 5's ``--efficient`` with
+  the later changes to the rest of it);
 * ``efficient_restarts``: ``efficient`` with ``progress_restarts``;
 * ``efficient_s7``: session 7's ``--efficient`` (``hybrid``'s first stage, the default Nλ);
 * ``efficient_s4``: the reaching ``--efficient`` before ``alpha_once`` and
   ``solved_first`` (warm_starts + hybrid + tiled; on today's code, which also skips the
   hybrid search's first stage while PS is empty).
-Capped: a search that hit the generation cap without solving its task. Where
-``--efficient`` changes the search's Nλ (planar arm), ``scratch_efficient_population`` is
-the search from home with that Nλ too (the ratio to scratch, with either reference).
+The ``efficient_*`` variants are today's ``efficient`` with one change. Capped: a search
+that hit the generation cap without solving its task (in "capped, scratch solved": on a
+task the preset's ``scratch`` solved). For every other Nλ a variant searches with (the
+planar arm's ``efficient``: 4), ``scratch_popN`` is the search from home with Nλ = N too,
+the fair reference for it.
 """
 
 from __future__ import annotations
@@ -68,6 +71,7 @@ import _common  # noqa: E402
 
 from jaxps import (  # noqa: E402
     EFFICIENT,
+    LearnerConfig,
     get_experiment,
     make_batch,
     make_params,
@@ -104,8 +108,9 @@ VARIANTS = {
     "efficient_s5": ("efficient", {"start_from_nearest": False}, {}),
     "efficient_restarts": ("efficient", {}, {"restart_window": 40, "max_restarts": 1}),
     # session 7's --efficient: the first stage of hybrid, the search's default Nλ
-    "efficient_s7": ("efficient", {"manifold_pop_size": None, "manifold_sigma": 0.1},
-                     {"pop_size": None}),
+    "efficient_s7": ("efficient", {k: LearnerConfig._field_defaults[k]
+                                   for k in ("manifold_pop_size", "manifold_sigma")},
+                     {"pop_size": None}),  # the presets' own Nλ: es_search's default
     # session 4's reaching --efficient, for a before/after on one table
     "efficient_s4": ({"sigma0_rule": "uncertainty", "start_from_home": True,
                       "manifold_generations": 5}, {"polish_generations": 3}, "tiled"),
@@ -189,11 +194,10 @@ def main(argv=None):
     # the reference: the preset's own search from home (the variants' options are not in it)
     results, curves = {}, {}
     scratch_solved = scratch_reference(base, exp, args, "scratch", results, curves)
-    pop = base.efficient().search.get("pop_size")
-    if pop != base.search.get("pop_size") and {"efficient", "small_population"} & set(
-            args.variants):
+    pops = {variant_setting(base, v).search.get("pop_size") for v in args.variants}
+    for pop in sorted(pops - {None, base.search.get("pop_size")}):
         scratch_reference(dataclasses.replace(base, search={**base.search, "pop_size": pop}),
-                          exp, args, "scratch_efficient_population", results, curves)
+                          exp, args, f"scratch_pop{pop}", results, curves)
     for name in args.variants:
         setting = variant_setting(base, name)
         learner = setting.build()

@@ -69,9 +69,10 @@ class LearnerConfig(NamedTuple):
             best θ(τ′) if that still misses r_th; 0 (default, the seed) switches it off.
             Stage one is skipped while PS knows nothing at τ (see below).
         manifold_sigma: σ₀ of that search, as a fraction of the task box.
-        manifold_pop_size: its rollouts per generation; None: 4 + ⌊3 ln E⌋.
         alpha_once_learned: apply α only once PS knows something at τ (before, θ_PS is
             home and there is nothing to stay close to); False (the seed): always.
+        manifold_pop_size: the hybrid search's first-stage rollouts per generation; None
+            (default): 4 + ⌊3 ln E⌋.
 
     "PS knows nothing at τ": the skill's ``count(state, τ)`` is 0 (a tiled skill counts
     τ's own cell), or, for a skill without ``count``, no search has been consolidated.
@@ -90,8 +91,8 @@ class LearnerConfig(NamedTuple):
     start_from_nearest: bool = False
     manifold_generations: int = 0
     manifold_sigma: float = 0.1
-    manifold_pop_size: int | None = None
     alpha_once_learned: bool = False
+    manifold_pop_size: int | None = None
 
 
 class LearnerParams(NamedTuple):
@@ -279,6 +280,12 @@ def _check_parts(task: Task, skill: Skill, search: Search, config: LearnerConfig
         raise ValueError(f"sigma0_min must be in (0, 1], got {config.sigma0_min!r}")
     validation.positive_int("n_train_tasks", config.n_train_tasks)
     validation.positive_int("n_eval_tasks", config.n_eval_tasks, maximum=100_000)
+    # the hybrid search's options, also where it is off (they are part of a run's identity)
+    validation.positive_int("manifold_generations", config.manifold_generations, minimum=0)
+    validation.positive_float("manifold_sigma", config.manifold_sigma)
+    if config.manifold_pop_size is not None:
+        validation.positive_int("manifold_pop_size", config.manifold_pop_size, minimum=2,
+                                maximum=100_000)
     if search.num_dims != task.num_params:
         raise ValueError(f"search is for F={search.num_dims} but the task has "
                          f"F={task.num_params} policy parameters")

@@ -76,8 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--efficient", action="store_true",
                      help="turn on what paid in the ablation: the first success becomes the "
                           "best, no α toward an empty PS, home start, σ₀ from the skill's "
-                          "uncertainty, the hybrid search (reaching: one ELM per opening and "
-                          "polish); see benchmarks/README.md")
+                          "uncertainty, the hybrid search (planar arm: Nλ = 4; reaching: one "
+                          "ELM per opening, the nearest start and polish); see "
+                          "benchmarks/README.md")
     run.add_argument("--distributed", action="store_true",
                      help="one of several processes (hosts): jax.distributed from SLURM or "
                           "JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID; "

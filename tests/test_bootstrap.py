@@ -102,23 +102,23 @@ def test_warm_start_options_count_every_rollout(key):
         assert np.all(hist.sigma0 <= 0.1 + 1e-7) and np.all(hist.sigma0 >= 0.1 * 0.05 - 1e-7)
 
 
-def test_hybrid_search_counts_its_manifold_rollouts(key):
+@pytest.mark.parametrize("pop_size,rollouts_per_generation", [(None, 6), (4, 4)])
+def test_hybrid_search_counts_its_manifold_rollouts(key, pop_size, rollouts_per_generation):
     """manifold_generations: stage one runs only where PS fails, in whole generations of
-    ``manifold_pop_size`` rollouts (here 4; 6 by default), and every one of its rollouts is
-    in ``rollouts``."""
-    config = CONFIG._replace(manifold_generations=2, manifold_pop_size=4)
+    ``manifold_pop_size`` rollouts (None: 4 + ⌊3 ln E⌋ = 6), and every one of its rollouts
+    is in ``rollouts``."""
+    config = CONFIG._replace(manifold_generations=2, manifold_pop_size=pop_size)
     learner = make_learner(TASK, config, SKILL, SEARCH)
     _, hist = jax.jit(learner.run)(key, PARAMS)
     manifold = np.asarray(hist.manifold_rollouts)
     np.testing.assert_array_equal(hist.rollouts, hist.generations * 6 + 1 + manifold)
-    assert np.all(manifold % 4 == 0) and np.all(manifold <= 8) and manifold.sum() > 0
+    assert np.all(manifold % rollouts_per_generation == 0) and manifold.sum() > 0
+    assert np.all(manifold <= 2 * rollouts_per_generation)
     ps_solved = np.asarray(hist.r_ps) >= float(PARAMS.reward_threshold)
     assert np.all(manifold[ps_solved] == 0)
     assert manifold[0] == 0 and not ps_solved[0]  # an empty skill's manifold is one point
     with pytest.raises(ValueError, match="manifold_generations"):
         make_learner(TASK, CONFIG._replace(manifold_generations=-1), SKILL, SEARCH)
-    with pytest.raises(ValueError, match="manifold_pop_size"):
-        make_learner(TASK, config._replace(manifold_pop_size=1), SKILL, SEARCH)
 
 
 def test_alpha_once_learned_leaves_the_first_search_unregularized(key):

@@ -1,5 +1,6 @@
 """The command line, and the main job's promise on its quick setting."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -7,7 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from jaxps import cli
+from jaxps import EFFICIENT, LearnerConfig, cli, get_experiment
+from jaxps.workflow import _parts
 
 
 def run_cli(*args):
@@ -22,10 +24,8 @@ def test_list_names_experiments(capsys):
 
 def test_efficient_adds_the_common_options_and_the_presets_own():
     """--efficient = EFFICIENT's learner and search options on every preset, plus what a
-    preset adds (reaching: the tiled skill, the nearest start and polish); the seed's
-    setting is untouched."""
-    from jaxps import EFFICIENT, get_experiment
-
+    preset adds (planar arm: Nλ = 4; reaching: the tiled skill, the nearest start and
+    polish); the seed's setting is untouched."""
     learner_opts, search_opts = EFFICIENT
     for name in ("planar-arm", "reaching"):
         exp = get_experiment(name)
@@ -37,7 +37,9 @@ def test_efficient_adds_the_common_options_and_the_presets_own():
     reaching = get_experiment("reaching").setting(False, efficient=True)
     assert reaching.skill["name"] == "tiled" and reaching.search["polish_generations"] == 3
     assert reaching.config.start_from_nearest
-    assert "polish_generations" not in get_experiment("planar-arm").setting(False, True).search
+    planar = get_experiment("planar-arm").setting(False, True)
+    assert "polish_generations" not in planar.search and planar.search["pop_size"] == 4
+    assert "pop_size" not in reaching.search and "pop_size" not in plain.search
 
 
 @pytest.mark.parametrize("args,needle", [
@@ -76,13 +78,9 @@ def test_quick_main_job_bootstraps(tmp_path):
 
 
 def test_a_run_identity_leaves_out_unset_options():
-    """A checkpoint keeps the learner's parts (``workflow._parts``); an option left unset
-    (None) is not among them, so adding an option keeps older checkpoints resumable."""
-    import dataclasses
-
-    from jaxps import LearnerConfig, get_experiment
-    from jaxps.workflow import _parts
-
+    """A checkpoint keeps the learner's parts (``workflow._parts``); an option whose
+    default is None is not among them while unset, so adding one keeps older checkpoints
+    resumable."""
     setting = get_experiment("planar-arm").setting(True)
     config = _parts(setting)["config"]
     assert set(config) == set(LearnerConfig._fields) - {"manifold_pop_size"}

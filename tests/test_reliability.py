@@ -124,6 +124,15 @@ def _part_entry_points(task):
             task, LearnerConfig(sigma0_rule=v), elm_skill(task), es_search(task.num_params))),
         ("sigma0_min", [0.0, 1.5, -0.1, float("nan"), "0.1"], lambda v: make_learner(
             task, LearnerConfig(sigma0_min=v), elm_skill(task), es_search(task.num_params))),
+        # checked also while the hybrid search is off (manifold_generations = 0)
+        ("manifold_pop_size", [1, 0, 2.5, "4", True, 10**6], lambda v: make_learner(
+            task, LearnerConfig(manifold_pop_size=v), elm_skill(task),
+            es_search(task.num_params))),
+        ("manifold_sigma", BAD_FLOATS, lambda v: make_learner(
+            task, LearnerConfig(manifold_sigma=v), elm_skill(task), es_search(task.num_params))),
+        ("manifold_generations", [-1, 2.5, "3", None, True], lambda v: make_learner(
+            task, LearnerConfig(manifold_generations=v), elm_skill(task),
+            es_search(task.num_params))),
         ("devices", [[], 0, -1, "two", 2.5], lambda v: run_batch(
             LEARNER, make_batch(LEARNER, 0, 1, PARAMS), progress=None, devices=v)),
     ]
