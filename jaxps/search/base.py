@@ -91,8 +91,9 @@ class SearchCarry(NamedTuple):
     restart_params: Any  # params a restart starts with
     run_start: jax.Array  # () int32, generations run before this run's (re)start
     run_reward: jax.Array  # () R*: highest task reward of any candidate since the (re)start
-    # (the first run counts its start; a restarted run starts at −inf)
-    run_rewards: jax.Array  # (G,) ``run_reward`` after each generation
+    # (the first run counts its start; a restarted run starts at −inf; tracked only with
+    # ``restart_window``)
+    run_rewards: jax.Array  # (G,) ``run_reward`` after each generation (likewise)
 
 
 class Search(NamedTuple):
@@ -178,16 +179,16 @@ def _slow_progress(carry: SearchCarry, rule: RestartRule, reward_threshold):
 
 def _maybe_restart(carry: SearchCarry, key, optimizer: Optimizer, rule: RestartRule,
                    reward_threshold, reward) -> SearchCarry:
-    """Track the run's best task reward (``reward`` (N,): this generation's), then a
-    fresh optimizer at the restart point once the run stalled or progresses too slowly
-    (``RestartRule``); the best found so far is kept."""
-    run_reward = jnp.maximum(carry.run_reward, jnp.max(reward))
-    carry = carry._replace(run_reward=run_reward, run_rewards=carry.run_rewards.at[
-        carry.generation - 1].set(run_reward))
+    """A fresh optimizer at the restart point once the run stalled or progresses too
+    slowly (``RestartRule``; for the latter, the run's best task reward is tracked first,
+    ``reward`` (N,) being this generation's); the best found so far is kept."""
     restart = jnp.bool_(False)
     if rule.after is not None:
         restart = restart | (carry.stall >= rule.after)
     if rule.window is not None:
+        run_reward = jnp.maximum(carry.run_reward, jnp.max(reward))
+        carry = carry._replace(run_reward=run_reward, run_rewards=carry.run_rewards.at[
+            carry.generation - 1].set(run_reward))
         restart = restart | _slow_progress(carry, rule, reward_threshold)
     if rule.maximum is not None:
         restart = restart & (carry.n_restarts < rule.maximum)
