@@ -30,6 +30,8 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
 * ``hybrid``: the hybrid search: 5 CMA-ES generations over the task manifold first
   (``LearnerConfig.manifold_generations``, ``jaxps.manifold``; Nλ = 4 + ⌊3 ln E⌋ = 6,
   σ₀ 10 % of the task box: session 7's);
+* ``search_shape``: each search starts with the covariance of the directions earlier
+  searches moved (``LearnerConfig.search_shape`` w = 0.95, ``jaxps.warm_start``);
 * ``small_manifold``: that with Nλ = 4 and σ₀ 5 % of the box (``EFFICIENT``'s);
 * ``hybrid_uncertainty``: the hybrid search with σ₀ from the skill's uncertainty;
 * ``tiled``: the preset's skill, one copy per cell of a 2 × … × 2 grid over the task box
@@ -45,6 +47,7 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
 * ``efficient_s5``: ``efficient`` without it (reaching: session 5's ``--efficient`` with
   the later changes to the rest of it);
 * ``efficient_restarts``: ``efficient`` with ``progress_restarts``;
+* ``efficient_shape``: ``efficient`` with ``search_shape``;
 * ``efficient_s7``: session 7's ``--efficient`` (``hybrid``'s first stage, the default Nλ);
 * ``efficient_s4``: the reaching ``--efficient`` before ``alpha_once`` and
   ``solved_first`` (warm_starts + hybrid + tiled; on today's code, which also skips the
@@ -93,6 +96,7 @@ VARIANTS = {
     "solved_first": ({}, {"solved_first": True}),
     "small_population": ({}, {"pop_size": 4}),
     "hybrid": ({"manifold_generations": 5}, {}),
+    "search_shape": ({"search_shape": 0.95}, {}),
     "small_manifold": ({"manifold_generations": 5, "manifold_pop_size": 4,
                         "manifold_sigma": 0.05}, {}),
     "hybrid_uncertainty": ({"manifold_generations": 5, "sigma0_rule": "uncertainty"}, {}),
@@ -111,6 +115,7 @@ VARIANTS = {
     "efficient_s7": ("efficient", {k: LearnerConfig._field_defaults[k]
                                    for k in ("manifold_pop_size", "manifold_sigma")},
                      {"pop_size": None}),  # the presets' own Nλ: es_search's default
+    "efficient_shape": ("efficient", {"search_shape": 0.95}, {}),
     # session 4's reaching --efficient, for a before/after on one table
     "efficient_s4": ({"sigma0_rule": "uncertainty", "start_from_home": True,
                       "manifold_generations": 5}, {"polish_generations": 3}, "tiled"),
@@ -149,6 +154,8 @@ def variant_spec(base, name: str) -> dict:
 
 
 def summary(rollouts, capped, success, reference=None) -> dict:
+    """Totals over seeds of ``rollouts`` (seeds, tasks); ``capped`` (seeds, tasks) bool:
+    the searches that hit the cap without solving their task."""
     n3 = max(1, rollouts.shape[1] // 3)
     out = {"total": float(np.median(rollouts.sum(axis=1))),
            "mean_total": float(np.mean(rollouts.sum(axis=1))),
@@ -156,7 +163,10 @@ def summary(rollouts, capped, success, reference=None) -> dict:
            "mean_last_third": float(np.mean(rollouts[:, -n3:])),
            "median_last_third": float(np.median(rollouts[:, -n3:])),
            "first_10": float(np.median(rollouts[:, :10].sum(axis=1))),
-           "capped": int(capped), "final_eval_success_rate": success}
+           # the searches that did not hit the cap: free of the ±2,600 rollouts of one
+           # capped search, the cost of the ordinary ones
+           "total_uncapped": float(np.median(np.where(capped, 0, rollouts).sum(axis=1))),
+           "capped": int(capped.sum()), "final_eval_success_rate": success}
     if reference is not None:  # per task: a PS search capped where scratch solved it
         out["capped_where_scratch_solved"] = int(reference)
     return out
@@ -171,7 +181,7 @@ def scratch_reference(setting, exp, args, name: str, results: dict, curves: dict
         learner, alpha=ALPHA, **exp.params)), 1, args.seed)
     solved = np.asarray(scratch.solved)
     curves[name] = np.asarray(scratch.n_rollouts)
-    results[name] = {**summary(curves[name], np.sum(~solved), 0.0),
+    results[name] = {**summary(curves[name], ~solved, 0.0),
                      "wall_s": time.perf_counter() - t1}
     return solved
 
@@ -210,7 +220,7 @@ def main(argv=None):
         # hit the cap without solving (a search solved during polish may end at the cap)
         capped = (np.asarray(hist.generations) >= cap) & ~np.asarray(
             hist.r_opt >= batch.params.reward_threshold[:, None])
-        results[name] = summary(rollouts, capped.sum(), float(np.median(
+        results[name] = summary(rollouts, capped, float(np.median(
             hist.eval_success_rate[:, -1])), np.sum(capped & scratch_solved))
         results[name].update(wall_s=wall, restarts=int(np.sum(hist.restarts)),
                              from_home=int(np.sum(hist.from_home)),
@@ -242,12 +252,12 @@ def main(argv=None):
     fig.tight_layout()
     fig.savefig(out.with_suffix(".png"), dpi=120)
     plt.close(fig)
-    rows = [[k, r["total"], r["mean_total"], r["mean_last_third"], r["first_10"], r["capped"],
-             r.get("capped_where_scratch_solved", ""), r["final_eval_success_rate"]]
-            for k, r in results.items()]
-    print(_common.table(rows, ["variant", "total (median)", "total (mean)", "mean last third",
-                               "first 10", "capped", "capped, scratch solved",
-                               "held-out success"]))
+    rows = [[k, r["total"], r["mean_total"], r["total_uncapped"], r["mean_last_third"],
+             r["first_10"], r["capped"], r.get("capped_where_scratch_solved", ""),
+             r["final_eval_success_rate"]] for k, r in results.items()]
+    print(_common.table(rows, ["variant", "total (median)", "total (mean)", "uncapped",
+                               "mean last third", "first 10", "capped",
+                               "capped, scratch solved", "held-out success"]))
     print(f"wrote {out}")
 
 

@@ -37,10 +37,14 @@ from jaxps.warm_start import (
     START_HOME,
     START_NEAREST,
     START_PS,
+    SearchShape,
     StartStats,
     choose_start,
+    init_shape,
     init_stats,
     initial_sigma,
+    shape_transform,
+    update_shape,
     update_stats,
 )
 
@@ -73,6 +77,9 @@ class LearnerConfig(NamedTuple):
             home and there is nothing to stay close to); False (the seed): always.
         manifold_pop_size: the hybrid search's first-stage rollouts per generation; None
             (default): 4 + ⌊3 ln E⌋.
+        search_shape: w in [0, 1): start each search with the covariance learned from
+            the directions earlier searches moved (``jaxps.warm_start``); None (default,
+            the seed): the optimizer's own (I).
 
     "PS knows nothing at τ": the skill's ``count(state, τ)`` is 0 (a tiled skill counts
     τ's own cell), or, for a skill without ``count``, no search has been consolidated.
@@ -93,6 +100,7 @@ class LearnerConfig(NamedTuple):
     manifold_sigma: float = 0.1
     alpha_once_learned: bool = False
     manifold_pop_size: int | None = None
+    search_shape: float | None = None
 
 
 class LearnerParams(NamedTuple):
@@ -119,6 +127,7 @@ class LearnerState(NamedTuple):
     stats: StartStats  # what earlier searches corrected (for an adaptive σ₀)
     memory: Any = None  # nearest-neighbour state of solved (τ, θ* − home), tiled like ps
     # (``start_from_nearest``; None when off)
+    shape: SearchShape | None = None  # directions searches moved (``search_shape``)
 
 
 class TaskRecord(NamedTuple):
@@ -286,6 +295,9 @@ def _check_parts(task: Task, skill: Skill, search: Search, config: LearnerConfig
     if config.manifold_pop_size is not None:
         validation.positive_int("manifold_pop_size", config.manifold_pop_size, minimum=2,
                                 maximum=100_000)
+    if config.search_shape is not None and not validation.positive_float(
+            "search_shape", config.search_shape, allow_zero=True) < 1.0:
+        raise ValueError(f"search_shape must be in [0, 1), got {config.search_shape!r}")
     if search.num_dims != task.num_params:
         raise ValueError(f"search is for F={search.num_dims} but the task has "
                          f"F={task.num_params} policy parameters")
@@ -342,7 +354,7 @@ def _consolidate(skill: Skill, memory: Skill | None, state, consolidate, tau,
     solved = state.memory if memory is None else _masked(
         consolidate, memory.update(state.memory, tau, offset, memory.default_params),
         state.memory)
-    return LearnerState(ps, state.key, stats, solved)
+    return state._replace(ps=ps, stats=stats, memory=solved)
 
 
 def _solved_memory(task: Task, config: LearnerConfig, skill: Skill) -> Skill | None:
@@ -368,6 +380,38 @@ def _alternative_starts(config: LearnerConfig, home, memory: Skill | None, state
         theta = home + memory.predict(state.memory, tau).astype(home.dtype)
         alternatives.append((theta, START_NEAREST, memory.count(state.memory, tau) > 0))
     return tuple(alternatives)
+
+
+def _sigma0(config: LearnerConfig, stats: StartStats, u_tau, sigma_task, source):
+    """σ₀ of a task's search: the rule's (``jaxps.warm_start``), the task's from home."""
+    sigma = initial_sigma(config.sigma0_rule, stats, u_tau, sigma_task, config.sigma0_min)
+    return jnp.where(source == START_HOME, sigma_task, sigma)
+
+
+def _run_shaped(search: Search, weight, shape, known, key, objective_fn, start,
+                params: SearchParams, threshold, start_value, skip, restart) -> SearchResult:
+    """``search.run`` from ``start``; with a ``search_shape`` ``weight`` (None: off) over
+    u, θ = start + A u, A from ``shape_transform`` (where PS knows something at τ:
+    ``known``; CMA-ES from θ = start with covariance σ₀²·A²; a restart goes to
+    A⁻¹(θ_restart − start)); the result's θ is mapped back."""
+    if weight is None:
+        return search.run(key, objective_fn, start, params, threshold, start_value, skip,
+                          restart=restart)
+    a, a_inv = shape_transform(shape, weight, known)
+    result = search.run(key, lambda u: objective_fn(start + u @ a), jnp.zeros_like(start),
+                        params, threshold, start_value, skip,
+                        restart=((restart[0] - start) @ a_inv, restart[1]))
+    return result._replace(theta=start + result.theta @ a)
+
+
+def _learn_shape(config: LearnerConfig, shape, consolidate_known, result: SearchResult,
+                 start):
+    """The search shape after a task: a consolidated search, where PS knew something at
+    τ, that moved (None while ``search_shape`` is off)."""
+    if config.search_shape is None:
+        return shape
+    return update_shape(shape, consolidate_known & (result.n_generations > 0), result.theta,
+                        start)
 
 
 def _manifold_search(task: Task, config: LearnerConfig, search: Search) -> Search | None:
@@ -407,7 +451,8 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
         k_skill, k_run = jax.random.split(key)
         solved = (None if memory is None else
                   memory.init(jax.random.fold_in(k_skill, 1), memory.default_params))
-        return LearnerState(skill.init(k_skill, params.skill), k_run, init_stats(), solved)
+        return LearnerState(skill.init(k_skill, params.skill), k_run, init_stats(), solved,
+                            None if config.search_shape is None else init_shape(task.num_params))
 
     def predict(state: LearnerState, tau):
         """θ_PS = θ_home + PS(τ) for one task τ (E,) (an array, list or tuple)."""
@@ -427,23 +472,24 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
             task, manifold, lambda t: predict(state, t), k_manifold, tau, theta_ps, r_ps,
             (start, r_start, source), skip, alpha, params.reward_threshold, empty)
         u_tau = skill.uncertainty(state.ps, tau)
-        sigma = initial_sigma(config.sigma0_rule, state.stats, u_tau, params.search.sigma0,
-                              config.sigma0_min)
-        sigma = jnp.where(source == START_HOME, params.search.sigma0, sigma)
+        sigma = _sigma0(config, state.stats, u_tau, params.search.sigma0, source)
         objective_fn = regularized_objective(task, tau, theta_ps, alpha)  # Eq. (3.3)
         obj_start = r_start - alpha * jnp.linalg.norm(start - theta_ps)
-        result = search.run(k_search, objective_fn, start,
-                            params.search._replace(sigma0=sigma), params.reward_threshold,
-                            (obj_start, r_start), skip, restart=(home, params.search))
-        return theta_ps, r_ps, u_tau, sigma, source, result, checks, n_manifold
+        result = _run_shaped(search, config.search_shape, state.shape, ~empty, k_search,
+                             objective_fn, start, params.search._replace(sigma0=sigma),
+                             params.reward_threshold, (obj_start, r_start), skip,
+                             (home, params.search))
+        return theta_ps, r_ps, u_tau, sigma, source, (start, empty), result, checks, n_manifold
 
     def step(state: LearnerState, tau, eval_taus, params: LearnerParams):
         key, k_search = jax.random.split(state.key)
-        theta_ps, r_ps, u_tau, sigma, source, result, checks, n_manifold = search_from_ps(
-            k_search, state, tau, params)
+        theta_ps, r_ps, u_tau, sigma, source, (start, empty), result, checks, n_manifold = (
+            search_from_ps(k_search, state, tau, params))
         consolidate = result.reward >= params.reward_threshold  # seed line 11
         state = _consolidate(skill, memory, state._replace(key=key), consolidate, tau,
                              result, result.theta - home, theta_ps, u_tau, params)
+        state = state._replace(shape=_learn_shape(config, state.shape, consolidate & ~empty,
+                                                  result, start))
         success, error = evaluate(task, predict, state, eval_taus)
         return state, _record(tau, result, checks, n_manifold, sigma, source, r_ps,
                               consolidate, skill.complexity(state.ps), success, error)

@@ -143,8 +143,9 @@ def save_skill(path, learner: Learner, state: LearnerState, extra=None) -> None:
     }
     arrays = {f"skill_{i}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(state.ps))}
     arrays.update({f"stats_{i}": np.asarray(x) for i, x in enumerate(state.stats)})
-    arrays.update({f"memory_{i}": np.asarray(x)
-                   for i, x in enumerate(jax.tree.leaves(state.memory))})
+    for prefix in ("memory", "shape"):  # None (no arrays) where the option is off
+        arrays.update({f"{prefix}_{i}": np.asarray(x)
+                       for i, x in enumerate(jax.tree.leaves(getattr(state, prefix)))})
     arrays["key_data"] = np.asarray(jax.random.key_data(state.key))
     write_atomically(path, lambda f: np.savez(f, meta=np.asarray(json.dumps(meta)), **arrays))
 
@@ -190,14 +191,14 @@ def load_skill(path, task=None) -> tuple[Learner, LearnerState, dict]:
     template = jax.eval_shape(learner.init, jax.random.key(0), make_params(learner))
     parts = []
     for prefix, part in (("skill", template.ps), ("stats", template.stats),
-                         ("memory", template.memory)):
+                         ("memory", template.memory), ("shape", template.shape)):
         n = len(jax.tree.leaves(part))
         leaves = [arrays.get(f"{prefix}_{i}") for i in range(n)]
         if any(x is None for x in leaves):
             raise ValueError(f"{path}: skill file lacks the {prefix} arrays of this learner")
         parts.append(jax.tree.unflatten(jax.tree.structure(part),
                                         _leaves_matching(path, part, leaves)))
-    return learner, LearnerState(parts[0], key, parts[1], parts[2]), meta
+    return learner, LearnerState(parts[0], key, parts[1], parts[2], parts[3]), meta
 
 
 def _flatten_state(state: LearnerState) -> list[np.ndarray]:

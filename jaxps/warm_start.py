@@ -16,6 +16,15 @@ The seed starts every search at θ_PS with the task's σ₀. Two options here:
   that already reaches r_th is the task's solution (no search). These rollouts are
   counted where a search is due (PS failed, or mode "always": a sequential algorithm
   would not run them otherwise).
+* **a search shaped by earlier corrections** (``search_shape`` w): the search starts with
+  the covariance C₀ = (1 − β)·I + β·F·M/n instead of I, where M = Σ d̂ d̂ᵀ sums the unit
+  directions d̂ = (θ* − start)/‖θ* − start‖ that the n earlier consolidated searches moved,
+  and β = w·n/(n + n₀), n₀ = 5; it applies, and learns, only where PS knows something at
+  τ (a search from an empty PS moves from home to a solution, not along PS's errors).
+  CMA-ES learns a covariance at rates of order 1/F² per generation
+  (a few percent over a short search); this hands it what earlier tasks taught. It is
+  run as a search over u with θ = start + A u, A = C₀^½ (CMA-ES is invariant under this
+  change of variables), so it works with any search.
 """
 
 from __future__ import annotations
@@ -32,6 +41,7 @@ SIGMA0_RULES = ("task", "residual", "uncertainty")
 START_PS, START_HOME, START_NEAREST, START_MANIFOLD = 0, 1, 2, 3
 RATE = 0.3  # of the moving averages
 SCALE = 2.0  # σ₀ = SCALE · s
+SHAPE_PRIOR_COUNT = 5.0  # n₀ of the search shape's β = w·n/(n + n₀)
 
 
 class StartStats(NamedTuple):
@@ -70,6 +80,41 @@ def update_stats(stats: StartStats, searched, theta_opt, theta_ps, u_tau) -> Sta
                                (1 - RATE) * stats.uncertainty + RATE * u),
                      stats.count + 1)
     return jax.tree.map(lambda a, b: jnp.where(searched, a, b), new, stats)
+
+
+class SearchShape(NamedTuple):
+    """The directions earlier consolidated searches moved (``search_shape``)."""
+
+    moments: jax.Array  # (F, F) M = Σ d̂ d̂ᵀ
+    count: jax.Array  # () int32, n
+
+
+def init_shape(num_params: int) -> SearchShape:
+    return SearchShape(jnp.zeros((num_params, num_params), jnp.float32), jnp.int32(0))
+
+
+def update_shape(shape: SearchShape, searched, theta_opt, start) -> SearchShape:
+    """Add the direction d̂ = (θ* − start)/‖θ* − start‖ of a consolidated search
+    (``searched``: () bool; a search that did not move adds nothing)."""
+    d = (theta_opt - start).astype(shape.moments.dtype)
+    norm = jnp.linalg.norm(d)
+    add = searched & (norm > 0)
+    d = d / jnp.where(add, norm, 1.0)
+    return SearchShape(jnp.where(add, shape.moments + jnp.outer(d, d), shape.moments),
+                       shape.count + add)
+
+
+def shape_transform(shape: SearchShape, weight: float, apply=True):
+    """(A, A⁻¹), both (F, F) symmetric, with A = C₀^½ and C₀ = (1 − β)·I + β·F·M/n,
+    β = weight·n/(n + n₀) (C₀ = I while n = 0 or where not ``apply``; tr C₀ = F, so σ₀
+    keeps its scale)."""
+    f = shape.moments.shape[0]
+    n = shape.count.astype(shape.moments.dtype)
+    beta = jnp.where(apply, weight * n / (n + SHAPE_PRIOR_COUNT), 0.0)
+    cov = (1 - beta) * jnp.eye(f) + beta * f * shape.moments / jnp.maximum(n, 1)
+    eigval, eigvec = jnp.linalg.eigh(cov)
+    root = jnp.sqrt(jnp.maximum(eigval, (1 - weight) * 1e-3))  # C₀ ≥ (1 − β)·I anyway
+    return (eigvec * root) @ eigvec.T, (eigvec / root) @ eigvec.T
 
 
 def choose_start(rollout_reward, tau, theta_ps, threshold, alternatives=()):

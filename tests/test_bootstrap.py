@@ -203,3 +203,55 @@ def test_a_tiled_skill_is_empty_cell_by_cell(key):
     assert np.all(hist.consolidated) and np.all(hist.generations > 0)
     np.testing.assert_array_equal(hist.manifold_rollouts, 0)
     np.testing.assert_array_equal(hist.rollouts, hist.generations * 6 + 1)
+
+
+def test_search_shape_matches_a_numpy_reference():
+    """M = Σ d̂ d̂ᵀ over the consolidated searches that moved; A = C₀^½ with
+    C₀ = (1 − β) I + β F M / n, β = w n / (n + n₀); C₀ = I where it does not apply."""
+    from jaxps import warm_start as ws
+
+    rng = np.random.default_rng(0)
+    starts, optima = rng.normal(size=(3, 4)), rng.normal(size=(3, 4))
+    shape = ws.init_shape(4)
+    for start, opt in zip(starts, optima, strict=True):
+        shape = ws.update_shape(shape, jnp.bool_(True), jnp.asarray(opt), jnp.asarray(start))
+    unchanged = ws.update_shape(shape, jnp.bool_(False), jnp.ones(4), jnp.zeros(4))
+    unchanged = ws.update_shape(unchanged, jnp.bool_(True), jnp.ones(4), jnp.ones(4))
+    d = optima - starts
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    np.testing.assert_allclose(shape.moments, d.T @ d, rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(unchanged.moments, shape.moments)
+    assert int(shape.count) == int(unchanged.count) == 3
+    beta = 0.6 * 3 / (3 + ws.SHAPE_PRIOR_COUNT)
+    cov = (1 - beta) * np.eye(4) + beta * 4 * d.T @ d / 3
+    a, a_inv = (np.asarray(x) for x in ws.shape_transform(shape, 0.6))
+    np.testing.assert_allclose(a @ a, cov, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(a, a.T, atol=1e-6)
+    np.testing.assert_allclose(a @ a_inv, np.eye(4), atol=1e-4)
+    assert np.trace(a @ a) == pytest.approx(4.0, rel=1e-4)  # σ₀ keeps its scale
+    for off in (ws.shape_transform(shape, 0.6, jnp.bool_(False)),
+                ws.shape_transform(ws.init_shape(4), 0.6)):
+        np.testing.assert_allclose(off[0], np.eye(4), atol=1e-6)
+
+
+def test_a_shaped_search_reports_theta_and_learns_where_ps_knows(key, tmp_path):
+    """With ``search_shape`` the search runs over u, θ = start + A u: the θ* it reports
+    rolls out to the reward it reports, and the shape learns from every consolidated
+    search after the first consolidation (before it PS knows nothing)."""
+    learner = make_learner(TASK, CONFIG._replace(search_shape=0.5), SKILL, SEARCH)
+    state, hist = jax.jit(learner.run)(key, PARAMS)
+    taus = np.asarray(hist.tau)
+    rewards = [float(TASK.rollout_reward(hist.theta_opt[i][None], taus[i])[0][0])
+               for i in range(len(taus))]
+    np.testing.assert_allclose(rewards, hist.r_opt, rtol=1e-4, atol=1e-6)
+    consolidated = np.asarray(hist.consolidated)
+    known = np.cumsum(consolidated) - consolidated > 0  # something consolidated before
+    moved = consolidated & known & (np.asarray(hist.generations) > 0)
+    assert int(state.shape.count) == int(moved.sum()) > 0
+    from jaxps import load_skill, save_skill
+
+    save_skill(tmp_path / "s.npz", learner, state)
+    _, loaded, _ = load_skill(tmp_path / "s.npz", task=TASK)
+    np.testing.assert_array_equal(loaded.shape.moments, state.shape.moments)
+    with pytest.raises(ValueError, match="search_shape"):
+        make_learner(TASK, CONFIG._replace(search_shape=1.0), SKILL, SEARCH)
