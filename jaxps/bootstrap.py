@@ -77,9 +77,10 @@ class LearnerConfig(NamedTuple):
             home and there is nothing to stay close to); False (the seed): always.
         manifold_pop_size: the hybrid search's first-stage rollouts per generation; None
             (default): 4 + ⌊3 ln E⌋.
-        search_shape: w in [0, 1): start each search with the covariance learned from
-            the directions earlier searches moved (``jaxps.warm_start``); None (default,
-            the seed): the optimizer's own (I).
+        search_shape: w in [0, 1): where PS knows something at τ, start each search
+            (and a restart) with the covariance learned from the directions earlier such
+            searches moved (``jaxps.warm_start``); None (default, the seed): the
+            optimizer's own (I).
 
     "PS knows nothing at τ": the skill's ``count(state, τ)`` is 0 (a tiled skill counts
     τ's own cell), or, for a skill without ``count``, no search has been consolidated.

@@ -20,11 +20,13 @@ The seed starts every search at θ_PS with the task's σ₀. Two options here:
   the covariance C₀ = (1 − β)·I + β·F·M/n instead of I, where M = Σ d̂ d̂ᵀ sums the unit
   directions d̂ = (θ* − start)/‖θ* − start‖ that the n earlier consolidated searches moved,
   and β = w·n/(n + n₀), n₀ = 5; it applies, and learns, only where PS knows something at
-  τ (a search from an empty PS moves from home to a solution, not along PS's errors).
-  CMA-ES learns a covariance at rates of order 1/F² per generation
+  τ (a search from an empty PS moves from home to a solution, not along PS's errors;
+  where PS knows something, a search from home, or restarted there, is shaped and
+  learned from too). CMA-ES learns a covariance at rates of order 1/F² per generation
   (a few percent over a short search); this hands it what earlier tasks taught. It is
   run as a search over u with θ = start + A u, A = C₀^½ (CMA-ES is invariant under this
-  change of variables), so it works with any search.
+  change of variables: this is CMA-ES from C₀); any other search runs preconditioned
+  by A the same way.
 """
 
 from __future__ import annotations

@@ -253,5 +253,41 @@ def test_a_shaped_search_reports_theta_and_learns_where_ps_knows(key, tmp_path):
     save_skill(tmp_path / "s.npz", learner, state)
     _, loaded, _ = load_skill(tmp_path / "s.npz", task=TASK)
     np.testing.assert_array_equal(loaded.shape.moments, state.shape.moments)
+    assert int(loaded.shape.count) == int(state.shape.count)
     with pytest.raises(ValueError, match="search_shape"):
         make_learner(TASK, CONFIG._replace(search_shape=1.0), SKILL, SEARCH)
+
+
+def test_a_shaped_search_runs_in_u_and_maps_back():
+    """``_run_shaped``: the search runs over u from 0 on objective(start + A u), a restart
+    goes to A⁻¹(home − start), and the θ it reports is start + A u*."""
+    from jaxps import warm_start as ws
+    from jaxps.bootstrap import _run_shaped
+    from jaxps.search import SearchResult
+
+    rng = np.random.default_rng(1)
+    shape = ws.init_shape(3)
+    for _ in range(4):
+        shape = ws.update_shape(shape, jnp.bool_(True), jnp.asarray(rng.normal(size=3)),
+                                jnp.zeros(3))
+    a, _ = (np.asarray(x) for x in ws.shape_transform(shape, 0.9))
+    start, home, u_best = (jnp.asarray(rng.normal(size=3), jnp.float32) for _ in range(3))
+    seen = {}
+
+    class FakeSearch:
+        def run(self, key, objective_fn, mean, params, threshold, start_value, skip,
+                restart=None):
+            seen.update(mean=mean, restart=restart[0], value=objective_fn(u_best[None]))
+            return SearchResult(u_best, *(jnp.float32(0),) * 7)
+
+    def objective_fn(thetas):
+        return -jnp.sum(thetas ** 2, axis=-1), jnp.sum(thetas, axis=-1)
+
+    result = _run_shaped(FakeSearch(), 0.9, shape, jnp.bool_(True), None, objective_fn, start,
+                         None, 0.0, (0.0, 0.0), False, (home, None))
+    theta = np.asarray(start) + a @ np.asarray(u_best)
+    np.testing.assert_array_equal(seen["mean"], np.zeros(3))
+    np.testing.assert_allclose(result.theta, theta, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(seen["value"][0], [-np.sum(theta ** 2)], rtol=1e-5)
+    np.testing.assert_allclose(a @ np.asarray(seen["restart"]), np.asarray(home - start),
+                               rtol=1e-4, atol=1e-5)
