@@ -83,6 +83,7 @@ from jaxps import (  # noqa: E402
     tasks,
 )
 
+SHAPE_WEIGHT = 0.95  # w of search_shape (reaching probes: 0.5–0.95 within the noise)
 VARIANTS = {
     "seed": ({}, {}),
     "sigma_residual": ({"sigma0_rule": "residual"}, {}),
@@ -96,7 +97,7 @@ VARIANTS = {
     "solved_first": ({}, {"solved_first": True}),
     "small_population": ({}, {"pop_size": 4}),
     "hybrid": ({"manifold_generations": 5}, {}),
-    "search_shape": ({"search_shape": 0.95}, {}),
+    "search_shape": ({"search_shape": SHAPE_WEIGHT}, {}),
     "small_manifold": ({"manifold_generations": 5, "manifold_pop_size": 4,
                         "manifold_sigma": 0.05}, {}),
     "hybrid_uncertainty": ({"manifold_generations": 5, "sigma0_rule": "uncertainty"}, {}),
@@ -115,7 +116,7 @@ VARIANTS = {
     "efficient_s7": ("efficient", {k: LearnerConfig._field_defaults[k]
                                    for k in ("manifold_pop_size", "manifold_sigma")},
                      {"pop_size": None}),  # the presets' own Nλ: es_search's default
-    "efficient_shape": ("efficient", {"search_shape": 0.95}, {}),
+    "efficient_shape": ("efficient", {"search_shape": SHAPE_WEIGHT}, {}),
     # session 4's reaching --efficient, for a before/after on one table
     "efficient_s4": ({"sigma0_rule": "uncertainty", "start_from_home": True,
                       "manifold_generations": 5}, {"polish_generations": 3}, "tiled"),

@@ -133,6 +133,9 @@ def _part_entry_points(task):
         ("manifold_generations", [-1, 2.5, "3", None, True], lambda v: make_learner(
             task, LearnerConfig(manifold_generations=v), elm_skill(task),
             es_search(task.num_params))),
+        ("search_shape", [1.0, 1.5] + [v for v in BAD_FLOATS if v not in (0.0, None)],
+         lambda v: make_learner(task, LearnerConfig(search_shape=v), elm_skill(task),
+                                es_search(task.num_params))),  # None: off; 0: C₀ = I
         ("devices", [[], 0, -1, "two", 2.5], lambda v: run_batch(
             LEARNER, make_batch(LEARNER, 0, 1, PARAMS), progress=None, devices=v)),
     ]
