@@ -32,7 +32,9 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
   σ₀ 10 % of the task box: session 7's);
 * ``search_shape``: each search starts with the covariance of the directions earlier
   searches moved (``LearnerConfig.search_shape`` w = 0.95, ``jaxps.warm_start``);
-* ``small_manifold``: that with Nλ = 4 and σ₀ 5 % of the box (``EFFICIENT``'s);
+* ``hindsight``: θ* consolidated at the task it achieved (``LearnerConfig.hindsight``:
+  the hand position it reaches, ``Task.outcome``), not at the target;
+* ``small_manifold``: ``hybrid`` with Nλ = 4 and σ₀ 5 % of the box (``EFFICIENT``'s);
 * ``hybrid_uncertainty``: the hybrid search with σ₀ from the skill's uncertainty;
 * ``tiled``: the preset's skill, one copy per cell of a 2 × … × 2 grid over the task box
   (``jaxps.skills.tiled``);
@@ -48,6 +50,9 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
   the later changes to the rest of it);
 * ``efficient_restarts``: ``efficient`` with ``progress_restarts``;
 * ``efficient_shape``: ``efficient`` with ``search_shape``;
+* ``efficient_hindsight``: ``efficient`` with ``hindsight`` (the planar arm's
+  ``efficient`` has it);
+* ``efficient_s9``: ``efficient`` without hindsight labels (session 9's);
 * ``efficient_s7``: session 7's ``--efficient`` (``hybrid``'s first stage, the default Nλ);
 * ``efficient_s4``: the reaching ``--efficient`` before ``alpha_once`` and
   ``solved_first`` (warm_starts + hybrid + tiled; on today's code, which also skips the
@@ -98,6 +103,7 @@ VARIANTS = {
     "small_population": ({}, {"pop_size": 4}),
     "hybrid": ({"manifold_generations": 5}, {}),
     "search_shape": ({"search_shape": SHAPE_WEIGHT}, {}),
+    "hindsight": ({"hindsight": True}, {}),
     "small_manifold": ({"manifold_generations": 5, "manifold_pop_size": 4,
                         "manifold_sigma": 0.05}, {}),
     "hybrid_uncertainty": ({"manifold_generations": 5, "sigma0_rule": "uncertainty"}, {}),
@@ -117,6 +123,9 @@ VARIANTS = {
                                    for k in ("manifold_pop_size", "manifold_sigma")},
                      {"pop_size": None}),  # the presets' own Nλ: es_search's default
     "efficient_shape": ("efficient", {"search_shape": SHAPE_WEIGHT}, {}),
+    "efficient_hindsight": ("efficient", {"hindsight": True}, {}),
+    # session 9's --efficient (the planar arm's has hindsight labels since session 10)
+    "efficient_s9": ("efficient", {"hindsight": None}, {}),
     # session 4's reaching --efficient, for a before/after on one table
     "efficient_s4": ({"sigma0_rule": "uncertainty", "start_from_home": True,
                       "manifold_generations": 5}, {"polish_generations": 3}, "tiled"),

@@ -81,6 +81,11 @@ class LearnerConfig(NamedTuple):
             (and a restart) with the covariance learned from the directions earlier such
             searches moved (``jaxps.warm_start``); None (default, the seed): the
             optimizer's own (I).
+        hindsight: True: consolidate θ* at the task it achieved, τ′ = ``task.outcome(θ*)``
+            (the hand position it reaches), where R(θ*; τ′) ≥ R(θ*; τ), instead of at the
+            target τ it may miss by up to the tolerance: the skill learns where θ* lands.
+            The label costs a simulation of a motion already rolled out and counts no
+            rollout. None (default, the seed) or False: at τ.
 
     "PS knows nothing at τ": the skill's ``count(state, τ)`` is 0 (a tiled skill counts
     τ's own cell), or, for a skill without ``count``, no search has been consolidated.
@@ -102,6 +107,7 @@ class LearnerConfig(NamedTuple):
     alpha_once_learned: bool = False
     manifold_pop_size: int | None = None
     search_shape: float | None = None
+    hindsight: bool | None = None
 
 
 class LearnerParams(NamedTuple):
@@ -299,6 +305,11 @@ def _check_parts(task: Task, skill: Skill, search: Search, config: LearnerConfig
     if config.search_shape is not None and not validation.positive_float(
             "search_shape", config.search_shape, allow_zero=True) < 1.0:
         raise ValueError(f"search_shape must be in [0, 1), got {config.search_shape!r}")
+    if not (config.hindsight is None or isinstance(config.hindsight, bool)):
+        raise ValueError(f"hindsight must be True, False or None, got {config.hindsight!r}")
+    if config.hindsight and task.outcome is None:
+        raise ValueError(f"hindsight needs the task's outcome (the task a rollout achieves); "
+                         f"task {task.name!r} has none")
     if search.num_dims != task.num_params:
         raise ValueError(f"search is for F={search.num_dims} but the task has "
                          f"F={task.num_params} policy parameters")
@@ -345,15 +356,28 @@ def _masked(keep_new, new, old):
     return jax.tree.map(lambda a, b: jnp.where(keep_new, a, b), new, old)
 
 
-def _consolidate(skill: Skill, memory: Skill | None, state, consolidate, tau,
-                 result: SearchResult, offset, theta_ps, u_tau, params: LearnerParams):
+def _hindsight_label(task: Task, tau, theta, reward):
+    """τ′ = ``task.outcome(θ)`` where R(θ; τ′) ≥ ``reward`` (R(θ; τ)), else τ: the task
+    θ serves best, as far as the reward confirms it."""
+    achieved = task.outcome(theta).astype(tau.dtype)
+    better = task.rollout_reward(theta[None], achieved)[0][0] >= reward
+    return jnp.where(better, achieved, tau)
+
+
+def _consolidate(parts, state, consolidate, tau, result: SearchResult, theta_ps, u_tau,
+                 params: LearnerParams):
     """Seed line 12: (τ, θ* − θ_home) into the skill (and the memory of solved tasks)
-    where ``consolidate``; the σ₀ statistics learn from a consolidated search."""
-    ps = _masked(consolidate, skill.update(state.ps, tau, offset, params.skill), state.ps)
+    where ``consolidate`` (with ``hindsight``: at the task θ* achieved); the σ₀
+    statistics learn from a consolidated search. ``parts``: (task, config, skill,
+    memory)."""
+    task, config, skill, memory = parts
+    label = _hindsight_label(task, tau, result.theta, result.reward) if config.hindsight else tau
+    offset = result.theta - task.theta_home
+    ps = _masked(consolidate, skill.update(state.ps, label, offset, params.skill), state.ps)
     stats = update_stats(state.stats, consolidate & (result.n_generations > 0),
                          result.theta, theta_ps, u_tau)
     solved = state.memory if memory is None else _masked(
-        consolidate, memory.update(state.memory, tau, offset, memory.default_params),
+        consolidate, memory.update(state.memory, label, offset, memory.default_params),
         state.memory)
     return state._replace(ps=ps, stats=stats, memory=solved)
 
@@ -487,8 +511,8 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
         theta_ps, r_ps, u_tau, sigma, source, (start, empty), result, checks, n_manifold = (
             search_from_ps(k_search, state, tau, params))
         consolidate = result.reward >= params.reward_threshold  # seed line 11
-        state = _consolidate(skill, memory, state._replace(key=key), consolidate, tau,
-                             result, result.theta - home, theta_ps, u_tau, params)
+        state = _consolidate((task, config, skill, memory), state._replace(key=key),
+                             consolidate, tau, result, theta_ps, u_tau, params)
         state = state._replace(shape=_learn_shape(config, state.shape, consolidate & ~empty,
                                                   result, start))
         success, error = evaluate(task, predict, state, eval_taus)

@@ -20,8 +20,8 @@ from jaxps.bootstrap import Learner, LearnerConfig, build_learner
 # holds nothing yet, and a search whose first success becomes its best (it stops there
 # unless the preset polishes). Restarts are left out: they cost more than they save on
 # every task. A setting may add learner and search options and name its own skill
-# (planar arm: Nλ = 4; reaching: one ELM per opening of the grid, a start from the nearest
-# solved target of the same opening, and 3 generations of polish).
+# (planar arm: Nλ = 4 and hindsight labels; reaching: one ELM per opening of the grid, a
+# start from the nearest solved target of the same opening, and 3 generations of polish).
 EFFICIENT = ({"sigma0_rule": "uncertainty", "start_from_home": True, "manifold_generations": 5,
               "manifold_pop_size": 4, "manifold_sigma": 0.05, "alpha_once_learned": True},
              {"solved_first": True})
@@ -121,14 +121,19 @@ _ARM_SEARCH = {"name": "cma_es", "max_generations": 200}
 # Not on reaching: there Nλ = 8 solves 82.5 % of the targets from home within the cap
 # against 95 % (a probe, benchmarks/README.md "Session 8")
 _ARM_SMALL_POPULATION = {"pop_size": 4}
+# --efficient: hindsight labels (θ* consolidated at the hand position it reaches, not at the
+# target it missed by up to 1 cm): 32 seeds, total 753 -> 540 (10 links) and 788 -> 588
+# (20 links), held-out success 0.95 -> 1.00 (benchmarks/README.md, "Session 10"). Not on
+# reaching: neutral there (two sets of 16 seeds)
+_ARM_HINDSIGHT = {"hindsight": True}
 register(Experiment(
     name="planar-arm",
     description="10-DOF planar arm, static postures reaching 2-D targets (seed Fig. 3.6/3.7)",
     full=Setting(task={"name": "planar-arm"}, search=_ARM_SEARCH, seeds=16,
-                 efficient_search=_ARM_SMALL_POPULATION,
+                 efficient_search=_ARM_SMALL_POPULATION, efficient_config=_ARM_HINDSIGHT,
                  config=LearnerConfig(n_train_tasks=100, n_eval_tasks=64)),
     quick=Setting(task={"name": "planar-arm"}, search=_ARM_SEARCH, seeds=4,
-                  efficient_search=_ARM_SMALL_POPULATION,
+                  efficient_search=_ARM_SMALL_POPULATION, efficient_config=_ARM_HINDSIGHT,
                   config=LearnerConfig(n_train_tasks=60, n_eval_tasks=32)),
     alphas=(0.0, 1e-3),
     params={"ridge": 1e-5},

@@ -205,6 +205,37 @@ def test_a_tiled_skill_is_empty_cell_by_cell(key):
     np.testing.assert_array_equal(hist.rollouts, hist.generations * 6 + 1)
 
 
+def test_hindsight_consolidates_at_the_achieved_task(key):
+    """``hindsight``: a nearest-neighbour skill stores θ* at the task it reaches (the hand
+    of a NumPy forward-kinematics reference), not at the target τ it was searched for."""
+    from jaxps import nearest_skill
+
+    skill = nearest_skill(TASK, capacity=CONFIG.n_train_tasks)
+    learner = make_learner(TASK, CONFIG._replace(hindsight=True), skill, SEARCH)
+    state, hist = jax.jit(learner.run)(key, PARAMS)
+    consolidated = np.asarray(hist.consolidated)
+    count = int(state.ps.count)
+    assert count == consolidated.sum() > 0
+    taus, offsets = np.asarray(state.ps.taus[:count]), np.asarray(state.ps.offsets[:count])
+    home = np.asarray(TASK.theta_home)
+    np.testing.assert_allclose(offsets, np.asarray(hist.theta_opt)[consolidated] - home,
+                               atol=1e-6)
+    phi = np.cumsum(home + offsets, axis=1)
+    hand = np.stack([np.cos(phi).sum(1), np.sin(phi).sum(1)], axis=1) / 4  # 4 links of 0.25
+    np.testing.assert_allclose(taus, hand, atol=1e-5)
+    missed = np.linalg.norm(hand - np.asarray(hist.tau)[consolidated], axis=1)
+    assert np.all(missed <= 0.03 + 1e-6) and np.max(missed) > 1e-3  # within r_th, not τ
+    for off in (None, False):  # off: at τ
+        plain, plain_hist = jax.jit(make_learner(TASK, CONFIG._replace(hindsight=off), skill,
+                                                 SEARCH).run)(key, PARAMS)
+        stored = np.asarray(plain_hist.consolidated)
+        np.testing.assert_array_equal(plain.ps.taus[:stored.sum()],
+                                      np.asarray(plain_hist.tau)[stored])
+    with pytest.raises(ValueError, match="outcome"):
+        make_learner(TASK._replace(outcome=None), CONFIG._replace(hindsight=True), skill,
+                     SEARCH)
+
+
 def test_search_shape_matches_a_numpy_reference():
     """M = Σ d̂ d̂ᵀ over the consolidated searches that moved; A = C₀^½ with
     C₀ = (1 − β) I + β F M / n, β = w n / (n + n₀); C₀ = I where it does not apply."""

@@ -83,7 +83,8 @@ def test_a_run_identity_leaves_out_unset_options():
     resumable."""
     setting = get_experiment("planar-arm").setting(True)
     config = _parts(setting)["config"]
-    assert set(config) == set(LearnerConfig._fields) - {"manifold_pop_size", "search_shape"}
+    assert set(config) == set(LearnerConfig._fields) - {"manifold_pop_size", "search_shape",
+                                                   "hindsight"}
     assert config["n_train_tasks"] == setting.config.n_train_tasks
     set_once = dataclasses.replace(setting, config=setting.config._replace(manifold_pop_size=4))
     assert _parts(set_once)["config"]["manifold_pop_size"] == 4

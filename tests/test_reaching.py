@@ -61,6 +61,18 @@ def test_bar_contact_is_penalised_and_opening_is_free(thetas):
     assert float(r_open[0]) >= TASK.reward_threshold
 
 
+def test_the_outcome_is_the_final_hand_and_serves_best(thetas):
+    """``outcome(θ)`` is the hand's final (y, z); its reward there is at least the reward
+    at any other target (only the distance depends on τ), here at TAU_OPEN and beyond."""
+    sims = jax.jit(jax.vmap(TASK.simulate))(thetas[:2])
+    achieved = jax.jit(jax.vmap(TASK.outcome))(thetas[:2])
+    np.testing.assert_allclose(achieved, sims.hand[:, -1, 1:], atol=1e-7)
+    for theta, tau_achieved in zip(thetas[:2], achieved, strict=True):
+        r_achieved = float(TASK.rollout_reward(theta[None], tau_achieved)[0][0])
+        for tau in (jnp.array(TAU_OPEN), jnp.array([-0.2, 0.45]), tau_achieved + 0.01):
+            assert r_achieved >= float(TASK.rollout_reward(theta[None], tau)[0][0])
+
+
 def test_blown_up_rollouts_get_the_worst_reward(thetas):
     reward, info = jax.jit(TASK.rollout_reward)(thetas, jnp.array(TAU_OPEN))
     assert not np.any(np.isnan(np.asarray(reward)))

@@ -42,6 +42,9 @@ class Task(NamedTuple):
         simulate: optional (theta (F,)) -> a trace of one rollout (for plots).
         config: JSON-able keyword arguments that rebuild the task with
             ``jaxps.tasks.make(name, **config)`` (empty for a user's own task).
+        outcome: optional (theta (F,)) -> τ′ (E,), the task a rollout of θ achieves (for
+            hindsight labels): the task it serves best, R(θ; τ′) ≥ R(θ; τ) for every τ
+            (planar arm: the hand's position; reaching: the hand's final (y, z)).
     """
 
     name: str
@@ -55,6 +58,7 @@ class Task(NamedTuple):
     sample_eval: Callable[[jax.Array, int], jax.Array]
     simulate: Callable | None = None
     config: dict = {}
+    outcome: Callable | None = None
 
     @property
     def task_dim(self) -> int:
@@ -128,6 +132,7 @@ def make_task(
     sample_eval: Callable | None = None,
     simulate: Callable | None = None,
     config: dict[str, Any] | None = None,
+    outcome: Callable | None = None,
 ) -> Task:
     """Build a Task from the reward of one θ (or a batched reward).
 
@@ -144,6 +149,7 @@ def make_task(
         sample_train, sample_eval: (key, n) -> (n, E); default uniform in the bounds.
         simulate: optional (theta (F,)) -> trace of one rollout.
         config: keyword arguments that rebuild a registered task.
+        outcome: optional (theta (F,)) -> τ′ (E,), the task θ achieves (``Task.outcome``).
 
     Returns:
         Task whose ``rollout_reward`` checks shapes and maps non-finite rewards to −inf.
@@ -172,4 +178,5 @@ def make_task(
         sample_eval=sample_eval or sample_train or sampler,
         simulate=simulate,
         config=dict(config or {}),
+        outcome=outcome,
     )

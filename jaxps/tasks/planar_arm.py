@@ -61,7 +61,8 @@ def make_planar_arm(
         sigma0: default initial CMA-ES step size (rad).
 
     Returns:
-        Task with rollout_reward(thetas (N, n_links), tau (2,)).
+        Task with rollout_reward(thetas (N, n_links), tau (2,)) and outcome(theta) = p(θ),
+        the hand position (the target θ reaches exactly; hindsight labels).
     """
     n_links = validation.positive_int("n_links", n_links)
     if link_lengths is None:
@@ -89,4 +90,5 @@ def make_planar_arm(
                   target_low=[float(x) for x in low], target_high=[float(x) for x in high],
                   home_angle=home_angle, tolerance=tolerance, sigma0=sigma0)
     return make_task("planar-arm", low, high, np.full(n_links, home_angle), -(tolerance**2),
-                     sigma0, reward=reward, config=config)
+                     sigma0, reward=reward, config=config,
+                     outcome=lambda theta: forward_kinematics(theta, lengths_j))

@@ -131,8 +131,9 @@ def make_reaching(config: ReachingConfig | None = None, **kwargs) -> Task:
         config: a ReachingConfig, or its fields as keyword arguments.
 
     Returns:
-        Task with ``rollout_reward(thetas (N, 7K + 7), tau (2,))`` and
-        ``simulate(theta (F,)) -> Simulation`` (hand path, penetration, joint angles).
+        Task with ``rollout_reward(thetas (N, 7K + 7), tau (2,))``,
+        ``simulate(theta (F,)) -> Simulation`` (hand path, penetration, joint angles) and
+        ``outcome(theta (F,)) -> (2,)``, the hand's final (y, z) (hindsight labels).
     """
     if config is None:
         config = ReachingConfig(**kwargs)
@@ -210,9 +211,14 @@ def _build(config: ReachingConfig) -> Task:
         r, dist, success = score(theta, tau)
         return r, (dist, success)
 
+    def outcome(theta):
+        """The target θ reaches best: the hand's final (y, z) (only d depends on τ)."""
+        return simulate(theta).hand[-1, 1:]
+
     return make_task("reaching", low, high, np.zeros(dmp.num_params),  # goal = home
                      -(config.tolerance**2), config.sigma0, reward=reward,
-                     sample_train=sampler, simulate=simulate, config=config._asdict())
+                     sample_train=sampler, simulate=simulate, config=config._asdict(),
+                     outcome=outcome)
 
 
 def render_frame(qpos, target, path=None, width=640, height=480):
