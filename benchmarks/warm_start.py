@@ -116,11 +116,12 @@ VARIANTS = {
     "efficient_nearest": ("efficient", {"start_from_nearest": True}, {}),
     # the reaching --efficient of session 5 (no nearest start; on today's code, which
     # decides "PS knows nothing at τ" per cell of a tiled skill)
-    "efficient_s5": ("efficient", {"start_from_nearest": False}, {}),
+    "efficient_s5": ("efficient", {"start_from_nearest": False, "hindsight": None}, {}),
     "efficient_restarts": ("efficient", {}, {"restart_window": 40, "max_restarts": 1}),
     # session 7's --efficient: the first stage of hybrid, the search's default Nλ
     "efficient_s7": ("efficient", {k: LearnerConfig._field_defaults[k]
-                                   for k in ("manifold_pop_size", "manifold_sigma")},
+                                   for k in ("manifold_pop_size", "manifold_sigma",
+                                             "hindsight")},
                      {"pop_size": None}),  # the presets' own Nλ: es_search's default
     "efficient_shape": ("efficient", {"search_shape": SHAPE_WEIGHT}, {}),
     "efficient_hindsight": ("efficient", {"hindsight": True}, {}),

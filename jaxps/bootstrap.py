@@ -82,10 +82,12 @@ class LearnerConfig(NamedTuple):
             searches moved (``jaxps.warm_start``); None (default, the seed): the
             optimizer's own (I).
         hindsight: True: consolidate θ* at the task it achieved, τ′ = ``task.outcome(θ*)``
-            (the hand position it reaches), where R(θ*; τ′) ≥ R(θ*; τ), instead of at the
-            target τ it may miss by up to the tolerance: the skill learns where θ* lands.
-            The label costs a simulation of a motion already rolled out and counts no
-            rollout. None (default, the seed) or False: at τ.
+            (e.g. the planar arm's hand position), if R(θ*; τ′) ≥ R(θ*; τ), else at τ,
+            instead of at the target τ it may miss by up to the tolerance: the skill learns
+            where θ* lands. Finding τ′ and checking R there simulates θ* twice more: the
+            record of a rollout already made (for a deterministic task), so no rollout is
+            counted. A label may fall outside the task box or in a neighbouring cell of a
+            tiled skill (then that cell learns it). None (default, the seed) or False: at τ.
 
     "PS knows nothing at τ": the skill's ``count(state, τ)`` is 0 (a tiled skill counts
     τ's own cell), or, for a skill without ``count``, no search has been consolidated.
@@ -305,11 +307,11 @@ def _check_parts(task: Task, skill: Skill, search: Search, config: LearnerConfig
     if config.search_shape is not None and not validation.positive_float(
             "search_shape", config.search_shape, allow_zero=True) < 1.0:
         raise ValueError(f"search_shape must be in [0, 1), got {config.search_shape!r}")
-    if not (config.hindsight is None or isinstance(config.hindsight, bool)):
-        raise ValueError(f"hindsight must be True, False or None, got {config.hindsight!r}")
-    if config.hindsight and task.outcome is None:
-        raise ValueError(f"hindsight needs the task's outcome (the task a rollout achieves); "
-                         f"task {task.name!r} has none")
+    if not (config.hindsight is None or isinstance(config.hindsight, bool | np.bool_)):
+        raise ValueError(f"hindsight must be True, False or None, got {config.hindsight!r} "
+                         f"({type(config.hindsight).__name__})")
+    if config.hindsight:
+        _check_outcome(task)
     if search.num_dims != task.num_params:
         raise ValueError(f"search is for F={search.num_dims} but the task has "
                          f"F={task.num_params} policy parameters")
@@ -319,6 +321,21 @@ def _check_parts(task: Task, skill: Skill, search: Search, config: LearnerConfig
     if probe.shape != (task.num_params,):
         raise ValueError(f"skill predicts offsets of shape {probe.shape} but the task has "
                          f"F={task.num_params}")
+
+
+def _check_outcome(task: Task) -> None:
+    """``hindsight`` needs ``task.outcome``: (θ (F,)) -> τ′ (E,)."""
+    if task.outcome is None:
+        raise ValueError(f"hindsight needs the task's outcome (the task a rollout achieves); "
+                         f"task {task.name!r} has none")
+    if not callable(task.outcome):
+        raise ValueError(f"task {task.name!r}: outcome must be a function θ (F,) -> τ′ (E,), "
+                         f"got {task.outcome!r}")
+    probe = jax.eval_shape(lambda th: jnp.asarray(task.outcome(th)),
+                           jax.ShapeDtypeStruct((task.num_params,), jnp.float32))
+    if probe.shape != (task.task_dim,):
+        raise ValueError(f"task {task.name!r}: outcome must map θ ({task.num_params},) to a "
+                         f"task ({task.task_dim},), got shape {probe.shape}")
 
 
 def _alpha(config: LearnerConfig, empty, alpha):
@@ -357,9 +374,10 @@ def _masked(keep_new, new, old):
 
 
 def _hindsight_label(task: Task, tau, theta, reward):
-    """τ′ = ``task.outcome(θ)`` where R(θ; τ′) ≥ ``reward`` (R(θ; τ)), else τ: the task
-    θ serves best, as far as the reward confirms it."""
-    achieved = task.outcome(theta).astype(tau.dtype)
+    """The label of θ (F,) searched for τ (E,): τ′ = ``task.outcome(θ)`` if
+    R(θ; τ′) ≥ ``reward`` (= R(θ; τ), ()), else τ: the task θ serves best, as far as the
+    reward confirms it."""
+    achieved = jnp.asarray(task.outcome(theta)).astype(tau.dtype)
     better = task.rollout_reward(theta[None], achieved)[0][0] >= reward
     return jnp.where(better, achieved, tau)
 

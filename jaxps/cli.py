@@ -76,7 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--efficient", action="store_true",
                      help="turn on what paid in the ablation: the first success becomes the "
                           "best, no α toward an empty PS, home start, σ₀ from the skill's "
-                          "uncertainty, the hybrid search (planar arm: Nλ = 4; reaching: one "
+                          "uncertainty, the hybrid search (planar arm: Nλ = 4 and hindsight "
+                          "labels; reaching: one "
                           "ELM per opening, the nearest start and polish); see "
                           "benchmarks/README.md")
     run.add_argument("--distributed", action="store_true",

@@ -124,7 +124,7 @@ _ARM_SMALL_POPULATION = {"pop_size": 4}
 # --efficient: hindsight labels (θ* consolidated at the hand position it reaches, not at the
 # target it missed by up to 1 cm): 32 seeds, total 753 -> 540 (10 links) and 788 -> 588
 # (20 links), held-out success 0.95 -> 1.00 (benchmarks/README.md, "Session 10"). Not on
-# reaching: neutral there (two sets of 16 seeds)
+# reaching: totals within the noise, held-out success lower in both sets of 16 seeds
 _ARM_HINDSIGHT = {"hindsight": True}
 register(Experiment(
     name="planar-arm",

@@ -50,11 +50,11 @@ def _check_arguments(exp, setting, quick, n_seeds, checkpoint_every, resume, out
 def _parts(setting: Setting) -> dict:
     """The learner's parts as JSON data: a checkpoint keeps them, so that a preset changed
     since it was written is not resumed silently. A learner option whose default is None
-    is left out while unset, so that adding such an option keeps the identity of the runs
-    (and the checkpoints) that do not set it."""
+    is left out while unset (None, or False for a switch), so that adding such an option
+    keeps the identity of the runs (and the checkpoints) that do not set it."""
     unset = {k for k, v in LearnerConfig._field_defaults.items() if v is None}
     config = {k: v for k, v in setting.config._asdict().items()
-              if not (k in unset and v is None)}
+              if not (k in unset and (v is None or v is False))}
     return json.loads(json.dumps(dict(config=config, skill=setting.skill,
                                       search=setting.search)))
 

@@ -231,9 +231,24 @@ def test_hindsight_consolidates_at_the_achieved_task(key):
         stored = np.asarray(plain_hist.consolidated)
         np.testing.assert_array_equal(plain.ps.taus[:stored.sum()],
                                       np.asarray(plain_hist.tau)[stored])
-    with pytest.raises(ValueError, match="outcome"):
-        make_learner(TASK._replace(outcome=None), CONFIG._replace(hindsight=True), skill,
-                     SEARCH)
+    # an outcome the reward does not confirm (1 m off): the label stays τ; the memory of
+    # solved tasks (start_from_nearest) gets the same labels as the skill
+    wrong = TASK._replace(outcome=lambda theta: TASK.outcome(theta) + 1.0)
+    config = CONFIG._replace(hindsight=True, start_from_nearest=True)
+    for task, expect in ((wrong, "tau"), (TASK, "hand")):
+        state, hist = jax.jit(make_learner(task, config, skill, SEARCH).run)(key, PARAMS)
+        stored = np.asarray(hist.consolidated)
+        labels = np.asarray(hist.tau)[stored] if expect == "tau" else None
+        if labels is None:
+            phi = np.cumsum(np.asarray(hist.theta_opt)[stored], axis=1)
+            labels = np.stack([np.cos(phi).sum(1), np.sin(phi).sum(1)], axis=1) / 4
+        for part in (state.ps, state.memory):
+            np.testing.assert_allclose(part.taus[:stored.sum()], labels, atol=1e-5)
+    for bad, match in ((None, "has none"), (5, "must be a function"),
+                       (lambda theta: theta, "outcome must map")):
+        with pytest.raises(ValueError, match=match):
+            make_learner(TASK._replace(outcome=bad), CONFIG._replace(hindsight=True), skill,
+                         SEARCH)
 
 
 def test_search_shape_matches_a_numpy_reference():

@@ -88,3 +88,7 @@ def test_a_run_identity_leaves_out_unset_options():
     assert config["n_train_tasks"] == setting.config.n_train_tasks
     set_once = dataclasses.replace(setting, config=setting.config._replace(manifold_pop_size=4))
     assert _parts(set_once)["config"]["manifold_pop_size"] == 4
+    off = dataclasses.replace(setting, config=setting.config._replace(hindsight=False))
+    assert _parts(off) == _parts(setting)  # a switch left off is unset too
+    efficient = get_experiment("planar-arm").setting(True, efficient=True)
+    assert _parts(efficient)["config"]["hindsight"] is True  # older --efficient runs differ

@@ -69,7 +69,9 @@ def test_the_outcome_is_the_final_hand_and_serves_best(thetas):
     np.testing.assert_allclose(achieved, sims.hand[:, -1, 1:], atol=1e-7)
     for theta, tau_achieved in zip(thetas[:2], achieved, strict=True):
         r_achieved = float(TASK.rollout_reward(theta[None], tau_achieved)[0][0])
-        for tau in (jnp.array(TAU_OPEN), jnp.array([-0.2, 0.45]), tau_achieved + 0.01):
+        others = TASK.sample_train(jax.random.key(3), 4)  # and targets across the box
+        for tau in (jnp.array(TAU_OPEN), jnp.array([-0.2, 0.45]), tau_achieved + 0.01,
+                    *others):
             assert r_achieved >= float(TASK.rollout_reward(theta[None], tau)[0][0])
 
 

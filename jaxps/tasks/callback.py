@@ -63,7 +63,8 @@ def from_callback(name: str, fn: Callable, task_low, task_high, theta_home,
             successes)``, NumPy in and out; row r is θ_r on task τ_r. One call receives
             every rollout of a generation, for every learner of a vmapped batch.
         task_low, task_high, theta_home, reward_threshold, sigma0, **kwargs: as for
-            ``make_task`` (samplers, simulate, config).
+            ``make_task`` (samplers, simulate, config, outcome; these are JAX functions,
+            traced with the learner: a NumPy ``outcome`` needs ``host_map`` like ``fn``).
 
     Returns:
         Task; its ``rollout_reward`` works under ``jit`` and ``vmap`` like any other.
