@@ -307,9 +307,9 @@ def _check_parts(task: Task, skill: Skill, search: Search, config: LearnerConfig
     if config.search_shape is not None and not validation.positive_float(
             "search_shape", config.search_shape, allow_zero=True) < 1.0:
         raise ValueError(f"search_shape must be in [0, 1), got {config.search_shape!r}")
-    if not (config.hindsight is None or isinstance(config.hindsight, bool | np.bool_)):
-        raise ValueError(f"hindsight must be True, False or None, got {config.hindsight!r} "
-                         f"({type(config.hindsight).__name__})")
+    if not (config.hindsight is None or isinstance(config.hindsight, bool)):  # JSON-able
+        raise ValueError(f"hindsight must be True, False or None (a Python bool), got "
+                         f"{config.hindsight!r} ({type(config.hindsight).__name__})")
     if config.hindsight:
         _check_outcome(task)
     if search.num_dims != task.num_params:

@@ -205,6 +205,12 @@ def test_a_tiled_skill_is_empty_cell_by_cell(key):
     np.testing.assert_array_equal(hist.rollouts, hist.generations * 6 + 1)
 
 
+def _hand_of_tiny_arm(thetas):
+    """NumPy forward kinematics of the tests' 4-link arm (links of 0.25 m): (N, 2)."""
+    phi = np.cumsum(np.asarray(thetas), axis=1)
+    return np.stack([np.cos(phi).sum(1), np.sin(phi).sum(1)], axis=1) / 4
+
+
 def test_hindsight_consolidates_at_the_achieved_task(key):
     """``hindsight``: a nearest-neighbour skill stores θ* at the task it reaches (the hand
     of a NumPy forward-kinematics reference), not at the target τ it was searched for."""
@@ -220,8 +226,7 @@ def test_hindsight_consolidates_at_the_achieved_task(key):
     home = np.asarray(TASK.theta_home)
     np.testing.assert_allclose(offsets, np.asarray(hist.theta_opt)[consolidated] - home,
                                atol=1e-6)
-    phi = np.cumsum(home + offsets, axis=1)
-    hand = np.stack([np.cos(phi).sum(1), np.sin(phi).sum(1)], axis=1) / 4  # 4 links of 0.25
+    hand = _hand_of_tiny_arm(home + offsets)
     np.testing.assert_allclose(taus, hand, atol=1e-5)
     missed = np.linalg.norm(hand - np.asarray(hist.tau)[consolidated], axis=1)
     assert np.all(missed <= 0.03 + 1e-6) and np.max(missed) > 1e-3  # within r_th, not τ
@@ -235,13 +240,11 @@ def test_hindsight_consolidates_at_the_achieved_task(key):
     # solved tasks (start_from_nearest) gets the same labels as the skill
     wrong = TASK._replace(outcome=lambda theta: TASK.outcome(theta) + 1.0)
     config = CONFIG._replace(hindsight=True, start_from_nearest=True)
-    for task, expect in ((wrong, "tau"), (TASK, "hand")):
+    for task in (wrong, TASK):
         state, hist = jax.jit(make_learner(task, config, skill, SEARCH).run)(key, PARAMS)
         stored = np.asarray(hist.consolidated)
-        labels = np.asarray(hist.tau)[stored] if expect == "tau" else None
-        if labels is None:
-            phi = np.cumsum(np.asarray(hist.theta_opt)[stored], axis=1)
-            labels = np.stack([np.cos(phi).sum(1), np.sin(phi).sum(1)], axis=1) / 4
+        labels = (np.asarray(hist.tau)[stored] if task is wrong
+                  else _hand_of_tiny_arm(np.asarray(hist.theta_opt)[stored]))
         for part in (state.ps, state.memory):
             np.testing.assert_allclose(part.taus[:stored.sum()], labels, atol=1e-5)
     for bad, match in ((None, "has none"), (5, "must be a function"),

@@ -136,7 +136,7 @@ def _part_entry_points(task):
         ("search_shape", [1.0, 1.5] + [v for v in BAD_FLOATS if v not in (0.0, None)],
          lambda v: make_learner(task, LearnerConfig(search_shape=v), elm_skill(task),
                                 es_search(task.num_params))),  # None: off; 0: C₀ = I
-        ("hindsight", ["solution", "", 1, 0, 1.0, "True"], lambda v: make_learner(
+        ("hindsight", ["solution", "", 1, 0, 1.0, "True", np.True_], lambda v: make_learner(
             task, LearnerConfig(hindsight=v), elm_skill(task), es_search(task.num_params))),
         ("devices", [[], 0, -1, "two", 2.5], lambda v: run_batch(
             LEARNER, make_batch(LEARNER, 0, 1, PARAMS), progress=None, devices=v)),
