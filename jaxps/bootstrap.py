@@ -10,6 +10,10 @@ For each training task τ_i (a ``lax.scan`` over tasks):
     if r_opt ≥ r_th: skill ← skill.update(τ_i, θ* − θ_home)         seed lines 11-12
     evaluate the skill alone on the held-out tasks (vmapped)         seed lines 14-18
 
+The options of ``LearnerConfig`` change where the search starts (home, the nearest solved
+θ*, the manifold's best: ``jaxps.warm_start``, ``jaxps.manifold``), what it searches first
+(``jaxps.subspace``), its σ₀ and covariance, and the label θ* is consolidated at.
+
 The parts are a Task (``jaxps.tasks``), a Skill (``jaxps.skills``: ELM by default) and a
 Search (``jaxps.search``: CMA-ES by default). A learner is a set of pure functions;
 ``run(key, params)`` is ``jax.jit(jax.vmap(run))``-able, so many seeds × conditions run in
@@ -31,6 +35,7 @@ from jaxps.elm import as_task
 from jaxps.manifold import make_manifold_search, start_on_manifold
 from jaxps.search import Search, SearchParams, SearchResult, es_search
 from jaxps.skills import Skill, elm_skill, nearest_skill, tiled_skill
+from jaxps.subspace import make_subspace_search, start_in_subspace
 from jaxps.tasks.base import Task
 from jaxps.warm_start import (
     SIGMA0_RULES,
@@ -88,6 +93,14 @@ class LearnerConfig(NamedTuple):
             record of a rollout already made (for a deterministic task), so no rollout is
             counted. A label may fall outside the task box or in a neighbouring cell of a
             tiled skill (then that cell learns it). None (default, the seed) or False: at τ.
+        subspace_generations: two-stage search (``jaxps.subspace``): where a search starts
+            from home (PS knows nothing at τ, or home scored better than θ_PS), first up
+            to this many CMA-ES generations over the task's ``subspace`` of θ alone
+            (reaching: the DMP's goal offsets; Nλ = 4 + ⌊3 ln S⌋, σ₀ the search's), then
+            the full-space search from its best if that still misses r_th. Needs
+            ``task.subspace``. A task that stage one solves is not polished (the search
+            option ``polish_generations`` polishes the full-space search). None
+            (default, the seed) or 0: off.
 
     "PS knows nothing at τ": the skill's ``count(state, τ)`` is 0 (a tiled skill counts
     τ's own cell), or, for a skill without ``count``, no search has been consolidated.
@@ -110,6 +123,17 @@ class LearnerConfig(NamedTuple):
     manifold_pop_size: int | None = None
     search_shape: float | None = None
     hindsight: bool | None = None
+    subspace_generations: int | None = None
+
+
+def config_data(config: LearnerConfig) -> dict:
+    """The options as JSON-able data, without those whose default is None while they are
+    unset (None, or False for a switch): adding such an option changes neither the run
+    identity of a run that leaves it unset, nor what its skill file asks of the jaxps that
+    reads it."""
+    unset = {k for k, v in LearnerConfig._field_defaults.items() if v is None}
+    return {k: v for k, v in config._asdict().items()
+            if not (k in unset and (v is None or v is False))}
 
 
 class LearnerParams(NamedTuple):
@@ -143,13 +167,15 @@ class TaskRecord(NamedTuple):
     """What happened on one training task; ``run`` stacks these to (n_tasks, ...)."""
 
     tau: jax.Array  # (E,) the training task
-    rollouts: jax.Array  # () int32, all: search + 1 for the PS check (+1 for home) + manifold
+    rollouts: jax.Array  # () int32, all: search + 1 for the PS check (+1 for home) +
+    # manifold + subspace
     generations: jax.Array  # () int32
     sigma0: jax.Array  # () initial step size of the search
     from_home: jax.Array  # () bool, the search started at home (``start_from_home``)
     from_nearest: jax.Array  # () bool, ... at the nearest solved θ* (``start_from_nearest``)
     restarts: jax.Array  # () int32, restarts of the search
     manifold_rollouts: jax.Array  # () int32, rollouts of the hybrid search's first stage
+    subspace_rollouts: jax.Array  # () int32, rollouts of the two-stage search's stage one
     r_ps: jax.Array  # () task reward of θ_PS
     r_opt: jax.Array  # () task reward of θ*
     consolidated: jax.Array  # () bool, θ* went into the skill
@@ -279,12 +305,28 @@ def scratch(learner: Learner, key, taus, params: LearnerParams) -> SearchResult:
                                              params))(keys, taus)
 
 
-def _record(tau, result: SearchResult, checks, n_manifold, sigma, source, r_ps, consolidate,
+class _Parts(NamedTuple):
+    """What a learner's step works with: its parts and what ``make_learner`` builds from
+    them."""
+
+    task: Task
+    config: LearnerConfig
+    skill: Skill
+    search: Search
+    memory: Skill | None  # the memory of solved tasks (``start_from_nearest``; None: off)
+    manifold: Search | None  # the hybrid search's first stage (None: off)
+    subspace: Search | None  # the two-stage search's first stage (None: off)
+    predict: Callable  # (state, τ (E,)) -> θ_PS (F,)
+
+
+def _record(tau, result: SearchResult, checks, stages, sigma, source, r_ps, consolidate,
             complexity, success, error) -> TaskRecord:
-    return TaskRecord(tau=tau, rollouts=result.n_rollouts + checks + n_manifold,
+    n_manifold, n_subspace = stages
+    return TaskRecord(tau=tau, rollouts=result.n_rollouts + checks + n_manifold + n_subspace,
                       generations=result.n_generations, sigma0=sigma,
                       from_home=source == START_HOME, from_nearest=source == START_NEAREST,
-                      restarts=result.n_restarts, manifold_rollouts=n_manifold, r_ps=r_ps,
+                      restarts=result.n_restarts, manifold_rollouts=n_manifold,
+                      subspace_rollouts=n_subspace, r_ps=r_ps,
                       r_opt=result.reward, consolidated=consolidate, w_out_norm=complexity,
                       eval_success_rate=success, eval_error=error, theta_opt=result.theta)
 
@@ -312,6 +354,8 @@ def _check_parts(task: Task, skill: Skill, search: Search, config: LearnerConfig
                          f"{config.hindsight!r} ({type(config.hindsight).__name__})")
     if config.hindsight:
         _check_outcome(task)
+    if config.subspace_generations is not None:
+        validation.positive_int("subspace_generations", config.subspace_generations, minimum=0)
     if search.num_dims != task.num_params:
         raise ValueError(f"search is for F={search.num_dims} but the task has "
                          f"F={task.num_params} policy parameters")
@@ -382,13 +426,12 @@ def _hindsight_label(task: Task, tau, theta, reward):
     return jnp.where(better, achieved, tau)
 
 
-def _consolidate(parts, state, consolidate, tau, result: SearchResult, theta_ps, u_tau,
+def _consolidate(parts: _Parts, state, consolidate, tau, result: SearchResult, theta_ps, u_tau,
                  params: LearnerParams):
     """Seed line 12: (τ, θ* − θ_home) into the skill (and the memory of solved tasks)
     where ``consolidate`` (with ``hindsight``: at the task θ* achieved); the σ₀
-    statistics learn from a consolidated search. ``parts``: (task, config, skill,
-    memory)."""
-    task, config, skill, memory = parts
+    statistics learn from a consolidated search."""
+    task, config, skill, memory = parts.task, parts.config, parts.skill, parts.memory
     label = _hindsight_label(task, tau, result.theta, result.reward) if config.hindsight else tau
     offset = result.theta - task.theta_home
     ps = _masked(consolidate, skill.update(state.ps, label, offset, params.skill), state.ps)
@@ -466,6 +509,45 @@ def _manifold_search(task: Task, config: LearnerConfig, search: Search) -> Searc
                                 config.manifold_pop_size)
 
 
+def _subspace_search(task: Task, config: LearnerConfig, search: Search) -> Search | None:
+    """The two-stage search's first stage (None: off); it ranks like the main search."""
+    if not config.subspace_generations:
+        return None
+    return make_subspace_search(task, config.subspace_generations,
+                                bool(search.config.get("solved_first", False)))
+
+
+def _search_from_ps(parts: _Parts, key, state: LearnerState, tau, params: LearnerParams):
+    """θ_PS, its reward, and the search started from it (or from home, the nearest solved
+    θ*, the manifold's best; after the subspace stage where it starts from home)."""
+    task, config, skill = parts.task, parts.config, parts.skill
+    # each first stage draws its own key; with both off, the search keeps ``key``
+    k_manifold, key = (None, key) if parts.manifold is None else jax.random.split(key)
+    k_subspace, key = (None, key) if parts.subspace is None else jax.random.split(key)
+    theta_ps = parts.predict(state, tau)
+    empty = _knows_nothing(skill, state, tau)
+    alpha = _alpha(config, empty, params.alpha)
+    threshold = params.reward_threshold
+    r_ps, start, r_start, source, skip, checks = _first_rollouts(
+        task, config, _alternative_starts(config, task.theta_home, parts.memory, state, tau),
+        tau, theta_ps, threshold)
+    start, r_start, source, skip, n_manifold = start_on_manifold(
+        task, parts.manifold, lambda t: parts.predict(state, t), k_manifold, tau, theta_ps,
+        r_ps, (start, r_start, source), skip, alpha, threshold, empty)
+    u_tau = skill.uncertainty(state.ps, tau)
+    sigma = _sigma0(config, state.stats, u_tau, params.search.sigma0, source)
+    objective_fn = regularized_objective(task, tau, theta_ps, alpha)  # Eq. (3.3)
+    obj_start = r_start - alpha * jnp.linalg.norm(start - theta_ps)
+    (start, obj_start, r_start), skip, n_subspace = start_in_subspace(
+        task, parts.subspace, k_subspace, objective_fn, (start, obj_start, r_start), sigma,
+        threshold, skip, (source == START_HOME) | empty)  # θ_PS is home where PS is empty
+    result = _run_shaped(parts.search, config.search_shape, state.shape, ~empty, key,
+                         objective_fn, start, params.search._replace(sigma0=sigma), threshold,
+                         (obj_start, r_start), skip, (task.theta_home, params.search))
+    return (theta_ps, r_ps, u_tau, sigma, source, (start, empty), result, checks,
+            (n_manifold, n_subspace))
+
+
 def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill | None = None,
                  search: Search | None = None) -> Learner:
     """Build the bootstrapping learner from its parts.
@@ -487,7 +569,6 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
     search = es_search(task.num_params) if search is None else search
     _check_parts(task, skill, search, config)
     home = task.theta_home
-    manifold = _manifold_search(task, config, search)
     memory = _solved_memory(task, config, skill)
 
     def init(key, params: LearnerParams) -> LearnerState:
@@ -501,40 +582,20 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
         """θ_PS = θ_home + PS(τ) for one task τ (E,) (an array, list or tuple)."""
         return home + skill.predict(state.ps, as_task(tau)).astype(home.dtype)
 
-    def search_from_ps(key, state: LearnerState, tau, params: LearnerParams):
-        """θ_PS, its reward, and the search started from it (or from home or the manifold)."""
-        # the hybrid search's first stage draws its own key; off, the search keeps ``key``
-        k_manifold, k_search = (None, key) if manifold is None else jax.random.split(key)
-        theta_ps = predict(state, tau)
-        empty = _knows_nothing(skill, state, tau)
-        alpha = _alpha(config, empty, params.alpha)
-        r_ps, start, r_start, source, skip, checks = _first_rollouts(
-            task, config, _alternative_starts(config, home, memory, state, tau), tau, theta_ps,
-            params.reward_threshold)
-        start, r_start, source, skip, n_manifold = start_on_manifold(
-            task, manifold, lambda t: predict(state, t), k_manifold, tau, theta_ps, r_ps,
-            (start, r_start, source), skip, alpha, params.reward_threshold, empty)
-        u_tau = skill.uncertainty(state.ps, tau)
-        sigma = _sigma0(config, state.stats, u_tau, params.search.sigma0, source)
-        objective_fn = regularized_objective(task, tau, theta_ps, alpha)  # Eq. (3.3)
-        obj_start = r_start - alpha * jnp.linalg.norm(start - theta_ps)
-        result = _run_shaped(search, config.search_shape, state.shape, ~empty, k_search,
-                             objective_fn, start, params.search._replace(sigma0=sigma),
-                             params.reward_threshold, (obj_start, r_start), skip,
-                             (home, params.search))
-        return theta_ps, r_ps, u_tau, sigma, source, (start, empty), result, checks, n_manifold
+    parts = _Parts(task, config, skill, search, memory, _manifold_search(task, config, search),
+                   _subspace_search(task, config, search), predict)
 
     def step(state: LearnerState, tau, eval_taus, params: LearnerParams):
         key, k_search = jax.random.split(state.key)
-        theta_ps, r_ps, u_tau, sigma, source, (start, empty), result, checks, n_manifold = (
-            search_from_ps(k_search, state, tau, params))
+        theta_ps, r_ps, u_tau, sigma, source, (start, empty), result, checks, stages = (
+            _search_from_ps(parts, k_search, state, tau, params))
         consolidate = result.reward >= params.reward_threshold  # seed line 11
-        state = _consolidate((task, config, skill, memory), state._replace(key=key),
-                             consolidate, tau, result, theta_ps, u_tau, params)
+        state = _consolidate(parts, state._replace(key=key), consolidate, tau, result,
+                             theta_ps, u_tau, params)
         state = state._replace(shape=_learn_shape(config, state.shape, consolidate & ~empty,
                                                   result, start))
         success, error = evaluate(task, predict, state, eval_taus)
-        return state, _record(tau, result, checks, n_manifold, sigma, source, r_ps,
+        return state, _record(tau, result, checks, stages, sigma, source, r_ps,
                               consolidate, skill.complexity(state.ps), success, error)
 
     def run_tasks(state: LearnerState, taus, eval_taus, params: LearnerParams):

@@ -28,6 +28,7 @@ from jaxps.bootstrap import (
     LearnerState,
     TaskRecord,
     build_learner,
+    config_data,
     make_params,
     part_spec,
 )
@@ -136,7 +137,7 @@ def save_skill(path, learner: Learner, state: LearnerState, extra=None) -> None:
         "task": {"name": learner.task.name, **learner.task.config},
         "skill": part_spec(learner.skill),
         "search": part_spec(learner.search),
-        "learner_config": learner.config._asdict(),
+        "learner_config": config_data(learner.config),  # unset newer options left out
         "num_params": learner.task.num_params,
         "task_dim": learner.task.task_dim,
         "extra": extra or {},
@@ -230,12 +231,19 @@ def read_checkpoint_header(path) -> dict:
     return header
 
 
-def _check_history(path, history: dict, record, tasks_done: int) -> TaskRecord:
+# TaskRecord fields newer than the checkpoint format, and the learner option that makes
+# them nonzero: a checkpoint without one, of a run without the option, reads zeros
+ADDED_HISTORY = {"subspace_rollouts": "subspace_generations"}
+
+
+def _check_history(path, history: dict, record, tasks_done: int, config) -> TaskRecord:
     """History arrays (B, tasks_done, ...) of the record's dtypes, no NaN."""
     fields = {}
     for name, want in record._asdict().items():
         arr = history.get(f"history_{name}")
         shape = (want.shape[0], tasks_done) + want.shape[1:]
+        if arr is None and name in ADDED_HISTORY and not getattr(config, ADDED_HISTORY[name]):
+            arr = np.zeros(shape, want.dtype)
         if arr is None or arr.shape != shape or arr.dtype != want.dtype:
             got = None if arr is None else (arr.shape, str(arr.dtype))
             raise ValueError(f"{path}: history {name} is {got}, expected {shape} {want.dtype}")
@@ -279,4 +287,4 @@ def load_checkpoint(path, learner: Learner, batch, meta: dict):
     state = state._replace(key=jax.random.wrap_key_data(state.key))
     record = jax.eval_shape(jax.vmap(learner.step), state, batch.taus[:, 0], batch.eval_taus,
                             batch.params)[1]
-    return done, state, _check_history(path, arrays, record, done)
+    return done, state, _check_history(path, arrays, record, done, learner.config)

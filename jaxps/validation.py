@@ -26,6 +26,19 @@ def positive_int(name: str, value, minimum: int = 1, maximum: int | None = MAX_S
     return int(value)
 
 
+def indices(name: str, value, size: int) -> tuple[int, ...]:
+    """``value`` as a non-empty tuple of distinct ints in [0, size); else raise naming it."""
+    try:
+        idx = np.asarray(list(value) if isinstance(value, range) else value)
+    except (TypeError, ValueError):  # ragged
+        idx = np.asarray(None)
+    if (idx.ndim != 1 or idx.size == 0 or not np.issubdtype(idx.dtype, np.integer)
+            or np.unique(idx).size != idx.size or idx.min() < 0 or idx.max() >= size):
+        raise ValueError(f"{name} must be distinct integer indices in 0 ... {size - 1}, "
+                         f"got {value!r}")
+    return tuple(int(i) for i in idx)
+
+
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 

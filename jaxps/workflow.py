@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxps import io, plot, report, validation
-from jaxps.bootstrap import LearnerConfig, make_params
+from jaxps.bootstrap import config_data, make_params
 from jaxps.distributed import is_writer as distributed_is_writer
 from jaxps.experiments import Experiment, Setting, get_experiment
 from jaxps.runner import make_batch, run_batch, run_scratch, select_devices
@@ -52,10 +52,7 @@ def _parts(setting: Setting) -> dict:
     since it was written is not resumed silently. A learner option whose default is None
     is left out while unset (None, or False for a switch), so that adding such an option
     keeps the identity of the runs (and the checkpoints) that do not set it."""
-    unset = {k for k, v in LearnerConfig._field_defaults.items() if v is None}
-    config = {k: v for k, v in setting.config._asdict().items()
-              if not (k in unset and (v is None or v is False))}
-    return json.loads(json.dumps(dict(config=config, skill=setting.skill,
+    return json.loads(json.dumps(dict(config=config_data(setting.config), skill=setting.skill,
                                       search=setting.search)))
 
 

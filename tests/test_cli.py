@@ -84,11 +84,13 @@ def test_a_run_identity_leaves_out_unset_options():
     setting = get_experiment("planar-arm").setting(True)
     config = _parts(setting)["config"]
     assert set(config) == set(LearnerConfig._fields) - {"manifold_pop_size", "search_shape",
-                                                   "hindsight"}
+                                                   "hindsight", "subspace_generations"}
     assert config["n_train_tasks"] == setting.config.n_train_tasks
     set_once = dataclasses.replace(setting, config=setting.config._replace(manifold_pop_size=4))
     assert _parts(set_once)["config"]["manifold_pop_size"] == 4
     off = dataclasses.replace(setting, config=setting.config._replace(hindsight=False))
     assert _parts(off) == _parts(setting)  # a switch left off is unset too
+    reaching = _parts(get_experiment("reaching").setting(True, efficient=True))["config"]
+    assert reaching["subspace_generations"] == 60 and "hindsight" not in reaching
     efficient = get_experiment("planar-arm").setting(True, efficient=True)
     assert _parts(efficient)["config"]["hindsight"] is True  # older --efficient runs differ

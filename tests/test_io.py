@@ -34,6 +34,8 @@ def test_skill_round_trip_and_resume_learning(tmp_path, key, learner):
     # the task is rebuilt from the file (a registered family), the skill and search too
     learner2, loaded, meta = io.load_skill(tmp_path / "s.npz")
     assert meta["extra"]["experiment"] == "tiny" and learner2.config == learner.config
+    # options newer than the format, left unset, are not written (older jaxps reads it)
+    assert not {"hindsight", "subspace_generations"} & set(meta["learner_config"])
     assert learner2.skill.name == learner.skill.name and learner2.search.config == SEARCH.config
     for tau in taus:
         np.testing.assert_array_equal(learner.predict(half_state, tau),
@@ -86,6 +88,11 @@ def test_killed_run_resumes_to_the_same_history(tmp_path):
     batch = make_batch(LEARNER, 0, 2, PARAMS)
     start = io.load_checkpoint(ckpt, LEARNER, batch, {"run": "test"})
     assert start[0] == 4 and start[2].rollouts.shape == (2, 4)
+    older = tmp_path / "older.npz"  # as written before TaskRecord.subspace_rollouts
+    with np.load(ckpt) as f:
+        np.savez(older, **{k: f[k] for k in f.files if k != "history_subspace_rollouts"})
+    old_start = io.load_checkpoint(older, LEARNER, batch, {"run": "test"})
+    np.testing.assert_array_equal(old_start[2].subspace_rollouts, np.zeros((2, 4), np.int32))
     _, resumed, _ = run_batch(LEARNER, batch, 2, progress=None, start=start)
     _, uninterrupted, _ = run_batch(LEARNER, batch, 2, progress=None)
     for f in uninterrupted._fields:

@@ -45,6 +45,9 @@ class Task(NamedTuple):
         outcome: optional (theta (F,)) -> τ′ (E,), the task a rollout of θ achieves (for
             hindsight labels): the task it serves best, R(θ; τ′) ≥ R(θ; τ) for every τ
             (planar arm: the hand's position; reaching: the hand's final (y, z)).
+        subspace: optional indices of the parameters of θ that set where a policy ends
+            up (reaching: the DMP's goal offsets), which a two-stage search tries first
+            (``LearnerConfig.subspace_generations``, ``jaxps.subspace``).
     """
 
     name: str
@@ -59,6 +62,7 @@ class Task(NamedTuple):
     simulate: Callable | None = None
     config: dict = {}
     outcome: Callable | None = None
+    subspace: tuple[int, ...] | None = None
 
     @property
     def task_dim(self) -> int:
@@ -133,6 +137,7 @@ def make_task(
     simulate: Callable | None = None,
     config: dict[str, Any] | None = None,
     outcome: Callable | None = None,
+    subspace=None,
 ) -> Task:
     """Build a Task from the reward of one θ (or a batched reward).
 
@@ -150,6 +155,7 @@ def make_task(
         simulate: optional (theta (F,)) -> trace of one rollout.
         config: keyword arguments that rebuild a registered task.
         outcome: optional (theta (F,)) -> τ′ (E,), the task θ achieves (``Task.outcome``).
+        subspace: optional distinct indices into θ (``Task.subspace``).
 
     Returns:
         Task whose ``rollout_reward`` checks shapes and maps non-finite rewards to −inf.
@@ -179,4 +185,6 @@ def make_task(
         simulate=simulate,
         config=dict(config or {}),
         outcome=outcome,
+        subspace=None if subspace is None else validation.indices(
+            "subspace", subspace, home.size),
     )
