@@ -34,6 +34,9 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
   searches moved (``LearnerConfig.search_shape`` w = 0.95, ``jaxps.warm_start``);
 * ``hindsight``: θ* consolidated at the task it achieved (``LearnerConfig.hindsight``:
   the hand position it reaches, ``Task.outcome``), not at the target;
+* ``subspace``: a search from home first moves the task's ``subspace`` of θ alone (the
+  reaching DMP's goal offsets; ``LearnerConfig.subspace_generations`` = 60,
+  ``jaxps.subspace``); only for tasks that have one (not the planar arm);
 * ``small_manifold``: ``hybrid`` with Nλ = 4 and σ₀ 5 % of the box (``EFFICIENT``'s);
 * ``hybrid_uncertainty``: the hybrid search with σ₀ from the skill's uncertainty;
 * ``tiled``: the preset's skill, one copy per cell of a 2 × … × 2 grid over the task box
@@ -53,6 +56,7 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
 * ``efficient_hindsight``: ``efficient`` with ``hindsight`` (the planar arm's
   ``efficient`` has it);
 * ``efficient_s9``: ``efficient`` without hindsight labels (session 9's);
+* ``efficient_s10``: ``efficient`` without the two-stage search (session 10's);
 * ``efficient_s7``: session 7's ``--efficient`` (``hybrid``'s first stage, the default Nλ);
 * ``efficient_s4``: the reaching ``--efficient`` before ``alpha_once`` and
   ``solved_first`` (warm_starts + hybrid + tiled; on today's code, which also skips the
@@ -88,6 +92,7 @@ from jaxps import (  # noqa: E402
     tasks,
 )
 
+SUBSPACE_GENERATIONS = 60  # the reaching preset's (probes: 30 / 60 / 100 generations)
 SHAPE_WEIGHT = 0.95  # w of search_shape (reaching probes: 0.5–0.95 within the noise)
 VARIANTS = {
     "seed": ({}, {}),
@@ -104,6 +109,7 @@ VARIANTS = {
     "hybrid": ({"manifold_generations": 5}, {}),
     "search_shape": ({"search_shape": SHAPE_WEIGHT}, {}),
     "hindsight": ({"hindsight": True}, {}),
+    "subspace": ({"subspace_generations": SUBSPACE_GENERATIONS}, {}),
     "small_manifold": ({"manifold_generations": 5, "manifold_pop_size": 4,
                         "manifold_sigma": 0.05}, {}),
     "hybrid_uncertainty": ({"manifold_generations": 5, "sigma0_rule": "uncertainty"}, {}),
@@ -116,17 +122,20 @@ VARIANTS = {
     "efficient_nearest": ("efficient", {"start_from_nearest": True}, {}),
     # the reaching --efficient of session 5 (no nearest start; on today's code, which
     # decides "PS knows nothing at τ" per cell of a tiled skill)
-    "efficient_s5": ("efficient", {"start_from_nearest": False, "hindsight": None}, {}),
+    "efficient_s5": ("efficient", {"start_from_nearest": False, "hindsight": None,
+                                   "subspace_generations": None}, {}),
     "efficient_restarts": ("efficient", {}, {"restart_window": 40, "max_restarts": 1}),
     # session 7's --efficient: the first stage of hybrid, the search's default Nλ
     "efficient_s7": ("efficient", {k: LearnerConfig._field_defaults[k]
                                    for k in ("manifold_pop_size", "manifold_sigma",
-                                             "hindsight")},
+                                             "hindsight", "subspace_generations")},
                      {"pop_size": None}),  # the presets' own Nλ: es_search's default
     "efficient_shape": ("efficient", {"search_shape": SHAPE_WEIGHT}, {}),
     "efficient_hindsight": ("efficient", {"hindsight": True}, {}),
     # session 9's --efficient (the planar arm's has hindsight labels since session 10)
-    "efficient_s9": ("efficient", {"hindsight": None}, {}),
+    "efficient_s9": ("efficient", {"hindsight": None, "subspace_generations": None}, {}),
+    # session 10's --efficient (reaching's has the two-stage search since session 11)
+    "efficient_s10": ("efficient", {"subspace_generations": None}, {}),
     # session 4's reaching --efficient, for a before/after on one table
     "efficient_s4": ({"sigma0_rule": "uncertainty", "start_from_home": True,
                       "manifold_generations": 5}, {"polish_generations": 3}, "tiled"),
@@ -203,11 +212,16 @@ def main(argv=None):
     p.add_argument("--links", type=int, default=None, help="planar arm: number of links")
     p.add_argument("--seeds", type=int, default=8)
     p.add_argument("--tasks", type=int, default=None)
-    p.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=list(VARIANTS))
+    p.add_argument("--variants", nargs="*", default=None, choices=list(VARIANTS),
+                   help="default: every variant the task supports")
     args = p.parse_args(argv)
     exp = get_experiment(args.task)
     base = exp.setting(args.quick and args.task == "reaching")
     task_spec = {**base.task, **({"n_links": args.links} if args.links else {})}
+    if args.variants is None:  # the two-stage search needs a task with a subspace
+        has_subspace = tasks.make(**task_spec).subspace is not None
+        args.variants = [v for v in VARIANTS if has_subspace
+                         or not variant_setting(base, v).config.subspace_generations]
     n_tasks = args.tasks or (30 if args.quick else base.config.n_train_tasks)
     base = dataclasses.replace(base, task=task_spec,
                                config=base.config._replace(n_train_tasks=n_tasks))

@@ -21,7 +21,8 @@ from jaxps.bootstrap import Learner, LearnerConfig, build_learner
 # unless the preset polishes). Restarts are left out: they cost more than they save on
 # every task. A setting may add learner and search options and name its own skill
 # (planar arm: Nλ = 4 and hindsight labels; reaching: one ELM per opening of the grid, a
-# start from the nearest solved target of the same opening, and 3 generations of polish).
+# start from the nearest solved target of the same opening, a search from home that moves
+# the goal offsets first, and 3 generations of polish).
 EFFICIENT = ({"sigma0_rule": "uncertainty", "start_from_home": True, "manifold_generations": 5,
               "manifold_pop_size": 4, "manifold_sigma": 0.05, "alpha_once_learned": True},
              {"solved_first": True})
@@ -147,19 +148,22 @@ _REACHING_SEARCH = {"name": "cma_es", "max_generations": 200}
 # --efficient: one ELM per opening of the 2 x 2 grid (a 2 x 2 tiling of the target box),
 # so that no prediction blends the solutions of two openings, and 3 generations of polish
 # (the first success is a rough solution; a polished θ* keeps PS consistent), and where PS
-# fails, a start from the θ* of the nearest solved target of the same opening too
+# fails, a start from the θ* of the nearest solved target of the same opening too; and a
+# search from home first moves the goal offsets alone, for up to 60 generations
+# (``jaxps.subspace``): the first search of each opening costs about half as much (16
+# seeds, total 10,228 -> 7,768; benchmarks/README.md, "Session 11")
 _REACHING_TILED = {"name": "tiled", "cells": [2, 2], "n_hidden": 50}
 _REACHING_POLISH = {"polish_generations": 3}
-_REACHING_NEAREST = {"start_from_nearest": True}
+_REACHING_STARTS = {"start_from_nearest": True, "subspace_generations": 60}
 register(Experiment(
     name="reaching",
     description="humanoid upper body reaching through a grid, MuJoCo C or MJX (seed Fig. 3.2)",
     full=Setting(task=_REACHING_TASK, skill=_REACHING_SKILL, efficient_skill=_REACHING_TILED,
-                 efficient_config=_REACHING_NEAREST, efficient_search=_REACHING_POLISH,
+                 efficient_config=_REACHING_STARTS, efficient_search=_REACHING_POLISH,
                  search=_REACHING_SEARCH, seeds=8,
                  config=LearnerConfig(n_train_tasks=50, n_eval_tasks=20)),
     quick=Setting(task=_REACHING_TASK, skill=_REACHING_SKILL, efficient_skill=_REACHING_TILED,
-                  efficient_config=_REACHING_NEAREST, efficient_search=_REACHING_POLISH,
+                  efficient_config=_REACHING_STARTS, efficient_search=_REACHING_POLISH,
                   search=_REACHING_SEARCH, seeds=3,
                   config=LearnerConfig(n_train_tasks=40, n_eval_tasks=10)),
     alphas=(1e-3,),
