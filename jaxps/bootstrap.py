@@ -500,21 +500,24 @@ def _learn_shape(config: LearnerConfig, shape, consolidate_known, result: Search
                         start)
 
 
+def _solved_first(search: Search) -> bool:
+    """Whether ``search`` ranks by (solves, objective): a first stage ranks like it."""
+    return bool(search.config.get("solved_first", False))
+
+
 def _manifold_search(task: Task, config: LearnerConfig, search: Search) -> Search | None:
     """The hybrid search's first stage (None: off); it ranks like the main search."""
     if not config.manifold_generations:
         return None
     return make_manifold_search(task, config.manifold_generations, config.manifold_sigma,
-                                bool(search.config.get("solved_first", False)),
-                                config.manifold_pop_size)
+                                _solved_first(search), config.manifold_pop_size)
 
 
 def _subspace_search(task: Task, config: LearnerConfig, search: Search) -> Search | None:
     """The two-stage search's first stage (None: off); it ranks like the main search."""
     if not config.subspace_generations:
         return None
-    return make_subspace_search(task, config.subspace_generations,
-                                bool(search.config.get("solved_first", False)))
+    return make_subspace_search(task, config.subspace_generations, _solved_first(search))
 
 
 def _search_from_ps(parts: _Parts, key, state: LearnerState, tau, params: LearnerParams):

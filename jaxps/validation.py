@@ -29,7 +29,7 @@ def positive_int(name: str, value, minimum: int = 1, maximum: int | None = MAX_S
 def indices(name: str, value, size: int) -> tuple[int, ...]:
     """``value`` as a non-empty tuple of distinct ints in [0, size); else raise naming it."""
     try:
-        idx = np.asarray(list(value) if isinstance(value, range) else value)
+        idx = np.asarray(value)  # a list, tuple, range or array
     except (TypeError, ValueError):  # ragged
         idx = np.asarray(None)
     if (idx.ndim != 1 or idx.size == 0 or not np.issubdtype(idx.dtype, np.integer)

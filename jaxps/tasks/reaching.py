@@ -218,7 +218,8 @@ def _build(config: ReachingConfig) -> Task:
     return make_task("reaching", low, high, np.zeros(dmp.num_params),  # goal = home
                      -(config.tolerance**2), config.sigma0, reward=reward,
                      sample_train=sampler, simulate=simulate, config=config._asdict(),
-                     outcome=outcome, subspace=range(7 * config.n_kernels, dmp.num_params))
+                     outcome=outcome,  # the goal offsets come after the 7K weights
+                     subspace=range(dmp.num_params - dmp.config.n_dof, dmp.num_params))
 
 
 def render_frame(qpos, target, path=None, width=640, height=480):
