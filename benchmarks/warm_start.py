@@ -37,6 +37,10 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
 * ``subspace``: a search from home first moves the task's ``subspace`` of θ alone (the
   reaching DMP's goal offsets; ``LearnerConfig.subspace_generations`` = 60,
   ``jaxps.subspace``); only for tasks that have one (not the planar arm);
+* ``fallback``: a search that does not start from home gives up once its last 80
+  generations gained less than half the gap to r_th still left, and the search from home
+  (task's σ₀; in two stages where the learner has ``subspace``) takes over with the
+  generations left (``LearnerConfig.fallback_window``, ``jaxps.fallback``);
 * ``small_manifold``: ``hybrid`` with Nλ = 4 and σ₀ 5 % of the box (``EFFICIENT``'s);
 * ``hybrid_uncertainty``: the hybrid search with σ₀ from the skill's uncertainty;
 * ``tiled``: the preset's skill, one copy per cell of a 2 × … × 2 grid over the task box
@@ -57,6 +61,7 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
   ``efficient`` has it);
 * ``efficient_s9``: ``efficient`` without hindsight labels (session 9's);
 * ``efficient_s10``: ``efficient`` without the two-stage search (session 10's);
+* ``efficient_s11``: ``efficient`` without the fallback (session 11's);
 * ``efficient_s7``: session 7's ``--efficient`` (``hybrid``'s first stage, the default Nλ);
 * ``efficient_s4``: the reaching ``--efficient`` before ``alpha_once`` and
   ``solved_first`` (warm_starts + hybrid + tiled; on today's code, which also skips the
@@ -93,6 +98,7 @@ from jaxps import (  # noqa: E402
 )
 
 SUBSPACE_GENERATIONS = 60  # the reaching preset's (probes: 30 / 60 / 100 generations)
+FALLBACK_WINDOW = 80  # W of fallback, the reaching preset's (probes: 40 / 60 / 80)
 SHAPE_WEIGHT = 0.95  # w of search_shape (reaching probes: 0.5–0.95 within the noise)
 VARIANTS = {
     "seed": ({}, {}),
@@ -110,6 +116,7 @@ VARIANTS = {
     "search_shape": ({"search_shape": SHAPE_WEIGHT}, {}),
     "hindsight": ({"hindsight": True}, {}),
     "subspace": ({"subspace_generations": SUBSPACE_GENERATIONS}, {}),
+    "fallback": ({"fallback_window": FALLBACK_WINDOW}, {}),
     "small_manifold": ({"manifold_generations": 5, "manifold_pop_size": 4,
                         "manifold_sigma": 0.05}, {}),
     "hybrid_uncertainty": ({"manifold_generations": 5, "sigma0_rule": "uncertainty"}, {}),
@@ -123,19 +130,25 @@ VARIANTS = {
     # the reaching --efficient of session 5 (no nearest start; on today's code, which
     # decides "PS knows nothing at τ" per cell of a tiled skill)
     "efficient_s5": ("efficient", {"start_from_nearest": False, "hindsight": None,
-                                   "subspace_generations": None}, {}),
+                                   "subspace_generations": None, "fallback_window": None},
+                     {}),
     "efficient_restarts": ("efficient", {}, {"restart_window": 40, "max_restarts": 1}),
     # session 7's --efficient: the first stage of hybrid, the search's default Nλ
     "efficient_s7": ("efficient", {k: LearnerConfig._field_defaults[k]
                                    for k in ("manifold_pop_size", "manifold_sigma",
-                                             "hindsight", "subspace_generations")},
+                                             "hindsight", "subspace_generations",
+                                             "fallback_window")},
                      {"pop_size": None}),  # the presets' own Nλ: es_search's default
     "efficient_shape": ("efficient", {"search_shape": SHAPE_WEIGHT}, {}),
     "efficient_hindsight": ("efficient", {"hindsight": True}, {}),
     # session 9's --efficient (the planar arm's has hindsight labels since session 10)
-    "efficient_s9": ("efficient", {"hindsight": None, "subspace_generations": None}, {}),
+    "efficient_s9": ("efficient", {"hindsight": None, "subspace_generations": None,
+                                   "fallback_window": None}, {}),
     # session 10's --efficient (reaching's has the two-stage search since session 11)
-    "efficient_s10": ("efficient", {"subspace_generations": None}, {}),
+    "efficient_s10": ("efficient", {"subspace_generations": None, "fallback_window": None},
+                      {}),
+    # session 11's --efficient (reaching's has the fallback from home since session 12)
+    "efficient_s11": ("efficient", {"fallback_window": None}, {}),
     # session 4's reaching --efficient, for a before/after on one table
     "efficient_s4": ({"sigma0_rule": "uncertainty", "start_from_home": True,
                       "manifold_generations": 5}, {"polish_generations": 3}, "tiled"),

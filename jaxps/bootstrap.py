@@ -32,8 +32,10 @@ import numpy as np
 from jaxps import search as searches
 from jaxps import skills, validation
 from jaxps.elm import as_task
+from jaxps.fallback import check_window, give_up_test, search_from_home
 from jaxps.manifold import make_manifold_search, start_on_manifold
 from jaxps.search import Search, SearchParams, SearchResult, es_search
+from jaxps.search.base import run_search
 from jaxps.skills import Skill, elm_skill, nearest_skill, tiled_skill
 from jaxps.subspace import make_subspace_search, start_in_subspace
 from jaxps.tasks.base import Task
@@ -101,6 +103,12 @@ class LearnerConfig(NamedTuple):
             ``task.subspace``. A task that stage one solves is not polished (the search
             option ``polish_generations`` polishes the full-space search). None
             (default, the seed) or 0: off.
+        fallback_window: W: a search that does not start from home (PS knows something
+            at τ) gives up once its last W generations gained less than half the gap to
+            r_th still left, and the learner searches from home instead, with the task's
+            σ₀ and the generations left under the cap (in two stages where
+            ``subspace_generations`` is set); θ* is the best of both (``jaxps.fallback``;
+            ``TaskRecord.restarts`` counts it). None (default, the seed): off.
 
     "PS knows nothing at τ": the skill's ``count(state, τ)`` is 0 (a tiled skill counts
     τ's own cell), or, for a skill without ``count``, no search has been consolidated.
@@ -124,6 +132,7 @@ class LearnerConfig(NamedTuple):
     search_shape: float | None = None
     hindsight: bool | None = None
     subspace_generations: int | None = None
+    fallback_window: int | None = None
 
 
 def config_data(config: LearnerConfig) -> dict:
@@ -321,7 +330,7 @@ class _Parts(NamedTuple):
 
 def _record(tau, result: SearchResult, checks, stages, sigma, source, r_ps, consolidate,
             complexity, success, error) -> TaskRecord:
-    n_manifold, n_subspace = stages
+    n_manifold, n_subspace, _ = stages
     return TaskRecord(tau=tau, rollouts=result.n_rollouts + checks + n_manifold + n_subspace,
                       generations=result.n_generations, sigma0=sigma,
                       from_home=source == START_HOME, from_nearest=source == START_NEAREST,
@@ -356,6 +365,8 @@ def _check_parts(task: Task, skill: Skill, search: Search, config: LearnerConfig
         _check_outcome(task)
     if config.subspace_generations is not None:
         validation.positive_int("subspace_generations", config.subspace_generations, minimum=0)
+    if config.fallback_window is not None:
+        check_window(config.fallback_window, search)
     if search.num_dims != task.num_params:
         raise ValueError(f"search is for F={search.num_dims} but the task has "
                          f"F={task.num_params} policy parameters")
@@ -427,15 +438,19 @@ def _hindsight_label(task: Task, tau, theta, reward):
 
 
 def _consolidate(parts: _Parts, state, consolidate, tau, result: SearchResult, theta_ps, u_tau,
-                 params: LearnerParams):
+                 params: LearnerParams, fell_back):
     """Seed line 12: (τ, θ* − θ_home) into the skill (and the memory of solved tasks)
     where ``consolidate`` (with ``hindsight``: at the task θ* achieved); the σ₀
-    statistics learn from a consolidated search."""
+    statistics learn from a consolidated search. A θ* found by the fallback from home
+    (``fell_back``: () bool) goes into the memory alone: it lies in another basin than
+    what PS knows at τ, and blending the two in one readout costs held-out success
+    (``jaxps.fallback``)."""
     task, config, skill, memory = parts.task, parts.config, parts.skill, parts.memory
     label = _hindsight_label(task, tau, result.theta, result.reward) if config.hindsight else tau
     offset = result.theta - task.theta_home
-    ps = _masked(consolidate, skill.update(state.ps, label, offset, params.skill), state.ps)
-    stats = update_stats(state.stats, consolidate & (result.n_generations > 0),
+    learn = consolidate & ~fell_back
+    ps = _masked(learn, skill.update(state.ps, label, offset, params.skill), state.ps)
+    stats = update_stats(state.stats, learn & (result.n_generations > 0),
                          result.theta, theta_ps, u_tau)
     solved = state.memory if memory is None else _masked(
         consolidate, memory.update(state.memory, label, offset, memory.default_params),
@@ -475,18 +490,20 @@ def _sigma0(config: LearnerConfig, stats: StartStats, u_tau, sigma_task, source)
 
 
 def _run_shaped(search: Search, weight, shape, known, key, objective_fn, start,
-                params: SearchParams, threshold, start_value, skip, restart) -> SearchResult:
-    """``search.run`` from ``start``; with a ``search_shape`` ``weight`` (None: off) over
-    u, θ = start + A u, A from ``shape_transform`` (where PS knows something at τ:
-    ``known``; CMA-ES from θ = start with covariance σ₀²·A²; a restart goes to
-    A⁻¹(θ_restart − start)); the result's θ is mapped back."""
+                params: SearchParams, threshold, start_value, skip, restart,
+                stop=None) -> SearchResult:
+    """``search.run`` from ``start`` (ending early where ``stop(carry)``, ``run_search``);
+    with a ``search_shape`` ``weight`` (None: off) over u, θ = start + A u, A from
+    ``shape_transform`` (where PS knows something at τ: ``known``; CMA-ES from θ = start
+    with covariance σ₀²·A²; a restart goes to A⁻¹(θ_restart − start)); the result's θ is
+    mapped back."""
     if weight is None:
-        return search.run(key, objective_fn, start, params, threshold, start_value, skip,
-                          restart=restart)
+        return run_search(search, key, objective_fn, start, params, threshold, start_value,
+                          skip, restart, stop)
     a, a_inv = shape_transform(shape, weight, known)
-    result = search.run(key, lambda u: objective_fn(start + u @ a), jnp.zeros_like(start),
-                        params, threshold, start_value, skip,
-                        restart=((restart[0] - start) @ a_inv, restart[1]))
+    result = run_search(search, key, lambda u: objective_fn(start + u @ a),
+                        jnp.zeros_like(start), params, threshold, start_value, skip,
+                        ((restart[0] - start) @ a_inv, restart[1]), stop)
     return result._replace(theta=start + result.theta @ a)
 
 
@@ -527,6 +544,8 @@ def _search_from_ps(parts: _Parts, key, state: LearnerState, tau, params: Learne
     # each first stage draws its own key; with both off, the search keeps ``key``
     k_manifold, key = (None, key) if parts.manifold is None else jax.random.split(key)
     k_subspace, key = (None, key) if parts.subspace is None else jax.random.split(key)
+    # the fallback's key leaves the search's own: nothing changes until a search gives up
+    k_fallback = None if config.fallback_window is None else jax.random.fold_in(key, 1)
     theta_ps = parts.predict(state, tau)
     empty = _knows_nothing(skill, state, tau)
     alpha = _alpha(config, empty, params.alpha)
@@ -544,11 +563,22 @@ def _search_from_ps(parts: _Parts, key, state: LearnerState, tau, params: Learne
     (start, obj_start, r_start), skip, n_subspace = start_in_subspace(
         task, parts.subspace, k_subspace, objective_fn, (start, obj_start, r_start), sigma,
         threshold, skip, (source == START_HOME) | empty)  # θ_PS is home where PS is empty
+    near = (source != START_HOME) & ~empty  # a search that may give up (``fallback``)
+    stop = (None if config.fallback_window is None else
+            give_up_test(config.fallback_window, threshold, near))
     result = _run_shaped(parts.search, config.search_shape, state.shape, ~empty, key,
                          objective_fn, start, params.search._replace(sigma0=sigma), threshold,
-                         (obj_start, r_start), skip, (task.theta_home, params.search))
+                         (obj_start, r_start), skip, (task.theta_home, params.search), stop)
+    fell_back = jnp.bool_(False)
+    if stop is not None:
+        fell_back = near & ~skip & ~result.solved & (
+            result.n_generations < parts.search.max_generations)
+        result, n_stage, n_home = search_from_home(
+            task, parts.search, parts.subspace, k_fallback, objective_fn, result,
+            params.search, threshold, fell_back)
+        n_subspace, checks = n_subspace + n_stage, checks + n_home
     return (theta_ps, r_ps, u_tau, sigma, source, (start, empty), result, checks,
-            (n_manifold, n_subspace))
+            (n_manifold, n_subspace, fell_back))
 
 
 def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill | None = None,
@@ -592,9 +622,10 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
         key, k_search = jax.random.split(state.key)
         theta_ps, r_ps, u_tau, sigma, source, (start, empty), result, checks, stages = (
             _search_from_ps(parts, k_search, state, tau, params))
-        consolidate = result.reward >= params.reward_threshold  # seed line 11
-        state = _consolidate(parts, state._replace(key=key), consolidate, tau, result,
-                             theta_ps, u_tau, params)
+        solved = result.reward >= params.reward_threshold  # seed line 11
+        state = _consolidate(parts, state._replace(key=key), solved, tau, result,
+                             theta_ps, u_tau, params, stages[2])
+        consolidate = solved & ~stages[2]  # a fallback's θ* goes into the memory alone
         state = state._replace(shape=_learn_shape(config, state.shape, consolidate & ~empty,
                                                   result, start))
         success, error = evaluate(task, predict, state, eval_taus)

@@ -151,10 +151,14 @@ _REACHING_SEARCH = {"name": "cma_es", "max_generations": 200}
 # fails, a start from the θ* of the nearest solved target of the same opening too; and a
 # search from home first moves the goal offsets alone, for up to 60 generations
 # (``jaxps.subspace``): the first search of each opening costs about half as much (16
-# seeds, total 10,228 -> 7,768; benchmarks/README.md, "Session 11")
+# seeds, total 10,228 -> 7,768; benchmarks/README.md, "Session 11"); and a search from
+# PS's side that stops closing its gap for 80 generations gives up for the search from
+# home (``jaxps.fallback``): capped searches on targets scratch solves 12 -> 4 and 4 -> 3
+# in two sets of 16 seeds, the totals within the noise ("Session 12")
 _REACHING_TILED = {"name": "tiled", "cells": [2, 2], "n_hidden": 50}
 _REACHING_POLISH = {"polish_generations": 3}
-_REACHING_STARTS = {"start_from_nearest": True, "subspace_generations": 60}
+_REACHING_STARTS = {"start_from_nearest": True, "subspace_generations": 60,
+                    "fallback_window": 80}
 register(Experiment(
     name="reaching",
     description="humanoid upper body reaching through a grid, MuJoCo C or MJX (seed Fig. 3.2)",

@@ -129,7 +129,8 @@ def _finite_or_worst(x):
     return jnp.where(jnp.isfinite(x), x, -jnp.inf)
 
 
-def _result(carry: SearchCarry, pop_size: int, reward_threshold) -> SearchResult:
+def search_result(carry: SearchCarry, pop_size: int, reward_threshold) -> SearchResult:
+    """The SearchResult of a carry (rollouts = generations × Nλ)."""
     return SearchResult(
         theta=carry.best_theta,
         objective=carry.best_objective,
@@ -165,16 +166,25 @@ class RestartRule(NamedTuple):
         return {name: value for name, value, base in pairs if value != base}
 
 
-def _slow_progress(carry: SearchCarry, rule: RestartRule, reward_threshold):
-    """() bool: R*_g − R*_{g−W} < p · (r_th − R*_g), the run has run more than W
-    generations and the task is not solved. R*: ``run_rewards``. All −inf (every rollout
-    blew up) compares False: the stall rule covers that case."""
-    g, w = carry.generation, rule.window
-    now = carry.run_rewards[g - 1]
-    before = carry.run_rewards[jnp.maximum(g - 1 - w, 0)]
+def closes_gap_slowly(carry: SearchCarry, rewards, since, window: int, progress: float,
+                      reward_threshold):
+    """() bool: R*_g − R*_{g−W} < p · (r_th − R*_g) after generation g, with R* = ``rewards``
+    (G,) (the best task reward after each generation), once more than W generations ran
+    since generation ``since`` and while the task is not solved. All −inf (every rollout
+    blew up) compares False."""
+    g = carry.generation
+    now = rewards[g - 1]
+    before = rewards[jnp.maximum(g - 1 - window, 0)]
     gap = reward_threshold - now
-    return ((g - 1 - w >= carry.run_start) & (carry.solved_at < 0) & (gap > 0)
-            & (now - before < rule.progress * gap))
+    return ((g - 1 - window >= since) & (carry.solved_at < 0) & (gap > 0)
+            & (now - before < progress * gap))
+
+
+def _slow_progress(carry: SearchCarry, rule: RestartRule, reward_threshold):
+    """The restart rule's test on this run's R* (``run_rewards``; the stall rule covers a
+    run whose every rollout blew up)."""
+    return closes_gap_slowly(carry, carry.run_rewards, carry.run_start, rule.window,
+                             rule.progress, reward_threshold)
 
 
 def _maybe_restart(carry: SearchCarry, key, optimizer: Optimizer, rule: RestartRule,
@@ -255,6 +265,37 @@ def _init_carry(optimizer: Optimizer, max_generations: int, key, mean, params, s
                        history)
 
 
+def _loop(generation, max_generations: int, carry: SearchCarry, objective_fn, params,
+          reward_threshold, stop=None) -> SearchCarry:
+    """Generations until the cap, the search is done, or ``stop(carry)`` (() bool)."""
+    def going(c):
+        on = (c.generation < max_generations) & ~c.done
+        return on if stop is None else on & ~stop(c)
+
+    return jax.lax.while_loop(
+        going, lambda c: generation(c, objective_fn, params, reward_threshold), carry)
+
+
+def resume(search: Search, carry: SearchCarry, objective_fn, params, reward_threshold,
+           stop=None) -> SearchCarry:
+    """Run ``search``'s generations on from ``carry`` (e.g. ``search.init``'s) until its
+    cap, its end, or ``stop(carry) -> () bool``."""
+    return _loop(search.generation, search.max_generations, carry, objective_fn, params,
+                 reward_threshold, stop)
+
+
+def run_search(search: Search, key, objective_fn, mean, params, reward_threshold, start,
+               start_done=False, restart=None, stop=None) -> SearchResult:
+    """``search.run``; with ``stop`` (carry -> () bool) it also ends where ``stop`` holds
+    after a generation (its ``init`` and ``generation`` halves run here)."""
+    if stop is None:
+        return search.run(key, objective_fn, mean, params, reward_threshold, start,
+                          start_done, restart=restart)
+    carry = search.init(key, mean, params, start, start_done, restart)
+    carry = resume(search, carry, objective_fn, params, reward_threshold, stop)
+    return search_result(carry, search.pop_size, reward_threshold)
+
+
 def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, pop_size: int,
                 max_generations: int, sigma0: float | None = None,
                 restart_after: int | None = None, polish_generations: int = 0,
@@ -321,12 +362,9 @@ def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, po
     def run(key, objective_fn, mean, params, reward_threshold, start, start_done=False,
             restart=None) -> SearchResult:
         carry = init(key, mean, params, start, start_done, restart)
-        carry = jax.lax.while_loop(
-            lambda c: (c.generation < max_generations) & ~c.done,
-            lambda c: generation(c, objective_fn, params, reward_threshold),
-            carry,
-        )
-        return _result(carry, pop_size, reward_threshold)
+        carry = _loop(generation, max_generations, carry, objective_fn, params,
+                      reward_threshold)
+        return search_result(carry, pop_size, reward_threshold)
 
     sigma0 = np.nan if sigma0 is None else validation.positive_float("sigma0", sigma0)
     default = SearchParams(jnp.float32(sigma0))

@@ -1,0 +1,86 @@
+"""A search that gives up near what PS knows, and a search from home that takes over.
+
+A search that starts from what PS knows (θ_PS, the nearest solved θ*, the hybrid
+search's best) can sit in a basin that holds no solution for τ: on the reaching task the
+solutions of one opening of the grid come in arm postures far apart, and a start in a
+posture that cannot reach τ creeps toward r_th until the generation cap
+(``benchmarks/README.md``, session 12). With ``LearnerConfig.fallback_window`` W, such a
+search gives up after generation g once its last W generations gained less than half the
+gap to r_th still left,
+
+    R*_g − R*_{g−W} < ½ · (r_th − R*_g),   R*_g: the task reward of its best after g,
+
+(the test of ``jaxps.search.base.closes_gap_slowly``), and the learner searches from home
+instead, with the task's σ₀, for the generations left under the cap: first over the
+task's subspace where ``subspace_generations`` is set (``jaxps.subspace``, its own
+generations), then in the full space. The best found by either is θ*. Every rollout
+counts: home's (1), stage one's, and the full-space generations of both searches.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxps import validation
+from jaxps.search import Search, SearchParams, SearchResult
+from jaxps.search.base import closes_gap_slowly, resume, search_result
+from jaxps.subspace import start_in_subspace
+from jaxps.tasks.base import Task, finite_or_worst
+
+PROGRESS = 0.5  # p of the give-up test (the restart rule's default)
+
+
+def check_window(window: int, search: Search) -> int:
+    """W, validated: a search is tested after W + 1 generations, below its cap."""
+    window = validation.positive_int("fallback_window", window)
+    if window >= search.max_generations - 1:
+        raise ValueError(f"fallback_window must be below the search's max_generations - 1 = "
+                         f"{search.max_generations - 1} (a search is tested after W + 1 "
+                         f"generations), got {window}")
+    return window
+
+
+def give_up_test(window: int, reward_threshold, active):
+    """stop(carry) -> () bool for ``jaxps.search.base.run_search``: the search gives up
+    (``active``: () bool, where the fallback applies)."""
+    def stop(carry):
+        return active & closes_gap_slowly(carry, carry.history, 0, window, PROGRESS,
+                                          reward_threshold)
+    return stop
+
+
+def search_from_home(task: Task, search: Search, subspace: Search | None, key, objective_fn,
+                     given_up: SearchResult, params: SearchParams, reward_threshold, due):
+    """The search from home after one that gave up (``due``: () bool; else ``given_up``
+    is returned unchanged and nothing is paid).
+
+    Args:
+        search: the full-space search; it goes on from ``given_up``'s generation count.
+        subspace: the two-stage search's first stage, or None (full space only).
+        objective_fn: thetas (N, F) -> (R_α (N,), R (N,)), the one ``given_up`` ran on.
+        params: the search's params from home (the task's σ₀).
+
+    Returns:
+        (SearchResult over both searches: the best of either, generations and restarts of
+        both, the fallback counted as a restart; stage one's rollouts; the home rollout).
+    """
+    k_stage, k_full = jax.random.split(key)
+    home = task.theta_home
+    obj_home, r_home = (finite_or_worst(v[0]) for v in objective_fn(home[None]))
+    (start, obj, r), solved, n_stage = start_in_subspace(
+        task, subspace, k_stage, objective_fn, (home, obj_home, r_home), params.sigma0,
+        reward_threshold, ~due)
+    carry = search.init(k_full, start, params, (obj, r), ~due | solved, (home, params))
+    # the best so far stays the given-up search's unless the new start beats it
+    keep = ~solved & (given_up.objective >= obj)
+    carry = carry._replace(
+        generation=given_up.n_generations, n_restarts=given_up.n_restarts + 1,
+        best_theta=jnp.where(keep, given_up.theta, carry.best_theta).astype(start.dtype),
+        best_objective=jnp.where(keep, given_up.objective, carry.best_objective),
+        best_reward=jnp.where(keep, given_up.reward, carry.best_reward),
+        history=given_up.best_reward_history.astype(carry.history.dtype))
+    carry = resume(search, carry, objective_fn, params, reward_threshold)
+    result = search_result(carry, search.pop_size, reward_threshold)
+    result = jax.tree.map(lambda a, b: jnp.where(due, a, b), result, given_up)
+    return result, jnp.where(due, n_stage, 0), jnp.int32(due)

@@ -1,0 +1,124 @@
+"""The fallback (``jaxps.fallback``): a search that stops closing its gap gives up, and
+the search from home (in two stages where the task has a subspace) takes over."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from _tiny import CONFIG, SEARCH, SKILL, TASK
+
+from jaxps import LearnerConfig, es_search, make_learner, make_params, make_task, nearest_skill
+from jaxps.bootstrap import regularized_objective
+from jaxps.fallback import give_up_test, search_from_home
+from jaxps.search import SearchParams
+from jaxps.search.base import run_search
+from jaxps.subspace import make_subspace_search
+
+F, THRESHOLD, WINDOW = 4, -1e-2, 10
+GOAL = np.array([0.0, 0.0, 0.3, -0.2])  # near home (0), off it in parameters 2 and 3 only
+
+
+def _reward(theta, tau):
+    """The goal near home (reward 0) and a local optimum of reward −0.5 at 3 · 1."""
+    return jnp.maximum(-jnp.sum((theta - GOAL) ** 2), -jnp.sum((theta - 3.0) ** 2) - 0.5)
+
+
+BASINS = make_task("two_basins", [0.0], [1.0], np.zeros(F), THRESHOLD, 0.1, reward=_reward,
+                   subspace=[2, 3])
+SEARCH_F = es_search(F, pop_size=8, max_generations=80, solved_first=True)
+OBJECTIVE = regularized_objective(BASINS, jnp.zeros(1), BASINS.theta_home, 0.0)
+
+
+def _gives_up_reference(history, start_reward, window, progress=0.5):
+    """NumPy: the first generation g after which R*_g − R*_{g−W} < p (r_th − R*_g), with
+    R*_0 the start's reward and R*_g = ``history[g − 1]`` (None: never)."""
+    rewards = np.concatenate([[start_reward], history])
+    for g in range(window + 1, len(rewards)):
+        gap = THRESHOLD - rewards[g]
+        if gap > 0 and rewards[g] - rewards[g - window] < progress * gap:
+            return g
+    return None
+
+
+def _given_up(key, theta0):
+    r0 = OBJECTIVE(theta0[None])[1][0]
+    stop = give_up_test(WINDOW, jnp.float32(THRESHOLD), jnp.bool_(True))
+    return run_search(SEARCH_F, key, OBJECTIVE, theta0, SearchParams(jnp.float32(0.05)),
+                      jnp.float32(THRESHOLD), (r0, r0), stop=stop), r0
+
+
+@pytest.mark.parametrize("two_stage", [False, True])
+def test_a_search_stuck_in_a_basin_gives_up_and_the_search_from_home_solves(key, two_stage):
+    theta0 = jnp.full((F,), 2.8)  # in the local basin: R* creeps toward −0.5
+    gave_up, r0 = jax.jit(lambda k: _given_up(k, theta0))(key)
+    r0 = float(r0)
+    g = int(gave_up.n_generations)
+    history = np.asarray(gave_up.best_reward_history)[:g]
+    assert g == _gives_up_reference(history, r0, WINDOW) < SEARCH_F.max_generations
+    assert not bool(gave_up.solved) and int(gave_up.n_rollouts) == 8 * g
+    stuck = jax.jit(lambda k: SEARCH_F.run(k, OBJECTIVE, theta0, SearchParams(
+        jnp.float32(0.05)), THRESHOLD, (r0, r0)))(key)
+    assert not bool(stuck.solved) and int(stuck.n_generations) == 80  # without it: capped
+    subspace = make_subspace_search(BASINS, 30, True) if two_stage else None
+    result, n_stage, n_home = jax.jit(lambda k: search_from_home(
+        BASINS, SEARCH_F, subspace, k, OBJECTIVE, gave_up, SearchParams(jnp.float32(0.1)),
+        jnp.float32(THRESHOLD), jnp.bool_(True)))(key)
+    assert bool(result.solved) and int(n_home) == 1 and int(result.n_restarts) == 1
+    theta = np.asarray(result.theta)
+    np.testing.assert_allclose(float(result.reward), -np.sum((theta - GOAL) ** 2), rtol=1e-5)
+    # the generation count goes on from the given-up search's, within the same cap
+    assert g <= int(result.n_generations) <= SEARCH_F.max_generations
+    assert int(result.n_rollouts) == 8 * int(result.n_generations)
+    np.testing.assert_array_equal(np.asarray(result.best_reward_history)[:g], history)
+    if two_stage:  # the goal is off home in the subspace alone: stage one solves it
+        pop = subspace.pop_size
+        assert 0 < int(n_stage) <= 30 * pop and int(n_stage) % pop == 0
+        assert int(result.n_generations) == g
+        np.testing.assert_array_equal(theta[:2], [0.0, 0.0])
+    else:
+        assert int(n_stage) == 0 and int(result.n_generations) > g
+
+
+def test_a_fallback_that_is_not_due_changes_nothing_and_costs_nothing(key):
+    gave_up, _ = jax.jit(lambda k: _given_up(k, jnp.full((F,), 2.8)))(key)
+    result, n_stage, n_home = jax.jit(lambda k: search_from_home(
+        BASINS, SEARCH_F, make_subspace_search(BASINS, 30, True), k, OBJECTIVE, gave_up,
+        SearchParams(jnp.float32(0.1)), jnp.float32(THRESHOLD), jnp.bool_(False)))(key)
+    for a, b in zip(result, gave_up, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert int(n_stage) == 0 and int(n_home) == 0
+    # and a search that is not to give up (active False) runs to its cap
+    r0 = OBJECTIVE(jnp.full((1, F), 2.8))[1][0]
+    res = jax.jit(lambda k: run_search(
+        SEARCH_F, k, OBJECTIVE, jnp.full((F,), 2.8), SearchParams(jnp.float32(0.05)),
+        jnp.float32(THRESHOLD), (r0, r0),
+        stop=give_up_test(WINDOW, jnp.float32(THRESHOLD), jnp.bool_(False))))(key)
+    assert int(res.n_generations) == SEARCH_F.max_generations
+
+
+def test_the_learner_falls_back_where_ps_points_into_the_wrong_basin(key):
+    """A skill that, once it knows something, points into the local basin (2.8 · 1): each
+    later search from θ_PS gives up and the search from home solves its task; the first
+    (PS empty: from home) never falls back. Every rollout is counted."""
+    base = nearest_skill(BASINS, capacity=4)
+    wrong = base._replace(predict=lambda state, tau: jnp.where(state.count > 0, 2.8, 0.0)
+                          * jnp.ones(F))
+    config = LearnerConfig(n_train_tasks=4, n_eval_tasks=2, fallback_window=WINDOW)
+    learner = make_learner(BASINS, config, wrong, SEARCH_F)
+    _, hist = jax.jit(learner.run)(key, make_params(learner, sigma0=0.1))
+    restarts, generations = np.asarray(hist.restarts), np.asarray(hist.generations)
+    np.testing.assert_array_equal(restarts, [0, 1, 1, 1])
+    # a fallback's θ* is the task's solution, but PS does not learn it (another basin)
+    np.testing.assert_array_equal(hist.consolidated, [True, False, False, False])
+    assert np.all(np.asarray(hist.r_opt) >= THRESHOLD) and np.all(generations < 80)
+    # both searches' generations, θ_PS's check, home's check and stage one
+    np.testing.assert_array_equal(hist.rollouts, generations * 8 + 1 + restarts
+                                  + np.asarray(hist.subspace_rollouts))
+    assert np.all(np.asarray(hist.subspace_rollouts) == 0)  # subspace_generations unset
+
+
+def test_bad_fallback_windows_are_refused():
+    for bad, match in ((0, "fallback_window"), (39, "below the search's max_generations"),
+                       (2.5, "fallback_window")):
+        with pytest.raises((TypeError, ValueError), match=match):
+            make_learner(TASK, CONFIG._replace(fallback_window=bad), SKILL, SEARCH)
