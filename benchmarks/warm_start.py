@@ -39,8 +39,9 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
   ``jaxps.subspace``); only for tasks that have one (not the planar arm);
 * ``fallback``: a search that does not start from home gives up once its last 80
   generations gained less than half the gap to r_th still left, and the search from home
-  (task's σ₀; in two stages where the learner has ``subspace``) takes over with the
-  generations left (``LearnerConfig.fallback_window``, ``jaxps.fallback``);
+  (task's σ₀; in two stages where the learner has ``subspace_generations``; the full
+  space with the generations left under the cap) takes over; its θ* goes into the memory
+  of solved tasks, not PS (``LearnerConfig.fallback_window``, ``jaxps.fallback``);
 * ``small_manifold``: ``hybrid`` with Nλ = 4 and σ₀ 5 % of the box (``EFFICIENT``'s);
 * ``hybrid_uncertainty``: the hybrid search with σ₀ from the skill's uncertainty;
 * ``tiled``: the preset's skill, one copy per cell of a 2 × … × 2 grid over the task box

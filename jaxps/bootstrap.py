@@ -106,9 +106,13 @@ class LearnerConfig(NamedTuple):
         fallback_window: W: a search that does not start from home (PS knows something
             at τ) gives up once its last W generations gained less than half the gap to
             r_th still left, and the learner searches from home instead, with the task's
-            σ₀ and the generations left under the cap (in two stages where
-            ``subspace_generations`` is set); θ* is the best of both (``jaxps.fallback``;
-            ``TaskRecord.restarts`` counts it). None (default, the seed): off.
+            σ₀ (in two stages where ``subspace_generations`` is set: stage one its own
+            generations, then the full space for the generations left under the cap);
+            θ* is the best of both (``jaxps.fallback``; ``TaskRecord.restarts`` counts
+            it). A search its own restart rule restarted does not give up. A θ* the
+            fallback found goes into the memory of solved tasks (``start_from_nearest``),
+            not into PS (its record says ``consolidated`` False). None (default, the
+            seed): off.
 
     "PS knows nothing at τ": the skill's ``count(state, τ)`` is 0 (a tiled skill counts
     τ's own cell), or, for a skill without ``count``, no search has been consolidated.
@@ -176,13 +180,13 @@ class TaskRecord(NamedTuple):
     """What happened on one training task; ``run`` stacks these to (n_tasks, ...)."""
 
     tau: jax.Array  # (E,) the training task
-    rollouts: jax.Array  # () int32, all: search + 1 for the PS check (+1 for home) +
-    # manifold + subspace
+    rollouts: jax.Array  # () int32, all: search + 1 for the PS check (+1 for home, +1 for
+    # the nearest θ*, +1 for home before a fallback) + manifold + subspace
     generations: jax.Array  # () int32
     sigma0: jax.Array  # () initial step size of the search
     from_home: jax.Array  # () bool, the search started at home (``start_from_home``)
     from_nearest: jax.Array  # () bool, ... at the nearest solved θ* (``start_from_nearest``)
-    restarts: jax.Array  # () int32, restarts of the search
+    restarts: jax.Array  # () int32, restarts of the search (+1 for a fallback from home)
     manifold_rollouts: jax.Array  # () int32, rollouts of the hybrid search's first stage
     subspace_rollouts: jax.Array  # () int32, rollouts of the two-stage search's stage one
     r_ps: jax.Array  # () task reward of θ_PS
@@ -545,7 +549,8 @@ def _search_from_ps(parts: _Parts, key, state: LearnerState, tau, params: Learne
     k_manifold, key = (None, key) if parts.manifold is None else jax.random.split(key)
     k_subspace, key = (None, key) if parts.subspace is None else jax.random.split(key)
     # the fallback's key leaves the search's own: nothing changes until a search gives up
-    k_fallback = None if config.fallback_window is None else jax.random.fold_in(key, 1)
+    # (fold_in(key, 1) would be split(key)[1], the search's first key)
+    k_fallback = None if config.fallback_window is None else jax.random.fold_in(key, 7)
     theta_ps = parts.predict(state, tau)
     empty = _knows_nothing(skill, state, tau)
     alpha = _alpha(config, empty, params.alpha)

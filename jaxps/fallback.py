@@ -10,11 +10,22 @@ gap to r_th still left,
 
     R*_g − R*_{g−W} < ½ · (r_th − R*_g),   R*_g: the task reward of its best after g,
 
-(the test of ``jaxps.search.base.closes_gap_slowly``), and the learner searches from home
-instead, with the task's σ₀, for the generations left under the cap: first over the
-task's subspace where ``subspace_generations`` is set (``jaxps.subspace``, its own
-generations), then in the full space. The best found by either is θ*. Every rollout
-counts: home's (1), stage one's, and the full-space generations of both searches.
+(the test of ``jaxps.search.base.closes_gap_slowly``; a search that its own restart
+rule has restarted does not give up), and the learner searches from home instead, with
+the task's σ₀: first over the task's subspace where ``subspace_generations`` is set
+(``jaxps.subspace``, its own generations), then in the full space for the generations
+left under the cap. θ* is the new search's best if it solves τ or scores at least the
+given-up best's objective, else the given-up best. Every rollout counts: home's (1,
+also where ``start_from_home`` rolled it out already), stage one's, and the full-space
+generations of both searches; the fallback counts as one of the search's restarts in
+the record (not against the restart rule's ``max_restarts``).
+
+A θ* the fallback found solves τ, and it goes into the memory of solved tasks behind
+``start_from_nearest`` (a later target nearby starts from it), but not into PS: it lies
+in another basin than the one PS knows at τ, and one readout blending both loses
+held-out success (reaching, probes of a first version, two sets of 16 seeds: 0.525 in
+both where PS did not learn it, 0.475 in both where it did; ``benchmarks/README.md``,
+session 12).
 """
 
 from __future__ import annotations
@@ -43,27 +54,31 @@ def check_window(window: int, search: Search) -> int:
 
 def give_up_test(window: int, reward_threshold, active):
     """stop(carry) -> () bool for ``jaxps.search.base.run_search``: the search gives up
-    (``active``: () bool, where the fallback applies)."""
+    (``active``: () bool, where the fallback applies; a search that its own restart rule
+    has restarted, at home, does not give up)."""
     def stop(carry):
-        return active & closes_gap_slowly(carry, carry.history, 0, window, PROGRESS,
-                                          reward_threshold)
+        return active & (carry.n_restarts == 0) & closes_gap_slowly(
+            carry, carry.history, 0, window, PROGRESS, reward_threshold)
     return stop
 
 
 def search_from_home(task: Task, search: Search, subspace: Search | None, key, objective_fn,
                      given_up: SearchResult, params: SearchParams, reward_threshold, due):
     """The search from home after one that gave up (``due``: () bool; else ``given_up``
-    is returned unchanged and nothing is paid).
+    is returned unchanged and no rollout is counted).
 
     Args:
-        search: the full-space search; it goes on from ``given_up``'s generation count.
+        search: the full-space search; it goes on from ``given_up``'s generation count
+            (its own restart rule, if any, tests the new run from there).
         subspace: the two-stage search's first stage, or None (full space only).
         objective_fn: thetas (N, F) -> (R_α (N,), R (N,)), the one ``given_up`` ran on.
         params: the search's params from home (the task's σ₀).
 
     Returns:
-        (SearchResult over both searches: the best of either, generations and restarts of
-        both, the fallback counted as a restart; stage one's rollouts; the home rollout).
+        (SearchResult over both searches: θ* the new search's best if it solves τ or
+        scores at least the given-up best's objective, else the given-up best;
+        generations of both; restarts of both + 1 for the fallback; stage one's rollouts;
+        the home rollout).
     """
     k_stage, k_full = jax.random.split(key)
     home = task.theta_home
@@ -72,15 +87,14 @@ def search_from_home(task: Task, search: Search, subspace: Search | None, key, o
         task, subspace, k_stage, objective_fn, (home, obj_home, r_home), params.sigma0,
         reward_threshold, ~due)
     carry = search.init(k_full, start, params, (obj, r), ~due | solved, (home, params))
-    # the best so far stays the given-up search's unless the new start beats it
-    keep = ~solved & (given_up.objective >= obj)
-    carry = carry._replace(
-        generation=given_up.n_generations, n_restarts=given_up.n_restarts + 1,
-        best_theta=jnp.where(keep, given_up.theta, carry.best_theta).astype(start.dtype),
-        best_objective=jnp.where(keep, given_up.objective, carry.best_objective),
-        best_reward=jnp.where(keep, given_up.reward, carry.best_reward),
-        history=given_up.best_reward_history.astype(carry.history.dtype))
-    carry = resume(search, carry, objective_fn, params, reward_threshold)
-    result = search_result(carry, search.pop_size, reward_threshold)
+    g = given_up.n_generations
+    carry = carry._replace(generation=g, run_start=g, n_restarts=given_up.n_restarts,
+                           history=given_up.best_reward_history.astype(carry.history.dtype))
+    new = search_result(resume(search, carry, objective_fn, params, reward_threshold),
+                        search.pop_size, reward_threshold)
+    take = new.solved | (new.objective >= given_up.objective)  # the given-up one missed
+    best = jax.tree.map(lambda a, b: jnp.where(take, a, b), new, given_up)
+    result = new._replace(theta=best.theta, objective=best.objective, reward=best.reward,
+                          solved=best.solved, n_restarts=new.n_restarts + 1)
     result = jax.tree.map(lambda a, b: jnp.where(due, a, b), result, given_up)
     return result, jnp.where(due, n_stage, 0), jnp.int32(due)

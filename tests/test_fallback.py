@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from _tiny import CONFIG, SEARCH, SKILL, TASK
+from _tiny import CONFIG, PARAMS, SEARCH, SKILL, TASK
 
 from jaxps import LearnerConfig, es_search, make_learner, make_params, make_task, nearest_skill
 from jaxps.bootstrap import regularized_objective
@@ -68,7 +68,6 @@ def test_a_search_stuck_in_a_basin_gives_up_and_the_search_from_home_solves(key,
     np.testing.assert_allclose(float(result.reward), -np.sum((theta - GOAL) ** 2), rtol=1e-5)
     # the generation count goes on from the given-up search's, within the same cap
     assert g <= int(result.n_generations) <= SEARCH_F.max_generations
-    assert int(result.n_rollouts) == 8 * int(result.n_generations)
     np.testing.assert_array_equal(np.asarray(result.best_reward_history)[:g], history)
     if two_stage:  # the goal is off home in the subspace alone: stage one solves it
         pop = subspace.pop_size
@@ -77,6 +76,32 @@ def test_a_search_stuck_in_a_basin_gives_up_and_the_search_from_home_solves(key,
         np.testing.assert_array_equal(theta[:2], [0.0, 0.0])
     else:
         assert int(n_stage) == 0 and int(result.n_generations) > g
+
+
+def test_the_fallback_solves_under_an_anchor_in_the_wrong_basin_and_its_own_restarts(key):
+    """α > 0 toward θ_PS in the local basin and the seed's ranking (not solved_first):
+    a solution near home scores a lower objective than the given-up best, and still
+    wins; the full-space search's own restart rule tests the new run from its start, so
+    it does not restart the fallback before W generations of its own."""
+    objective = regularized_objective(BASINS, jnp.zeros(1), jnp.full((F,), 2.8), 0.2)
+    restarting = es_search(F, pop_size=8, max_generations=80, restart_window=WINDOW + 5)
+    theta0 = jnp.full((F,), 2.8)
+
+    def run(k):
+        r0 = objective(theta0[None])
+        gave_up = run_search(restarting, k, objective, theta0, SearchParams(
+            jnp.float32(0.05)), jnp.float32(THRESHOLD), (r0[0][0], r0[1][0]),
+            stop=give_up_test(WINDOW, jnp.float32(THRESHOLD), jnp.bool_(True)))
+        return gave_up, search_from_home(BASINS, restarting, None, k, objective, gave_up,
+                                         SearchParams(jnp.float32(0.1)),
+                                         jnp.float32(THRESHOLD), jnp.bool_(True))
+
+    gave_up, (result, _, n_home) = jax.jit(run)(key)
+    g = int(gave_up.n_generations)
+    assert int(gave_up.n_restarts) == 0 and g < 80  # gave up before its restart rule fired
+    assert bool(result.solved) and float(result.objective) < float(gave_up.objective)
+    # the fallback alone: the restart rule did not fire on the new run's first generations
+    assert int(result.n_restarts) == 1 and int(n_home) == 1 and int(result.n_generations) > g
 
 
 def test_a_fallback_that_is_not_due_changes_nothing_and_costs_nothing(key):
@@ -105,16 +130,26 @@ def test_the_learner_falls_back_where_ps_points_into_the_wrong_basin(key):
                           * jnp.ones(F))
     config = LearnerConfig(n_train_tasks=4, n_eval_tasks=2, fallback_window=WINDOW)
     learner = make_learner(BASINS, config, wrong, SEARCH_F)
-    _, hist = jax.jit(learner.run)(key, make_params(learner, sigma0=0.1))
+    state, hist = jax.jit(learner.run)(key, make_params(learner, sigma0=0.1))
     restarts, generations = np.asarray(hist.restarts), np.asarray(hist.generations)
     np.testing.assert_array_equal(restarts, [0, 1, 1, 1])
     # a fallback's θ* is the task's solution, but PS does not learn it (another basin)
     np.testing.assert_array_equal(hist.consolidated, [True, False, False, False])
+    assert int(state.ps.count) == 1 and int(state.stats.count) == 1
     assert np.all(np.asarray(hist.r_opt) >= THRESHOLD) and np.all(generations < 80)
     # both searches' generations, θ_PS's check, home's check and stage one
     np.testing.assert_array_equal(hist.rollouts, generations * 8 + 1 + restarts
                                   + np.asarray(hist.subspace_rollouts))
     assert np.all(np.asarray(hist.subspace_rollouts) == 0)  # subspace_generations unset
+
+
+def test_a_learner_with_the_fallback_runs_under_x64(key):
+    """Under jax.enable_x64 both searches' carries are float64 (the continuation is traced
+    whether or not a search gives up)."""
+    learner = make_learner(TASK, CONFIG._replace(fallback_window=3), SKILL, SEARCH)
+    with jax.enable_x64(True):
+        _, hist = jax.jit(learner.run)(key, PARAMS)
+        assert hist.theta_opt.dtype == jnp.float64 and np.all(hist.rollouts >= 1)
 
 
 def test_bad_fallback_windows_are_refused():

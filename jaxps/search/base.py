@@ -169,7 +169,8 @@ class RestartRule(NamedTuple):
 def closes_gap_slowly(carry: SearchCarry, rewards, since, window: int, progress: float,
                       reward_threshold):
     """() bool: R*_g − R*_{g−W} < p · (r_th − R*_g) after generation g, with R* = ``rewards``
-    (G,) (the best task reward after each generation), once more than W generations ran
+    (G,), a task reward after each generation (``run_rewards``: the run's highest;
+    ``history``: that of the best by objective), once more than W generations ran
     since generation ``since`` and while the task is not solved. All −inf (every rollout
     blew up) compares False."""
     g = carry.generation
