@@ -84,7 +84,8 @@ def test_a_run_identity_leaves_out_unset_options():
     setting = get_experiment("planar-arm").setting(True)
     config = _parts(setting)["config"]
     assert set(config) == set(LearnerConfig._fields) - {"manifold_pop_size", "search_shape",
-                                                   "hindsight", "subspace_generations"}
+                                                   "hindsight", "subspace_generations",
+                                                   "fallback_window"}
     assert config["n_train_tasks"] == setting.config.n_train_tasks
     set_once = dataclasses.replace(setting, config=setting.config._replace(manifold_pop_size=4))
     assert _parts(set_once)["config"]["manifold_pop_size"] == 4
@@ -92,5 +93,6 @@ def test_a_run_identity_leaves_out_unset_options():
     assert _parts(off) == _parts(setting)  # a switch left off is unset too
     reaching = _parts(get_experiment("reaching").setting(True, efficient=True))["config"]
     assert reaching["subspace_generations"] == 60 and "hindsight" not in reaching
+    assert reaching["fallback_window"] == 80
     efficient = get_experiment("planar-arm").setting(True, efficient=True)
     assert _parts(efficient)["config"]["hindsight"] is True  # older --efficient runs differ
