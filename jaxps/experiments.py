@@ -153,7 +153,7 @@ _REACHING_SEARCH = {"name": "cma_es", "max_generations": 200}
 # (``jaxps.subspace``): the first search of each opening costs about half as much (16
 # seeds, total 10,228 -> 7,768; benchmarks/README.md, "Session 11"); and a search from
 # PS's side that stops closing its gap for 80 generations gives up for the search from
-# home (``jaxps.fallback``): capped searches on targets scratch solves 12 -> 4 and 4 -> 3
+# home (``jaxps.fallback``): capped searches on targets scratch solves 12 -> 6 and 4 -> 3
 # in two sets of 16 seeds, the totals within the noise ("Session 12")
 _REACHING_TILED = {"name": "tiled", "cells": [2, 2], "n_hidden": 50}
 _REACHING_POLISH = {"polish_generations": 3}
