@@ -628,9 +628,10 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
         theta_ps, r_ps, u_tau, sigma, source, (start, empty), result, checks, stages = (
             _search_from_ps(parts, k_search, state, tau, params))
         solved = result.reward >= params.reward_threshold  # seed line 11
+        fell_back = stages[2]  # a fallback's θ* goes into the memory alone
         state = _consolidate(parts, state._replace(key=key), solved, tau, result,
-                             theta_ps, u_tau, params, stages[2])
-        consolidate = solved & ~stages[2]  # a fallback's θ* goes into the memory alone
+                             theta_ps, u_tau, params, fell_back)
+        consolidate = solved & ~fell_back  # what PS learned
         state = state._replace(shape=_learn_shape(config, state.shape, consolidate & ~empty,
                                                   result, start))
         success, error = evaluate(task, predict, state, eval_taus)
