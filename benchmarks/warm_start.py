@@ -39,9 +39,10 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
   ``jaxps.subspace``); only for tasks that have one (not the planar arm);
 * ``fallback``: a search that does not start from home gives up once its last 80
   generations gained less than half the gap to r_th still left, and the search from home
-  (task's σ₀; in two stages where the learner has ``subspace_generations``; the full
-  space with the generations left under the cap) takes over; its θ* goes into the memory
-  of solved tasks, not PS (``LearnerConfig.fallback_window``, ``jaxps.fallback``);
+  (task's σ₀, on R alone since session 13; in two stages where the learner has
+  ``subspace_generations``; the full space with the generations left under the cap)
+  takes over; its θ* goes into the memory of solved tasks, not PS
+  (``LearnerConfig.fallback_window``, ``jaxps.fallback``);
 * ``small_manifold``: ``hybrid`` with Nλ = 4 and σ₀ 5 % of the box (``EFFICIENT``'s);
 * ``hybrid_uncertainty``: the hybrid search with σ₀ from the skill's uncertainty;
 * ``tiled``: the preset's skill, one copy per cell of a 2 × … × 2 grid over the task box
@@ -63,6 +64,13 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
 * ``efficient_s9``: ``efficient`` without hindsight labels (session 9's);
 * ``efficient_s10``: ``efficient`` without the two-stage search (session 10's);
 * ``efficient_s11``: ``efficient`` without the fallback (session 11's);
+* ``efficient_shared_cap``: ``efficient`` with a fallback that has the generations left
+  under the cap, not a cap of its own (``LearnerConfig.fallback_own_cap``; session 12's
+  fallback, but on R alone);
+* ``efficient_after_subspace``: ``efficient`` where a two-stage search from home may fall
+  back too, to the full-space search from home (``LearnerConfig.fallback_after_subspace``);
+* ``efficient_polish3``: ``efficient`` with 3 generations of polish (reaching's before
+  session 13; its preset has 1);
 * ``efficient_s7``: session 7's ``--efficient`` (``hybrid``'s first stage, the default Nλ);
 * ``efficient_s4``: the reaching ``--efficient`` before ``alpha_once`` and
   ``solved_first`` (warm_starts + hybrid + tiled; on today's code, which also skips the
@@ -100,6 +108,7 @@ from jaxps import (  # noqa: E402
 
 SUBSPACE_GENERATIONS = 60  # the reaching preset's (probes: 30 / 60 / 100 generations)
 FALLBACK_WINDOW = 80  # W of fallback, the reaching preset's (probes: 40 / 60 / 80)
+NO_FALLBACK = {"fallback_window": None, "fallback_own_cap": None}  # sessions before 12
 SHAPE_WEIGHT = 0.95  # w of search_shape (reaching probes: 0.5–0.95 within the noise)
 VARIANTS = {
     "seed": ({}, {}),
@@ -131,25 +140,28 @@ VARIANTS = {
     # the reaching --efficient of session 5 (no nearest start; on today's code, which
     # decides "PS knows nothing at τ" per cell of a tiled skill)
     "efficient_s5": ("efficient", {"start_from_nearest": False, "hindsight": None,
-                                   "subspace_generations": None, "fallback_window": None},
-                     {}),
+                                   "subspace_generations": None, **NO_FALLBACK}, {}),
     "efficient_restarts": ("efficient", {}, {"restart_window": 40, "max_restarts": 1}),
     # session 7's --efficient: the first stage of hybrid, the search's default Nλ
     "efficient_s7": ("efficient", {k: LearnerConfig._field_defaults[k]
                                    for k in ("manifold_pop_size", "manifold_sigma",
                                              "hindsight", "subspace_generations",
-                                             "fallback_window")},
+                                             *NO_FALLBACK)},
                      {"pop_size": None}),  # the presets' own Nλ: es_search's default
     "efficient_shape": ("efficient", {"search_shape": SHAPE_WEIGHT}, {}),
     "efficient_hindsight": ("efficient", {"hindsight": True}, {}),
     # session 9's --efficient (the planar arm's has hindsight labels since session 10)
     "efficient_s9": ("efficient", {"hindsight": None, "subspace_generations": None,
-                                   "fallback_window": None}, {}),
+                                   **NO_FALLBACK}, {}),
     # session 10's --efficient (reaching's has the two-stage search since session 11)
-    "efficient_s10": ("efficient", {"subspace_generations": None, "fallback_window": None},
-                      {}),
+    "efficient_s10": ("efficient", {"subspace_generations": None, **NO_FALLBACK}, {}),
     # session 11's --efficient (reaching's has the fallback from home since session 12)
-    "efficient_s11": ("efficient", {"fallback_window": None}, {}),
+    "efficient_s11": ("efficient", NO_FALLBACK, {}),
+    # session 13's fallback (on R alone) without its own cap: the generations left
+    "efficient_shared_cap": ("efficient", {"fallback_own_cap": None}, {}),
+    "efficient_after_subspace": ("efficient", {"fallback_after_subspace": True}, {}),
+    # the reaching preset's polish before session 13 (3 generations, not 1)
+    "efficient_polish3": ("efficient", {}, {"polish_generations": 3}),
     # session 4's reaching --efficient, for a before/after on one table
     "efficient_s4": ({"sigma0_rule": "uncertainty", "start_from_home": True,
                       "manifold_generations": 5}, {"polish_generations": 3}, "tiled"),
@@ -162,6 +174,11 @@ def tiled_skill(setting) -> dict:
     dim = tasks.make(**setting.task).task_dim
     return {**setting.skill, "name": "tiled", "cells": [2] * dim,
             "base": setting.skill.get("name", "elm")}
+
+
+def _needs_subspace(config) -> bool:
+    """Whether a variant's learner options need ``Task.subspace`` (the two-stage search)."""
+    return bool(config.subspace_generations or config.fallback_after_subspace)
 
 
 def variant_setting(base, name: str):
@@ -235,7 +252,7 @@ def main(argv=None):
     if args.variants is None:  # the two-stage search needs a task with a subspace
         has_subspace = tasks.make(**task_spec).subspace is not None
         args.variants = [v for v in VARIANTS if has_subspace
-                         or not variant_setting(base, v).config.subspace_generations]
+                         or not _needs_subspace(variant_setting(base, v).config)]
     n_tasks = args.tasks or (30 if args.quick else base.config.n_train_tasks)
     base = dataclasses.replace(base, task=task_spec,
                                config=base.config._replace(n_train_tasks=n_tasks))

@@ -32,7 +32,7 @@ import numpy as np
 from jaxps import search as searches
 from jaxps import skills, validation
 from jaxps.elm import as_task
-from jaxps.fallback import check_window, give_up_test, search_from_home
+from jaxps.fallback import check_fallback, give_up_test, search_from_home
 from jaxps.manifold import make_manifold_search, start_on_manifold
 from jaxps.search import Search, SearchParams, SearchResult, es_search
 from jaxps.search.base import run_search
@@ -106,13 +106,22 @@ class LearnerConfig(NamedTuple):
         fallback_window: W: a search that does not start from home (PS knows something
             at τ) gives up once its last W generations gained less than half the gap to
             r_th still left, and the learner searches from home instead, with the task's
-            σ₀ (in two stages where ``subspace_generations`` is set: stage one its own
-            generations, then the full space for the generations left under the cap);
-            θ* is the best of both (``jaxps.fallback``; ``TaskRecord.restarts`` counts
-            it). A search its own restart rule restarted does not give up. A θ* the
-            fallback found goes into the memory of solved tasks (``start_from_nearest``),
-            not into PS (its record says ``consolidated`` False). None (default, the
-            seed): off.
+            σ₀, on the task reward alone (no pull toward θ_PS), in two stages where
+            ``subspace_generations`` is set: stage one its own generations, then the
+            full space for the generations left under the cap; θ* is the best of both
+            (``jaxps.fallback``; ``TaskRecord.restarts`` counts it). A search its own
+            restart rule restarted does not give up. A θ* the fallback found goes into
+            the memory of solved tasks (``start_from_nearest``), not into PS (its record
+            says ``consolidated`` False). None (default, the seed): off.
+        fallback_after_subspace: True: a two-stage search from home may give up too (the
+            same test, after stage one); its fallback is the full-space search from home,
+            without stage one, and its θ* is consolidated as any (PS knew nothing at τ,
+            or home beat θ_PS). Needs ``fallback_window`` and ``subspace_generations``.
+            None (default) or False: off.
+        fallback_own_cap: True: the fallback's full-space search gets a cap of its own
+            (the search's ``max_generations``), so that a task may run up to twice the cap
+            in all; None (default) or False: the generations left under the cap. Needs
+            ``fallback_window``.
 
     "PS knows nothing at τ": the skill's ``count(state, τ)`` is 0 (a tiled skill counts
     τ's own cell), or, for a skill without ``count``, no search has been consolidated.
@@ -137,15 +146,18 @@ class LearnerConfig(NamedTuple):
     hindsight: bool | None = None
     subspace_generations: int | None = None
     fallback_window: int | None = None
+    fallback_after_subspace: bool | None = None
+    fallback_own_cap: bool | None = None
 
 
 def config_data(config: LearnerConfig) -> dict:
     """The options as JSON-able data, without those whose default is None while they are
     unset (None, or False for a switch): adding such an option changes neither the run
     identity of a run that leaves it unset, nor what its skill file asks of the jaxps that
-    reads it."""
+    reads it. A NumPy scalar (e.g. ``np.int64(50)``) becomes its Python number."""
     unset = {k for k, v in LearnerConfig._field_defaults.items() if v is None}
-    return {k: v for k, v in config._asdict().items()
+    return {k: v.item() if isinstance(v, np.generic) else v
+            for k, v in config._asdict().items()
             if not (k in unset and (v is None or v is False))}
 
 
@@ -362,15 +374,12 @@ def _check_parts(task: Task, skill: Skill, search: Search, config: LearnerConfig
     if config.search_shape is not None and not validation.positive_float(
             "search_shape", config.search_shape, allow_zero=True) < 1.0:
         raise ValueError(f"search_shape must be in [0, 1), got {config.search_shape!r}")
-    if not (config.hindsight is None or isinstance(config.hindsight, bool)):  # JSON-able
-        raise ValueError(f"hindsight must be True, False or None (a Python bool), got "
-                         f"{config.hindsight!r} ({type(config.hindsight).__name__})")
-    if config.hindsight:
+    if validation.switch("hindsight", config.hindsight):
         _check_outcome(task)
     if config.subspace_generations is not None:
         validation.positive_int("subspace_generations", config.subspace_generations, minimum=0)
-    if config.fallback_window is not None:
-        check_window(config.fallback_window, search)
+    check_fallback(config.fallback_window, search, config.subspace_generations,
+                   config.fallback_after_subspace, config.fallback_own_cap)
     if search.num_dims != task.num_params:
         raise ValueError(f"search is for F={search.num_dims} but the task has "
                          f"F={task.num_params} policy parameters")
@@ -569,19 +578,24 @@ def _search_from_ps(parts: _Parts, key, state: LearnerState, tau, params: Learne
         task, parts.subspace, k_subspace, objective_fn, (start, obj_start, r_start), sigma,
         threshold, skip, (source == START_HOME) | empty)  # θ_PS is home where PS is empty
     near = (source != START_HOME) & ~empty  # a search that may give up (``fallback``)
+    # with fallback_after_subspace, a two-stage search from home may give up too
+    from_subspace = (~near if parts.subspace is not None and config.fallback_after_subspace
+                     else jnp.bool_(False))
     stop = (None if config.fallback_window is None else
-            give_up_test(config.fallback_window, threshold, near))
+            give_up_test(config.fallback_window, threshold, near | from_subspace))
     result = _run_shaped(parts.search, config.search_shape, state.shape, ~empty, key,
                          objective_fn, start, params.search._replace(sigma0=sigma), threshold,
                          (obj_start, r_start), skip, (task.theta_home, params.search), stop)
     fell_back = jnp.bool_(False)
     if stop is not None:
-        fell_back = near & ~skip & ~result.solved & (
+        due = (near | from_subspace) & ~skip & ~result.solved & (
             result.n_generations < parts.search.max_generations)
-        result, n_stage, n_home = search_from_home(
-            task, parts.search, parts.subspace, k_fallback, objective_fn, result,
-            params.search, threshold, fell_back)
+        result, n_stage, n_home = search_from_home(  # on R alone, as from scratch
+            task, parts.search, parts.subspace, k_fallback,
+            regularized_objective(task, tau, task.theta_home, 0.0), result,
+            params.search, threshold, due, near, bool(config.fallback_own_cap))
         n_subspace, checks = n_subspace + n_stage, checks + n_home
+        fell_back = due & near  # from PS's side to home: another basin than PS's
     return (theta_ps, r_ps, u_tau, sigma, source, (start, empty), result, checks,
             (n_manifold, n_subspace, fell_back))
 

@@ -12,15 +12,22 @@ gap to r_th still left,
 
 (the test of ``jaxps.search.base.closes_gap_slowly``; a search that its own restart
 rule has restarted does not give up), and the learner searches from home instead, with
-the task's σ₀: first over the task's subspace where ``subspace_generations`` is set
-(``jaxps.subspace``, its own generations), then in the full space for the generations
-left under the cap. θ* is the new search's best if it solves τ or scores at least the
-given-up best's objective, else the given-up best. Every rollout counts: home's (1,
-also where ``start_from_home`` rolled it out already), stage one's, and the full-space
-generations of both searches; the fallback counts as one of the search's restarts in
-the record (not against the restart rule's ``max_restarts``).
+the task's σ₀ and on the task reward R alone, as a search from scratch does (R_α's pull
+toward θ_PS, α‖θ − θ_PS‖, would draw it back to the basin it left: on reaching α = 1e-3
+times a few radians outweighs r_th = −9e-4): first over the task's subspace where
+``subspace_generations`` is set (``jaxps.subspace``, its own generations), then in the
+full space for the generations left under the cap (``fallback_own_cap``: a cap of its
+own). θ* is the new search's best if it solves τ or reaches at least the given-up best's
+task reward, else the given-up best. Every rollout counts: home's (1, also where
+``start_from_home`` rolled it out already), stage one's, and the full-space generations
+of both searches; the fallback counts as one of the search's restarts in the record
+(not against the restart rule's ``max_restarts``).
 
-A θ* the fallback found solves τ, and it goes into the memory of solved tasks behind
+With ``fallback_after_subspace``, a two-stage search from home gives up by the same
+test too, and its fallback is the full-space search from home (without stage one).
+
+A θ* the fallback from PS's side found solves τ, and it goes into the memory of solved
+tasks behind
 ``start_from_nearest`` (a later target nearby starts from it), but not into PS: it lies
 in another basin than the one PS knows at τ, and one readout blending both loses
 held-out success (reaching, probes of a first version, two sets of 16 seeds: 0.525 in
@@ -35,21 +42,29 @@ import jax.numpy as jnp
 
 from jaxps import validation
 from jaxps.search import Search, SearchParams, SearchResult
-from jaxps.search.base import closes_gap_slowly, resume, search_result
+from jaxps.search.base import check_window, closes_gap_slowly, resume, search_result
 from jaxps.subspace import start_in_subspace
 from jaxps.tasks.base import Task, finite_or_worst
 
 PROGRESS = 0.5  # p of the give-up test (the restart rule's default)
 
 
-def check_window(window: int, search: Search) -> int:
-    """W, validated: a search is tested after W + 1 generations, below its cap."""
-    window = validation.positive_int("fallback_window", window)
-    if window >= search.max_generations - 1:
-        raise ValueError(f"fallback_window must be below the search's max_generations - 1 = "
-                         f"{search.max_generations - 1} (a search is tested after W + 1 "
-                         f"generations), got {window}")
-    return window
+def check_fallback(window: int | None, search: Search, subspace_generations: int | None,
+                   after_subspace: bool | None, own_cap: bool | None) -> None:
+    """The fallback's options (``LearnerConfig``), validated: a search is tested after
+    W + 1 generations, below its cap; the switches need W (and the first needs a stage
+    one)."""
+    after_subspace = validation.switch("fallback_after_subspace", after_subspace)
+    own_cap = validation.switch("fallback_own_cap", own_cap)
+    if window is None:
+        if after_subspace or own_cap:
+            raise ValueError("fallback_after_subspace and fallback_own_cap need "
+                             "fallback_window")
+        return
+    check_window("fallback_window", window, search.max_generations)
+    if after_subspace and not subspace_generations:
+        raise ValueError("fallback_after_subspace needs subspace_generations (a two-stage "
+                         "search to fall back from)")
 
 
 def give_up_test(window: int, reward_threshold, active):
@@ -63,36 +78,45 @@ def give_up_test(window: int, reward_threshold, active):
 
 
 def search_from_home(task: Task, search: Search, subspace: Search | None, key, objective_fn,
-                     given_up: SearchResult, params: SearchParams, reward_threshold, due):
+                     given_up: SearchResult, params: SearchParams, reward_threshold, due,
+                     two_stage=True, own_cap: bool = False):
     """The search from home after one that gave up (``due``: () bool; else ``given_up``
     is returned unchanged and no rollout is counted).
 
     Args:
         search: the full-space search; it goes on from ``given_up``'s generation count
-            (its own restart rule, if any, tests the new run from there).
+            (its own restart rule, if any, tests the new run from there), or, with
+            ``own_cap``, from 0 (its generations and rollouts then add to given_up's).
         subspace: the two-stage search's first stage, or None (full space only).
-        objective_fn: thetas (N, F) -> (R_α (N,), R (N,)), the one ``given_up`` ran on.
+        objective_fn: thetas (N, F) -> (objective (N,), R (N,)) of the new search (the
+            learner's: R alone).
         params: the search's params from home (the task's σ₀).
+        two_stage: () bool, run ``subspace`` first (where it is not None).
 
     Returns:
         (SearchResult over both searches: θ* the new search's best if it solves τ or
-        scores at least the given-up best's objective, else the given-up best;
-        generations of both; restarts of both + 1 for the fallback; stage one's rollouts;
-        the home rollout).
+        reaches at least the given-up best's task reward, else the given-up best (and
+        its objective); generations of both; restarts of both + 1 for the fallback;
+        stage one's rollouts; the home rollout).
     """
     k_stage, k_full = jax.random.split(key)
     home = task.theta_home
     obj_home, r_home = (finite_or_worst(v[0]) for v in objective_fn(home[None]))
     (start, obj, r), solved, n_stage = start_in_subspace(
         task, subspace, k_stage, objective_fn, (home, obj_home, r_home), params.sigma0,
-        reward_threshold, ~due)
+        reward_threshold, ~due, two_stage)
     carry = search.init(k_full, start, params, (obj, r), ~due | solved, (home, params))
     g = given_up.n_generations
-    carry = carry._replace(generation=g, run_start=g, n_restarts=given_up.n_restarts,
-                           history=given_up.best_reward_history.astype(carry.history.dtype))
+    carry = carry._replace(n_restarts=given_up.n_restarts)
+    if not own_cap:  # the generations left under the cap
+        carry = carry._replace(generation=g, run_start=g, history=(
+            given_up.best_reward_history.astype(carry.history.dtype)))
     new = search_result(resume(search, carry, objective_fn, params, reward_threshold),
                         search.pop_size, reward_threshold)
-    take = new.solved | (new.objective >= given_up.objective)  # the given-up one missed
+    if own_cap:  # a cap of its own: both searches' generations and rollouts
+        new = new._replace(n_generations=new.n_generations + g,
+                           n_rollouts=new.n_rollouts + given_up.n_rollouts)
+    take = new.solved | (new.reward >= given_up.reward)  # the given-up one missed
     best = jax.tree.map(lambda a, b: jnp.where(take, a, b), new, given_up)
     result = new._replace(theta=best.theta, objective=best.objective, reward=best.reward,
                           solved=best.solved, n_restarts=new.n_restarts + 1)

@@ -26,6 +26,15 @@ def positive_int(name: str, value, minimum: int = 1, maximum: int | None = MAX_S
     return int(value)
 
 
+def switch(name: str, value) -> bool | None:
+    """Return ``value`` if it is True, False or None (a Python bool: options are JSON-able
+    run identities); else raise naming it."""
+    if not (value is None or isinstance(value, bool)):
+        raise ValueError(f"{name} must be True, False or None (a Python bool), got "
+                         f"{value!r} ({type(value).__name__})")
+    return value
+
+
 def indices(name: str, value, size: int) -> tuple[int, ...]:
     """``value`` as a non-empty tuple of distinct ints in [0, size); else raise naming it."""
     try:

@@ -35,7 +35,7 @@ def test_efficient_adds_the_common_options_and_the_presets_own():
         assert efficient.search == {**plain.search, **search_opts, **plain.efficient_search}
         assert not plain.config.alpha_once_learned and "solved_first" not in plain.search
     reaching = get_experiment("reaching").setting(False, efficient=True)
-    assert reaching.skill["name"] == "tiled" and reaching.search["polish_generations"] == 3
+    assert reaching.skill["name"] == "tiled" and reaching.search["polish_generations"] == 1
     assert reaching.config.start_from_nearest
     planar = get_experiment("planar-arm").setting(False, True)
     assert "polish_generations" not in planar.search and planar.search["pop_size"] == 4
@@ -85,14 +85,19 @@ def test_a_run_identity_leaves_out_unset_options():
     config = _parts(setting)["config"]
     assert set(config) == set(LearnerConfig._fields) - {"manifold_pop_size", "search_shape",
                                                    "hindsight", "subspace_generations",
-                                                   "fallback_window"}
+                                                   "fallback_window",
+                                                   "fallback_after_subspace",
+                                                   "fallback_own_cap"}
     assert config["n_train_tasks"] == setting.config.n_train_tasks
     set_once = dataclasses.replace(setting, config=setting.config._replace(manifold_pop_size=4))
     assert _parts(set_once)["config"]["manifold_pop_size"] == 4
     off = dataclasses.replace(setting, config=setting.config._replace(hindsight=False))
     assert _parts(off) == _parts(setting)  # a switch left off is unset too
+    numpy_ints = dataclasses.replace(setting, config=setting.config._replace(
+        n_train_tasks=np.int64(setting.config.n_train_tasks)))
+    assert _parts(numpy_ints) == _parts(setting)  # a NumPy int is its number
     reaching = _parts(get_experiment("reaching").setting(True, efficient=True))["config"]
     assert reaching["subspace_generations"] == 60 and "hindsight" not in reaching
-    assert reaching["fallback_window"] == 80
+    assert reaching["fallback_window"] == 80 and reaching["fallback_own_cap"] is True
     efficient = get_experiment("planar-arm").setting(True, efficient=True)
     assert _parts(efficient)["config"]["hindsight"] is True  # older --efficient runs differ

@@ -78,11 +78,12 @@ def test_a_search_stuck_in_a_basin_gives_up_and_the_search_from_home_solves(key,
         assert int(n_stage) == 0 and int(result.n_generations) > g
 
 
-def test_the_fallback_solves_under_an_anchor_in_the_wrong_basin_and_its_own_restarts(key):
-    """α > 0 toward θ_PS in the local basin and the seed's ranking (not solved_first):
-    a solution near home scores a lower objective than the given-up best, and still
-    wins; the full-space search's own restart rule tests the new run from its start, so
-    it does not restart the fallback before W generations of its own."""
+def test_the_fallback_solves_after_an_anchor_in_the_wrong_basin_and_its_own_restarts(key):
+    """The given-up search ran on α > 0 toward θ_PS in the local basin with the seed's
+    ranking (not solved_first); the fallback searches R alone (as the learner runs it)
+    and its solution near home wins, though the given-up best has the higher R_α; the
+    full-space search's own restart rule tests the new run from its start, so it does not
+    restart the fallback before W generations of its own."""
     objective = regularized_objective(BASINS, jnp.zeros(1), jnp.full((F,), 2.8), 0.2)
     restarting = es_search(F, pop_size=8, max_generations=80, restart_window=WINDOW + 5)
     theta0 = jnp.full((F,), 2.8)
@@ -92,14 +93,16 @@ def test_the_fallback_solves_under_an_anchor_in_the_wrong_basin_and_its_own_rest
         gave_up = run_search(restarting, k, objective, theta0, SearchParams(
             jnp.float32(0.05)), jnp.float32(THRESHOLD), (r0[0][0], r0[1][0]),
             stop=give_up_test(WINDOW, jnp.float32(THRESHOLD), jnp.bool_(True)))
-        return gave_up, search_from_home(BASINS, restarting, None, k, objective, gave_up,
+        return gave_up, search_from_home(BASINS, restarting, None, k, OBJECTIVE, gave_up,
                                          SearchParams(jnp.float32(0.1)),
                                          jnp.float32(THRESHOLD), jnp.bool_(True))
 
     gave_up, (result, _, n_home) = jax.jit(run)(key)
     g = int(gave_up.n_generations)
     assert int(gave_up.n_restarts) == 0 and g < 80  # gave up before its restart rule fired
-    assert bool(result.solved) and float(result.objective) < float(gave_up.objective)
+    assert bool(result.solved) and float(result.reward) > float(gave_up.reward)
+    theta = result.theta[None]  # under the given-up search's R_α it would have lost
+    assert float(objective(theta)[0][0]) < float(gave_up.objective)
     # the fallback alone: the restart rule did not fire on the new run's first generations
     assert int(result.n_restarts) == 1 and int(n_home) == 1 and int(result.n_generations) > g
 
@@ -122,15 +125,18 @@ def test_a_fallback_that_is_not_due_changes_nothing_and_costs_nothing(key):
 
 
 def test_the_learner_falls_back_where_ps_points_into_the_wrong_basin(key):
-    """A skill that, once it knows something, points into the local basin (2.8 · 1): each
-    later search from θ_PS gives up and the search from home solves its task; the first
-    (PS empty: from home) never falls back. Every rollout is counted."""
+    """A skill that, once it knows something, points into the local basin (2.8 · 1), and
+    α = 1 toward it (once PS knows something) with the seed's ranking: each later search
+    from θ_PS gives up and the search from home, on R alone, solves its task (on R_α its
+    optimum lies 0.5 from the goal, outside r_th); the first (PS empty: from home) never
+    falls back. Every rollout is counted."""
     base = nearest_skill(BASINS, capacity=4)
     wrong = base._replace(predict=lambda state, tau: jnp.where(state.count > 0, 2.8, 0.0)
                           * jnp.ones(F))
-    config = LearnerConfig(n_train_tasks=4, n_eval_tasks=2, fallback_window=WINDOW)
+    config = LearnerConfig(n_train_tasks=4, n_eval_tasks=2, fallback_window=WINDOW,
+                           alpha_once_learned=True)  # the first search on R alone
     learner = make_learner(BASINS, config, wrong, SEARCH_F)
-    state, hist = jax.jit(learner.run)(key, make_params(learner, sigma0=0.1))
+    state, hist = jax.jit(learner.run)(key, make_params(learner, alpha=1.0, sigma0=0.1))
     restarts, generations = np.asarray(hist.restarts), np.asarray(hist.generations)
     np.testing.assert_array_equal(restarts, [0, 1, 1, 1])
     # a fallback's θ* is the task's solution, but PS does not learn it (another basin)
@@ -152,8 +158,74 @@ def test_a_learner_with_the_fallback_runs_under_x64(key):
         assert hist.theta_opt.dtype == jnp.float64 and np.all(hist.rollouts >= 1)
 
 
-def test_bad_fallback_windows_are_refused():
-    for bad, match in ((0, "fallback_window"), (39, "below the search's max_generations"),
+def test_bad_fallback_options_are_refused():
+    for bad, match in ((0, "fallback_window"), (39, "fallback_window must be below max_gen"),
                        (2.5, "fallback_window")):
         with pytest.raises((TypeError, ValueError), match=match):
             make_learner(TASK, CONFIG._replace(fallback_window=bad), SKILL, SEARCH)
+    for bad, match in (({"fallback_own_cap": True}, "need fallback_window"),
+                       ({"fallback_after_subspace": True}, "need fallback_window"),
+                       ({"fallback_window": 3, "fallback_after_subspace": True},
+                        "needs subspace_generations"),
+                       ({"fallback_window": 3, "fallback_own_cap": 1}, "fallback_own_cap")):
+        with pytest.raises(ValueError, match=match):
+            make_learner(TASK, CONFIG._replace(**bad), SKILL, SEARCH)
+
+
+GOAL_OFF = np.array([0.3, -0.2, 0.0, 0.0])  # off home in parameters 0 and 1, out of the subspace
+DEAD_END = np.array([0.0, 0.0, 0.3, 0.3])  # in the subspace; better than home, never solves
+
+
+def _dead_end_reward(theta, tau):
+    """The goal (reward 0) off home outside the subspace [2, 3], and a local optimum of
+    reward −0.05 (home: −0.13) that stage one finds in the subspace."""
+    return jnp.maximum(-jnp.sum((theta - GOAL_OFF) ** 2),
+                       -jnp.sum((theta - DEAD_END) ** 2) - 0.05)
+
+
+DEAD_END_TASK = make_task("dead_end", [0.0], [1.0], np.zeros(F), THRESHOLD, 0.1,
+                          reward=_dead_end_reward, subspace=[2, 3])
+
+
+def test_a_two_stage_search_from_home_that_stalls_falls_back_to_the_full_space(key):
+    """fallback_after_subspace: stage one walks into a dead end of the subspace, the
+    full-space search from there stalls and gives up, and the full-space search from home
+    (no stage one) solves; its θ* is consolidated into PS (PS knew nothing at τ)."""
+    config = LearnerConfig(n_train_tasks=1, n_eval_tasks=1, subspace_generations=30,
+                           fallback_window=WINDOW)
+    params = None
+    for after in (None, True):
+        learner = make_learner(DEAD_END_TASK, config._replace(fallback_after_subspace=after),
+                               nearest_skill(DEAD_END_TASK, capacity=2), SEARCH_F)
+        params = make_params(learner, sigma0=0.1) if params is None else params
+        _, hist = jax.jit(learner.run)(key, params)
+        if after is None:  # without it: the search from stage one's best runs to the cap
+            assert not bool(hist.r_opt[0] >= THRESHOLD) and int(hist.generations[0]) == 80
+            assert int(hist.restarts[0]) == 0
+            continue
+        assert bool(hist.r_opt[0] >= THRESHOLD) and int(hist.restarts[0]) == 1
+        assert bool(hist.consolidated[0]) and int(hist.generations[0]) < 80
+        pop = learner.search.pop_size
+        # stage one once (not again in the fallback), θ_PS's check, home's, both searches
+        n_stage = int(hist.subspace_rollouts[0])
+        assert 0 < n_stage <= 30 * make_subspace_search(DEAD_END_TASK, 30, True).pop_size
+        assert int(hist.rollouts[0]) == int(hist.generations[0]) * pop + 2 + n_stage
+
+
+def test_a_fallback_with_its_own_cap_runs_past_the_given_up_searchs_cap(key):
+    """fallback_own_cap: a search that gave up 2 generations before the cap still gets a
+    full search from home (its generations and rollouts add to the given-up search's);
+    under the shared cap the same fallback has 2 generations and fails."""
+    gave_up, _ = jax.jit(lambda k: _given_up(k, jnp.full((F,), 2.8)))(key)
+    late = gave_up._replace(n_generations=jnp.int32(78), n_rollouts=jnp.int32(78 * 8))
+    results = {}
+    for own_cap in (False, True):
+        results[own_cap] = jax.jit(lambda k, own=own_cap: search_from_home(
+            DEAD_END_TASK, SEARCH_F, None, k, regularized_objective(
+                DEAD_END_TASK, jnp.zeros(1), DEAD_END_TASK.theta_home, 0.0), late,
+            SearchParams(jnp.float32(0.1)), jnp.float32(THRESHOLD), jnp.bool_(True),
+            own_cap=own))(key)[0]
+    shared, own = results[False], results[True]
+    assert int(shared.n_generations) == 80 and not bool(shared.solved)
+    assert bool(own.solved) and 80 < int(own.n_generations) < 78 + 80
+    assert int(own.n_rollouts) == 8 * int(own.n_generations)

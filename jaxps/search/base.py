@@ -228,17 +228,23 @@ def _best_candidate(objective, reward, carry: SearchCarry, reward_threshold, sol
     return i, ranked, ranked[i] > carry.best_objective
 
 
+def check_window(name: str, window, max_generations: int) -> int:
+    """W of a slow-progress test, validated: a run is tested after W + 1 generations, so a
+    W that could never fire within ``max_generations`` is an error."""
+    window = validation.positive_int(name, window)
+    if window >= max_generations - 1:
+        raise ValueError(f"{name} must be below max_generations - 1 = {max_generations - 1} "
+                         f"(a run is tested after W + 1 generations), got {window}")
+    return window
+
+
 def _restart_rule(after, window, progress, maximum, max_generations: int) -> RestartRule:
     """The validated restart options of ``make_search`` (a window that could never fire
     within ``max_generations`` is an error: a run is tested after W + 1 generations)."""
     if after is not None:
         after = validation.positive_int("search restart_after", after)
     if window is not None:
-        window = validation.positive_int("search restart_window", window)
-        if window >= max_generations - 1:
-            raise ValueError(f"search restart_window must be below max_generations - 1 = "
-                             f"{max_generations - 1} (a run is tested after W + 1 "
-                             f"generations), got {window}")
+        window = check_window("search restart_window", window, max_generations)
     progress = validation.positive_float("search restart_progress", progress)
     if maximum is not None:
         maximum = validation.positive_int("search max_restarts", maximum)
