@@ -108,7 +108,8 @@ from jaxps import (  # noqa: E402
 
 SUBSPACE_GENERATIONS = 60  # the reaching preset's (probes: 30 / 60 / 100 generations)
 FALLBACK_WINDOW = 80  # W of fallback, the reaching preset's (probes: 40 / 60 / 80)
-NO_FALLBACK = {"fallback_window": None, "fallback_own_cap": None}  # sessions before 12
+NO_FALLBACK = {"fallback_window": None, "fallback_own_cap": None,  # sessions before 12
+               "fallback_after_subspace": None}
 SHAPE_WEIGHT = 0.95  # w of search_shape (reaching probes: 0.5–0.95 within the noise)
 VARIANTS = {
     "seed": ({}, {}),

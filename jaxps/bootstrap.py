@@ -156,9 +156,9 @@ def config_data(config: LearnerConfig) -> dict:
     identity of a run that leaves it unset, nor what its skill file asks of the jaxps that
     reads it. A NumPy scalar (e.g. ``np.int64(50)``) becomes its Python number."""
     unset = {k for k, v in LearnerConfig._field_defaults.items() if v is None}
-    return {k: v.item() if isinstance(v, np.generic) else v
-            for k, v in config._asdict().items()
-            if not (k in unset and (v is None or v is False))}
+    data = {k: v.item() if isinstance(v, np.generic) else v
+            for k, v in config._asdict().items()}
+    return {k: v for k, v in data.items() if not (k in unset and (v is None or v is False))}
 
 
 class LearnerParams(NamedTuple):
@@ -282,6 +282,17 @@ def regularized_objective(task: Task, tau, anchor, alpha):
     def objective_fn(thetas):
         reward, _ = task.rollout_reward(thetas, tau)
         return reward - alpha * jnp.linalg.norm(thetas - anchor, axis=-1), reward
+
+    return objective_fn
+
+
+def reward_objective(task: Task, tau):
+    """Objective of a search on the task reward alone: thetas (N, F) -> (R (N,), R (N,))
+    (Eq. (3.3) with α = 0; the fallback from home's, ``jaxps.fallback``)."""
+
+    def objective_fn(thetas):
+        reward, _ = task.rollout_reward(thetas, tau)
+        return reward, reward
 
     return objective_fn
 
@@ -451,17 +462,17 @@ def _hindsight_label(task: Task, tau, theta, reward):
 
 
 def _consolidate(parts: _Parts, state, consolidate, tau, result: SearchResult, theta_ps, u_tau,
-                 params: LearnerParams, fell_back):
+                 params: LearnerParams, memory_only):
     """Seed line 12: (τ, θ* − θ_home) into the skill (and the memory of solved tasks)
     where ``consolidate`` (with ``hindsight``: at the task θ* achieved); the σ₀
     statistics learn from a consolidated search. A θ* found by the fallback from home
-    (``fell_back``: () bool) goes into the memory alone: it lies in another basin than
-    what PS knows at τ, and blending the two in one readout costs held-out success
-    (``jaxps.fallback``)."""
+    after a search from PS's side (``memory_only``: () bool) goes into the memory alone:
+    it lies in another basin than what PS knows at τ, and blending the two in one
+    readout costs held-out success (``jaxps.fallback``)."""
     task, config, skill, memory = parts.task, parts.config, parts.skill, parts.memory
     label = _hindsight_label(task, tau, result.theta, result.reward) if config.hindsight else tau
     offset = result.theta - task.theta_home
-    learn = consolidate & ~fell_back
+    learn = consolidate & ~memory_only
     ps = _masked(learn, skill.update(state.ps, label, offset, params.skill), state.ps)
     stats = update_stats(state.stats, learn & (result.n_generations > 0),
                          result.theta, theta_ps, u_tau)
@@ -577,27 +588,32 @@ def _search_from_ps(parts: _Parts, key, state: LearnerState, tau, params: Learne
     (start, obj_start, r_start), skip, n_subspace = start_in_subspace(
         task, parts.subspace, k_subspace, objective_fn, (start, obj_start, r_start), sigma,
         threshold, skip, (source == START_HOME) | empty)  # θ_PS is home where PS is empty
-    near = (source != START_HOME) & ~empty  # a search that may give up (``fallback``)
-    # with fallback_after_subspace, a two-stage search from home may give up too
-    from_subspace = (~near if parts.subspace is not None and config.fallback_after_subspace
-                     else jnp.bool_(False))
+    # which searches may give up (``jaxps.fallback``): one from PS's side; with
+    # fallback_after_subspace, a two-stage search from home too
+    near = (source != START_HOME) & ~empty
+    home_two_stage = (~near if parts.subspace is not None and config.fallback_after_subspace
+                      else jnp.bool_(False))
+    may_give_up = near | home_two_stage
     stop = (None if config.fallback_window is None else
-            give_up_test(config.fallback_window, threshold, near | from_subspace))
+            give_up_test(config.fallback_window, threshold, may_give_up))
     result = _run_shaped(parts.search, config.search_shape, state.shape, ~empty, key,
                          objective_fn, start, params.search._replace(sigma0=sigma), threshold,
                          (obj_start, r_start), skip, (task.theta_home, params.search), stop)
-    fell_back = jnp.bool_(False)
+    memory_only = jnp.bool_(False)
     if stop is not None:
-        due = (near | from_subspace) & ~skip & ~result.solved & (
+        due = may_give_up & ~skip & ~result.solved & (
             result.n_generations < parts.search.max_generations)
-        result, n_stage, n_home = search_from_home(  # on R alone, as from scratch
-            task, parts.search, parts.subspace, k_fallback,
-            regularized_objective(task, tau, task.theta_home, 0.0), result,
-            params.search, threshold, due, near, bool(config.fallback_own_cap))
+        result, n_stage, n_home = search_from_home(
+            task, parts.search, parts.subspace, k_fallback, reward_objective(task, tau),
+            result, params.search, threshold, due, two_stage=near,
+            own_cap=bool(config.fallback_own_cap))
         n_subspace, checks = n_subspace + n_stage, checks + n_home
-        fell_back = due & near  # from PS's side to home: another basin than PS's
+        # a fallback after stage one searched the full space from home (``start`` for
+        # the shape); one from PS's side found θ* in another basin than PS's
+        start = jnp.where(due & ~near, task.theta_home, start)
+        memory_only = due & near
     return (theta_ps, r_ps, u_tau, sigma, source, (start, empty), result, checks,
-            (n_manifold, n_subspace, fell_back))
+            (n_manifold, n_subspace, memory_only))
 
 
 def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill | None = None,
@@ -642,10 +658,10 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
         theta_ps, r_ps, u_tau, sigma, source, (start, empty), result, checks, stages = (
             _search_from_ps(parts, k_search, state, tau, params))
         solved = result.reward >= params.reward_threshold  # seed line 11
-        fell_back = stages[2]  # a fallback's θ* goes into the memory alone
+        memory_only = stages[2]  # a fallback from PS's side: θ* into the memory alone
         state = _consolidate(parts, state._replace(key=key), solved, tau, result,
-                             theta_ps, u_tau, params, fell_back)
-        consolidate = solved & ~fell_back  # what PS learned
+                             theta_ps, u_tau, params, memory_only)
+        consolidate = solved & ~memory_only  # what PS learned
         state = state._replace(shape=_learn_shape(config, state.shape, consolidate & ~empty,
                                                   result, start))
         success, error = evaluate(task, predict, state, eval_taus)

@@ -24,10 +24,20 @@ of both searches; the fallback counts as one of the search's restarts in the rec
 (not against the restart rule's ``max_restarts``).
 
 With ``fallback_after_subspace``, a two-stage search from home gives up by the same
-test too, and its fallback is the full-space search from home (without stage one).
+test too, and its fallback is the full-space search from home (without stage one). In
+all (``jaxps.bootstrap._search_from_ps``):
 
-A θ* the fallback from PS's side found solves τ, and it goes into the memory of solved
-tasks behind
+    the search started            gives up   its fallback           a solution goes to
+    from PS's side (θ_PS, the     yes        home: stage one where  the memory alone
+      nearest θ*, the manifold)              set, then full space
+    from home, in two stages      with       home: full space       PS and the memory
+      (PS empty, or home won)     _after_                           (as any solution)
+                                  subspace
+    from home, full space only    no         –                      –
+
+The fallback's search has the optimizer's own covariance (not ``search_shape``'s).
+
+A solution the fallback from PS's side found goes into the memory of solved tasks behind
 ``start_from_nearest`` (a later target nearby starts from it), but not into PS: it lies
 in another basin than the one PS knows at τ, and one readout blending both loses
 held-out success (reaching, probes of a first version, two sets of 16 seeds: 0.525 in
@@ -96,8 +106,9 @@ def search_from_home(task: Task, search: Search, subspace: Search | None, key, o
     Returns:
         (SearchResult over both searches: θ* the new search's best if it solves τ or
         reaches at least the given-up best's task reward, else the given-up best (and
-        its objective); generations of both; restarts of both + 1 for the fallback;
-        stage one's rollouts; the home rollout).
+        its objective); generations of both; restarts of both + 1 for the fallback; the
+        history of both (with ``own_cap``: the new search's alone); stage one's
+        rollouts; the home rollout).
     """
     k_stage, k_full = jax.random.split(key)
     home = task.theta_home

@@ -52,8 +52,11 @@ def _parts(setting: Setting) -> dict:
     since it was written is not resumed silently. A learner option whose default is None
     is left out while unset (None, or False for a switch), so that adding such an option
     keeps the identity of the runs (and the checkpoints) that do not set it."""
-    return json.loads(json.dumps(dict(config=config_data(setting.config), skill=setting.skill,
-                                      search=setting.search)))
+    parts = dict(config=config_data(setting.config), skill=setting.skill,
+                 search=setting.search)
+    if setting.config.fallback_window is not None:  # since session 13 it searches R alone
+        parts["fallback_objective"] = "reward"
+    return json.loads(json.dumps(parts))
 
 
 def _reference(exp: Experiment, quick, backend, batch, seed, timing):

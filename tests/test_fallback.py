@@ -124,7 +124,8 @@ def test_a_fallback_that_is_not_due_changes_nothing_and_costs_nothing(key):
     assert int(res.n_generations) == SEARCH_F.max_generations
 
 
-def test_the_learner_falls_back_where_ps_points_into_the_wrong_basin(key):
+@pytest.mark.parametrize("own_cap", [None, True])
+def test_the_learner_falls_back_where_ps_points_into_the_wrong_basin(key, own_cap):
     """A skill that, once it knows something, points into the local basin (2.8 · 1), and
     α = 1 toward it (once PS knows something) with the seed's ranking: each later search
     from θ_PS gives up and the search from home, on R alone, solves its task (on R_α its
@@ -134,7 +135,8 @@ def test_the_learner_falls_back_where_ps_points_into_the_wrong_basin(key):
     wrong = base._replace(predict=lambda state, tau: jnp.where(state.count > 0, 2.8, 0.0)
                           * jnp.ones(F))
     config = LearnerConfig(n_train_tasks=4, n_eval_tasks=2, fallback_window=WINDOW,
-                           alpha_once_learned=True)  # the first search on R alone
+                           alpha_once_learned=True,  # the first search on R alone
+                           fallback_own_cap=own_cap)
     learner = make_learner(BASINS, config, wrong, SEARCH_F)
     state, hist = jax.jit(learner.run)(key, make_params(learner, alpha=1.0, sigma0=0.1))
     restarts, generations = np.asarray(hist.restarts), np.asarray(hist.generations)
@@ -149,10 +151,12 @@ def test_the_learner_falls_back_where_ps_points_into_the_wrong_basin(key):
     assert np.all(np.asarray(hist.subspace_rollouts) == 0)  # subspace_generations unset
 
 
-def test_a_learner_with_the_fallback_runs_under_x64(key):
+@pytest.mark.parametrize("own_cap", [None, True])
+def test_a_learner_with_the_fallback_runs_under_x64(key, own_cap):
     """Under jax.enable_x64 both searches' carries are float64 (the continuation is traced
     whether or not a search gives up)."""
-    learner = make_learner(TASK, CONFIG._replace(fallback_window=3), SKILL, SEARCH)
+    learner = make_learner(TASK, CONFIG._replace(fallback_window=3, fallback_own_cap=own_cap),
+                           SKILL, SEARCH)
     with jax.enable_x64(True):
         _, hist = jax.jit(learner.run)(key, PARAMS)
         assert hist.theta_opt.dtype == jnp.float64 and np.all(hist.rollouts >= 1)
@@ -208,7 +212,8 @@ def test_a_two_stage_search_from_home_that_stalls_falls_back_to_the_full_space(k
         pop = learner.search.pop_size
         # stage one once (not again in the fallback), θ_PS's check, home's, both searches
         n_stage = int(hist.subspace_rollouts[0])
-        assert 0 < n_stage <= 30 * make_subspace_search(DEAD_END_TASK, 30, True).pop_size
+        # stage one ran its 30 generations (the dead end never solves), and once only
+        assert n_stage == 30 * make_subspace_search(DEAD_END_TASK, 30, True).pop_size
         assert int(hist.rollouts[0]) == int(hist.generations[0]) * pop + 2 + n_stage
 
 
@@ -217,15 +222,35 @@ def test_a_fallback_with_its_own_cap_runs_past_the_given_up_searchs_cap(key):
     full search from home (its generations and rollouts add to the given-up search's);
     under the shared cap the same fallback has 2 generations and fails."""
     gave_up, _ = jax.jit(lambda k: _given_up(k, jnp.full((F,), 2.8)))(key)
+    # the same search as if it had given up at generation 78 (its history is the real one)
     late = gave_up._replace(n_generations=jnp.int32(78), n_rollouts=jnp.int32(78 * 8))
     results = {}
     for own_cap in (False, True):
         results[own_cap] = jax.jit(lambda k, own=own_cap: search_from_home(
-            DEAD_END_TASK, SEARCH_F, None, k, regularized_objective(
-                DEAD_END_TASK, jnp.zeros(1), DEAD_END_TASK.theta_home, 0.0), late,
-            SearchParams(jnp.float32(0.1)), jnp.float32(THRESHOLD), jnp.bool_(True),
-            own_cap=own))(key)[0]
+            BASINS, SEARCH_F, None, k, OBJECTIVE, late, SearchParams(jnp.float32(0.1)),
+            jnp.float32(THRESHOLD), jnp.bool_(True), own_cap=own))(key)[0]
     shared, own = results[False], results[True]
     assert int(shared.n_generations) == 80 and not bool(shared.solved)
     assert bool(own.solved) and 80 < int(own.n_generations) < 78 + 80
     assert int(own.n_rollouts) == 8 * int(own.n_generations)
+    assert int(own.n_restarts) == 1  # the fallback alone: no restart rule here
+
+
+def test_the_fallback_keeps_the_given_up_best_unless_it_reaches_its_task_reward(key):
+    """θ* of a fallback that does not solve τ: the new best only if its task reward R
+    reaches the given-up best's, not where it merely beats the given-up best's R_α (a
+    given-up best of R = −0.0144, R_α = −1.0; 1 generation from home (R = −0.13) does
+    not reach it)."""
+    gave_up, _ = jax.jit(lambda k: _given_up(k, jnp.full((F,), 2.8)))(key)
+    theta_up = jnp.asarray(GOAL + 0.06, jnp.float32)  # a miss near the goal
+    late = gave_up._replace(theta=theta_up, objective=jnp.float32(-1.0),
+                            reward=OBJECTIVE(theta_up[None])[1][0],
+                            n_generations=jnp.int32(79), n_rollouts=jnp.int32(79 * 8))
+    result, _, _ = jax.jit(lambda k: search_from_home(
+        BASINS, SEARCH_F, None, k, OBJECTIVE, late, SearchParams(jnp.float32(0.1)),
+        jnp.float32(THRESHOLD), jnp.bool_(True)))(key)
+    assert not bool(result.solved) and int(result.n_generations) == 80
+    new_best = float(result.best_reward_history[-1])  # the new search's best R (= its R_α)
+    assert -1.0 < new_best < float(late.reward)  # beats R_α, misses R: the given-up stays
+    np.testing.assert_array_equal(result.theta, theta_up)
+    assert float(result.reward) == float(late.reward) and float(result.objective) == -1.0

@@ -63,13 +63,15 @@ class SearchResult(NamedTuple):
     """Outcome of one search."""
 
     theta: jax.Array  # (F,) best candidate (see the module doc; the start if none beat it)
-    objective: jax.Array  # () its objective (regularized reward)
+    objective: jax.Array  # () its objective (regularized reward; after a fallback from
+    # home that found θ*, the fallback's: R alone)
     reward: jax.Array  # () its task reward
     solved: jax.Array  # () bool, reward >= threshold
-    n_generations: jax.Array  # () int32
+    n_generations: jax.Array  # () int32 (with a fallback's own cap up to 2G)
     n_rollouts: jax.Array  # () int32, n_generations * pop_size
     n_restarts: jax.Array  # () int32
     best_reward_history: jax.Array  # (G,) task reward of the best-so-far after each generation
+    # (with a fallback's own cap: the fallback's generations alone, its own best)
 
 
 class SearchCarry(NamedTuple):
