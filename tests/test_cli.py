@@ -96,7 +96,10 @@ def test_a_run_identity_leaves_out_unset_options():
     numpy_ints = dataclasses.replace(setting, config=setting.config._replace(
         n_train_tasks=np.int64(setting.config.n_train_tasks)))
     assert _parts(numpy_ints) == _parts(setting)  # a NumPy int is its number
-    reaching = _parts(get_experiment("reaching").setting(True, efficient=True))["config"]
+    reaching_parts = _parts(get_experiment("reaching").setting(True, efficient=True))
+    assert reaching_parts["fallback_objective"] == "reward"  # session 12's searched R_α
+    assert "fallback_objective" not in _parts(setting)
+    reaching = reaching_parts["config"]
     assert reaching["subspace_generations"] == 60 and "hindsight" not in reaching
     assert reaching["fallback_window"] == 80 and reaching["fallback_own_cap"] is True
     efficient = get_experiment("planar-arm").setting(True, efficient=True)
