@@ -64,9 +64,8 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
 * ``efficient_s9``: ``efficient`` without hindsight labels (session 9's);
 * ``efficient_s10``: ``efficient`` without the two-stage search (session 10's);
 * ``efficient_s11``: ``efficient`` without the fallback (session 11's);
-* ``efficient_shared_cap``: ``efficient`` with a fallback that has the generations left
-  under the cap, not a cap of its own (``LearnerConfig.fallback_own_cap``; session 12's
-  fallback, but on R alone);
+* ``efficient_own_cap``: ``efficient`` with a fallback that has a cap of its own, not the
+  generations left under the cap (``LearnerConfig.fallback_own_cap``);
 * ``efficient_after_subspace``: ``efficient`` where a two-stage search from home may fall
   back too, to the full-space search from home (``LearnerConfig.fallback_after_subspace``);
 * ``efficient_polish3``: ``efficient`` with 3 generations of polish (reaching's before
@@ -158,8 +157,8 @@ VARIANTS = {
     "efficient_s10": ("efficient", {"subspace_generations": None, **NO_FALLBACK}, {}),
     # session 11's --efficient (reaching's has the fallback from home since session 12)
     "efficient_s11": ("efficient", NO_FALLBACK, {}),
-    # session 13's fallback (on R alone) without its own cap: the generations left
-    "efficient_shared_cap": ("efficient", {"fallback_own_cap": None}, {}),
+    # the fallback with a cap of its own (session 13's first runs of efficient)
+    "efficient_own_cap": ("efficient", {"fallback_own_cap": True}, {}),
     "efficient_after_subspace": ("efficient", {"fallback_after_subspace": True}, {}),
     # the reaching preset's polish before session 13 (3 generations, not 1)
     "efficient_polish3": ("efficient", {}, {"polish_generations": 3}),
@@ -177,9 +176,13 @@ def tiled_skill(setting) -> dict:
             "base": setting.skill.get("name", "elm")}
 
 
-def _needs_subspace(config) -> bool:
-    """Whether a variant's learner options need ``Task.subspace`` (the two-stage search)."""
-    return bool(config.subspace_generations or config.fallback_after_subspace)
+def _applies(config, has_subspace: bool) -> bool:
+    """Whether a variant's learner options apply to the preset: the two-stage search needs
+    ``Task.subspace``; the fallback's switches need a fallback (reaching's preset)."""
+    if (config.subspace_generations or config.fallback_after_subspace) and not has_subspace:
+        return False
+    return config.fallback_window is not None or not (config.fallback_own_cap
+                                                      or config.fallback_after_subspace)
 
 
 def variant_setting(base, name: str):
@@ -252,8 +255,8 @@ def main(argv=None):
     task_spec = {**base.task, **({"n_links": args.links} if args.links else {})}
     if args.variants is None:  # the two-stage search needs a task with a subspace
         has_subspace = tasks.make(**task_spec).subspace is not None
-        args.variants = [v for v in VARIANTS if has_subspace
-                         or not _needs_subspace(variant_setting(base, v).config)]
+        args.variants = [v for v in VARIANTS
+                         if _applies(variant_setting(base, v).config, has_subspace)]
     n_tasks = args.tasks or (30 if args.quick else base.config.n_train_tasks)
     base = dataclasses.replace(base, task=task_spec,
                                config=base.config._replace(n_train_tasks=n_tasks))

@@ -155,13 +155,14 @@ _REACHING_SEARCH = {"name": "cma_es", "max_generations": 200}
 # PS's side that stops closing its gap for 80 generations gives up for the search from
 # home (``jaxps.fallback``): capped searches on targets scratch solves 12 -> 6 and 4 -> 3
 # in two sets of 16 seeds, the totals within the noise ("Session 12"); since session 13
-# the fallback searches R alone, with a cap of its own, and polish is 1 generation, not 3:
-# totals 8,144 -> 8,177 and 8,688 -> 7,614, capped where scratch solves 3 -> 2 and 6 -> 2
+# the fallback searches R alone (within the same cap; a cap of its own, the option
+# fallback_own_cap, came out within the noise) and polish is 1 generation, not 3: totals
+# 8,144 -> 8,176 and 8,688 -> 7,614, capped where scratch solves 3 -> 2 and 6 -> 2
 # ("Session 13")
 _REACHING_TILED = {"name": "tiled", "cells": [2, 2], "n_hidden": 50}
 _REACHING_POLISH = {"polish_generations": 1}
 _REACHING_STARTS = {"start_from_nearest": True, "subspace_generations": 60,
-                    "fallback_window": 80, "fallback_own_cap": True}
+                    "fallback_window": 80}
 register(Experiment(
     name="reaching",
     description="humanoid upper body reaching through a grid, MuJoCo C or MJX (seed Fig. 3.2)",

@@ -101,6 +101,6 @@ def test_a_run_identity_leaves_out_unset_options():
     assert "fallback_objective" not in _parts(setting)
     reaching = reaching_parts["config"]
     assert reaching["subspace_generations"] == 60 and "hindsight" not in reaching
-    assert reaching["fallback_window"] == 80 and reaching["fallback_own_cap"] is True
+    assert reaching["fallback_window"] == 80 and "fallback_own_cap" not in reaching
     efficient = get_experiment("planar-arm").setting(True, efficient=True)
     assert _parts(efficient)["config"]["hindsight"] is True  # older --efficient runs differ
