@@ -70,6 +70,8 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
   back too, to the full-space search from home (``LearnerConfig.fallback_after_subspace``);
 * ``efficient_polish3``: ``efficient`` with 3 generations of polish (reaching's before
   session 13; its preset has 1);
+* ``efficient_s13``: ``efficient`` without the last search from home for a task still
+  unsolved (``LearnerConfig.retry_from_home``; reaching's preset has it since session 14);
 * ``efficient_s7``: session 7's ``--efficient`` (``hybrid``'s first stage, the default Nλ);
 * ``efficient_s4``: the reaching ``--efficient`` before ``alpha_once`` and
   ``solved_first`` (warm_starts + hybrid + tiled; on today's code, which also skips the
@@ -108,7 +110,7 @@ from jaxps import (  # noqa: E402
 SUBSPACE_GENERATIONS = 60  # the reaching preset's (probes: 30 / 60 / 100 generations)
 FALLBACK_WINDOW = 80  # W of fallback, the reaching preset's (probes: 40 / 60 / 80)
 NO_FALLBACK = {"fallback_window": None, "fallback_own_cap": None,  # sessions before 12
-               "fallback_after_subspace": None}
+               "fallback_after_subspace": None, "retry_from_home": None}
 SHAPE_WEIGHT = 0.95  # w of search_shape (reaching probes: 0.5–0.95 within the noise)
 VARIANTS = {
     "seed": ({}, {}),
@@ -160,6 +162,8 @@ VARIANTS = {
     # the fallback with a cap of its own (session 13's first runs of efficient)
     "efficient_own_cap": ("efficient", {"fallback_own_cap": True}, {}),
     "efficient_after_subspace": ("efficient", {"fallback_after_subspace": True}, {}),
+    # session 13's --efficient: without the last search from home (reaching's has it)
+    "efficient_s13": ("efficient", {"retry_from_home": None}, {}),
     # the reaching preset's polish before session 13 (3 generations, not 1)
     "efficient_polish3": ("efficient", {}, {"polish_generations": 3}),
     # session 4's reaching --efficient, for a before/after on one table
@@ -255,8 +259,10 @@ def main(argv=None):
     task_spec = {**base.task, **({"n_links": args.links} if args.links else {})}
     if args.variants is None:  # the two-stage search needs a task with a subspace
         has_subspace = tasks.make(**task_spec).subspace is not None
-        args.variants = [v for v in VARIANTS
-                         if _applies(variant_setting(base, v).config, has_subspace)]
+        preset = base.efficient()  # a variant that is the preset on this task is left out
+        args.variants = [v for v in VARIANTS if v == "efficient" or (
+            variant_setting(base, v) != preset
+            and _applies(variant_setting(base, v).config, has_subspace))]
     n_tasks = args.tasks or (30 if args.quick else base.config.n_train_tasks)
     base = dataclasses.replace(base, task=task_spec,
                                config=base.config._replace(n_train_tasks=n_tasks))

@@ -32,7 +32,7 @@ import numpy as np
 from jaxps import search as searches
 from jaxps import skills, validation
 from jaxps.elm import as_task
-from jaxps.fallback import check_fallback, give_up_test, search_from_home
+from jaxps.fallback import check_fallback, give_up_test, retry_from_home, search_from_home
 from jaxps.manifold import make_manifold_search, start_on_manifold
 from jaxps.search import Search, SearchParams, SearchResult, es_search
 from jaxps.search.base import run_search
@@ -122,6 +122,12 @@ class LearnerConfig(NamedTuple):
             (the search's ``max_generations``), so that a task may run up to twice the cap
             in all; None (default) or False: the generations left under the cap. Needs
             ``fallback_window``.
+        retry_from_home: True: a task still unsolved after its search (and its fallback,
+            if any) is searched once more, in the full space from home, on the task
+            reward alone, with a cap of its own (the search's ``max_generations``; a task
+            may then run up to 2 or 3 times the cap): a last chance that costs nothing
+            where every search solves (``jaxps.fallback.retry_from_home``). Its θ* goes
+            where a fallback's goes. None (default, the seed) or False: off.
 
     "PS knows nothing at τ": the skill's ``count(state, τ)`` is 0 (a tiled skill counts
     τ's own cell), or, for a skill without ``count``, no search has been consolidated.
@@ -148,6 +154,7 @@ class LearnerConfig(NamedTuple):
     fallback_window: int | None = None
     fallback_after_subspace: bool | None = None
     fallback_own_cap: bool | None = None
+    retry_from_home: bool | None = None
 
 
 def config_data(config: LearnerConfig) -> dict:
@@ -391,6 +398,7 @@ def _check_parts(task: Task, skill: Skill, search: Search, config: LearnerConfig
         validation.positive_int("subspace_generations", config.subspace_generations, minimum=0)
     check_fallback(config.fallback_window, search, config.subspace_generations,
                    config.fallback_after_subspace, config.fallback_own_cap)
+    validation.switch("retry_from_home", config.retry_from_home)
     if search.num_dims != task.num_params:
         raise ValueError(f"search is for F={search.num_dims} but the task has "
                          f"F={task.num_params} policy parameters")
@@ -571,6 +579,7 @@ def _search_from_ps(parts: _Parts, key, state: LearnerState, tau, params: Learne
     # the fallback's key leaves the search's own: nothing changes until a search gives up
     # (fold_in(key, 1) would be split(key)[1], the search's first key)
     k_fallback = None if config.fallback_window is None else jax.random.fold_in(key, 7)
+    k_retry = jax.random.fold_in(key, 8) if config.retry_from_home else None
     theta_ps = parts.predict(state, tau)
     empty = _knows_nothing(skill, state, tau)
     alpha = _alpha(config, empty, params.alpha)
@@ -600,11 +609,12 @@ def _search_from_ps(parts: _Parts, key, state: LearnerState, tau, params: Learne
                          objective_fn, start, params.search._replace(sigma0=sigma), threshold,
                          (obj_start, r_start), skip, (task.theta_home, params.search), stop)
     memory_only = jnp.bool_(False)
+    home_objective = reward_objective(task, tau)  # the searches from home after a failure
     if stop is not None:
         due = may_give_up & ~skip & ~result.solved & (
             result.n_generations < parts.search.max_generations)
         result, n_stage, n_home = search_from_home(
-            task, parts.search, parts.subspace, k_fallback, reward_objective(task, tau),
+            task, parts.search, parts.subspace, k_fallback, home_objective,
             result, params.search, threshold, due, two_stage=near,
             own_cap=bool(config.fallback_own_cap))
         n_subspace, checks = n_subspace + n_stage, checks + n_home
@@ -612,6 +622,13 @@ def _search_from_ps(parts: _Parts, key, state: LearnerState, tau, params: Learne
         # the shape); one from PS's side found θ* in another basin than PS's
         start = jnp.where(due & ~near, task.theta_home, start)
         memory_only = due & near
+    if k_retry is not None:  # the last chance, where the task is still unsolved
+        retry = ~skip & ~result.solved
+        result, n_home = retry_from_home(task, parts.search, k_retry, home_objective,
+                                         result, params.search, threshold, retry)
+        checks = checks + n_home
+        start = jnp.where(retry & ~near, task.theta_home, start)
+        memory_only = memory_only | (retry & near)
     return (theta_ps, r_ps, u_tau, sigma, source, (start, empty), result, checks,
             (n_manifold, n_subspace, memory_only))
 

@@ -158,11 +158,13 @@ _REACHING_SEARCH = {"name": "cma_es", "max_generations": 200}
 # the fallback searches R alone (within the same cap; a cap of its own, the option
 # fallback_own_cap, came out within the noise) and polish is 1 generation, not 3: totals
 # 8,144 -> 8,176 and 8,688 -> 7,614, capped where scratch solves 3 -> 2 and 6 -> 2
-# ("Session 13")
+# ("Session 13"); since session 14 a task still unsolved gets a last search from home
+# with a cap of its own (``retry_from_home``): capped searches 2 -> 0 and 2 -> 0 in the two
+# sets, 2 retries in each (one in 400 tasks, about 1,200 rollouts each; "Session 14")
 _REACHING_TILED = {"name": "tiled", "cells": [2, 2], "n_hidden": 50}
 _REACHING_POLISH = {"polish_generations": 1}
 _REACHING_STARTS = {"start_from_nearest": True, "subspace_generations": 60,
-                    "fallback_window": 80}
+                    "fallback_window": 80, "retry_from_home": True}
 register(Experiment(
     name="reaching",
     description="humanoid upper body reaching through a grid, MuJoCo C or MJX (seed Fig. 3.2)",

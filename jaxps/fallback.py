@@ -37,6 +37,11 @@ all (``jaxps.bootstrap._search_from_ps``):
 
 The fallback's search has the optimizer's own covariance (not ``search_shape``'s).
 
+With ``LearnerConfig.retry_from_home``, a task still unsolved after all of that (a search
+that ran to its cap without giving up, or a fallback that failed) gets a last search: the
+full space from home, on R alone, with a cap of its own (``retry_from_home`` below). Its
+θ* goes where the fallback's would (the memory alone after a search from PS's side).
+
 A solution the fallback from PS's side found goes into the memory of solved tasks behind
 ``start_from_nearest`` (a later target nearby starts from it), but not into PS: it lies
 in another basin than the one PS knows at τ, and one readout blending both loses
@@ -133,3 +138,25 @@ def search_from_home(task: Task, search: Search, subspace: Search | None, key, o
                           solved=best.solved, n_restarts=new.n_restarts + 1)
     result = jax.tree.map(lambda a, b: jnp.where(due, a, b), result, given_up)
     return result, jnp.where(due, n_stage, 0), jnp.int32(due)
+
+
+def retry_from_home(task: Task, search: Search, key, objective_fn, unsolved: SearchResult,
+                    params: SearchParams, reward_threshold, due):
+    """The last chance (``LearnerConfig.retry_from_home``): where ``due`` (() bool, the
+    task is still unsolved after its search and any fallback), one more search in the
+    full space from home on ``objective_fn`` (R alone), with a cap of its own.
+
+    A search from home fails about as often from one key as from another (reaching: of
+    22 two-stage searches from home that capped on 800 targets, 18 had targets that
+    CMA-ES from home solved with another key; ``benchmarks/README.md``, session 14), so a
+    fresh search mostly solves what one run missed. Where every search solves, no
+    generation runs (a while loop under vmap runs only while one learner is due).
+
+    Returns ``search_from_home``'s (SearchResult over all searches, home rollouts): θ*
+    the retry's best if it solves τ or reaches at least ``unsolved``'s task reward;
+    generations and rollouts of all; restarts + 1.
+    """
+    result, _, n_home = search_from_home(task, search, None, key, objective_fn, unsolved,
+                                         params, reward_threshold, due, two_stage=False,
+                                         own_cap=True)
+    return result, n_home

@@ -155,7 +155,8 @@ def test_the_learner_falls_back_where_ps_points_into_the_wrong_basin(key, own_ca
 def test_a_learner_with_the_fallback_runs_under_x64(key, own_cap):
     """Under jax.enable_x64 both searches' carries are float64 (the continuation is traced
     whether or not a search gives up)."""
-    learner = make_learner(TASK, CONFIG._replace(fallback_window=3, fallback_own_cap=own_cap),
+    learner = make_learner(TASK, CONFIG._replace(fallback_window=3, fallback_own_cap=own_cap,
+                                                 retry_from_home=own_cap),
                            SKILL, SEARCH)
     with jax.enable_x64(True):
         _, hist = jax.jit(learner.run)(key, PARAMS)
@@ -171,7 +172,8 @@ def test_bad_fallback_options_are_refused():
                        ({"fallback_after_subspace": True}, "need fallback_window"),
                        ({"fallback_window": 3, "fallback_after_subspace": True},
                         "needs subspace_generations"),
-                       ({"fallback_window": 3, "fallback_own_cap": 1}, "fallback_own_cap")):
+                       ({"fallback_window": 3, "fallback_own_cap": 1}, "fallback_own_cap"),
+                       ({"retry_from_home": "yes"}, "retry_from_home")):
         with pytest.raises(ValueError, match=match):
             make_learner(TASK, CONFIG._replace(**bad), SKILL, SEARCH)
 
@@ -254,3 +256,57 @@ def test_the_fallback_keeps_the_given_up_best_unless_it_reaches_its_task_reward(
     assert -1.0 < new_best < float(late.reward)  # beats R_α, misses R: the given-up stays
     np.testing.assert_array_equal(result.theta, theta_up)
     assert float(result.reward) == float(late.reward) and float(result.objective) == -1.0
+
+
+def test_a_task_still_unsolved_gets_a_last_search_from_home_with_its_own_cap(key):
+    """retry_from_home: the two-stage search from home walks into the subspace's dead end
+    and runs to the cap (no fallback_window); the retry, in the full space from home,
+    solves, past the cap (its generations and rollouts add up), and PS learns its θ*."""
+    config = LearnerConfig(n_train_tasks=1, n_eval_tasks=1, subspace_generations=30)
+    results = {}
+    for retry in (None, True):
+        learner = make_learner(DEAD_END_TASK, config._replace(retry_from_home=retry),
+                               nearest_skill(DEAD_END_TASK, capacity=2), SEARCH_F)
+        results[retry] = jax.jit(learner.run)(key, make_params(learner, sigma0=0.1))
+    (_, stuck), (state, hist) = results[None], results[True]
+    assert not bool(stuck.r_opt[0] >= THRESHOLD) and int(stuck.generations[0]) == 80
+    assert bool(hist.r_opt[0] >= THRESHOLD) and int(hist.restarts[0]) == 1
+    assert 80 < int(hist.generations[0]) < 160 and bool(hist.consolidated[0])
+    assert int(state.ps.count) == 1
+    n_stage = int(hist.subspace_rollouts[0])  # stage one once, not again in the retry
+    assert n_stage == int(stuck.subspace_rollouts[0]) > 0
+    # the search's and the retry's generations, θ_PS's check, home's check, stage one
+    assert int(hist.rollouts[0]) == int(hist.generations[0]) * 8 + 2 + n_stage
+    np.testing.assert_allclose(float(hist.r_opt[0]),
+                               -np.sum((np.asarray(hist.theta_opt[0]) - GOAL_OFF) ** 2),
+                               rtol=1e-5)
+
+
+def test_the_retry_after_a_search_from_ps_side_and_where_every_search_solves(key):
+    """A skill pointing into the local basin, α = 1 toward it, no fallback: each search
+    from θ_PS caps; the retry on R alone solves, and its θ* goes into the memory of
+    solved tasks, not PS (as a fallback's). With a fallback that solves, or where every
+    search solves, the retry is not due: the records are those without it, bit for bit."""
+    base = nearest_skill(BASINS, capacity=4)
+    wrong = base._replace(predict=lambda state, tau: jnp.where(state.count > 0, 2.8, 0.0)
+                          * jnp.ones(F))
+    config = LearnerConfig(n_train_tasks=3, n_eval_tasks=2, alpha_once_learned=True)
+    runs = {}
+    for skill, window in ((wrong, None), (wrong, WINDOW), (base, None)):
+        for retry in (None, True):
+            learner = make_learner(BASINS, config._replace(
+                fallback_window=window, retry_from_home=retry), skill, SEARCH_F)
+            params = make_params(learner, alpha=1.0 if skill is wrong else 0.0, sigma0=0.1)
+            runs[skill is wrong, window, retry] = jax.jit(learner.run)(key, params)[1]
+    capped, retried = runs[True, None, None], runs[True, None, True]
+    np.testing.assert_array_equal(capped.generations[1:], [80, 80])
+    assert np.all(np.asarray(capped.r_opt[1:]) < THRESHOLD)
+    assert np.all(np.asarray(retried.r_opt) >= THRESHOLD)
+    np.testing.assert_array_equal(retried.restarts, [0, 1, 1])
+    np.testing.assert_array_equal(retried.consolidated, [True, False, False])
+    assert np.all(np.asarray(retried.generations[1:]) > 80)
+    for no_retry in ((True, WINDOW), (False, None)):
+        without, with_retry = runs[(*no_retry, None)], runs[(*no_retry, True)]
+        assert np.all(np.asarray(without.r_opt) >= THRESHOLD)
+        for a, b in zip(without, with_retry, strict=True):
+            np.testing.assert_array_equal(a, b)
