@@ -53,8 +53,10 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
   the uncertainty + home start + small_manifold + alpha_once + solved_first;
 * ``common_tiled``: that with the tiled skill;
 * ``efficient``: exactly what ``jaxps run TASK --efficient`` runs (``Setting.efficient()``:
-  ``common`` and the preset's own additions; reaching: the tiled skill and polish);
-* ``efficient_nearest``: ``efficient`` with ``nearest_start`` (reaching: = ``efficient``);
+  ``common`` and the preset's own additions; reaching: the tiled skill, the nearest
+  start, the two-stage search, the fallback, the retry and polish);
+* ``efficient_nearest``: ``efficient`` with ``nearest_start`` (reaching: = ``efficient``,
+  so left out of the default list, as is every variant that is the preset on the task);
 * ``efficient_s5``: ``efficient`` without it (reaching: session 5's ``--efficient`` with
   the later changes to the rest of it);
 * ``efficient_restarts``: ``efficient`` with ``progress_restarts``;
@@ -68,10 +70,10 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
   generations left under the cap (``LearnerConfig.fallback_own_cap``);
 * ``efficient_after_subspace``: ``efficient`` where a two-stage search from home may fall
   back too, to the full-space search from home (``LearnerConfig.fallback_after_subspace``);
-* ``efficient_polish3``: ``efficient`` with 3 generations of polish (reaching's before
-  session 13; its preset has 1);
 * ``efficient_s13``: ``efficient`` without the last search from home for a task still
   unsolved (``LearnerConfig.retry_from_home``; reaching's preset has it since session 14);
+* ``efficient_polish3``: ``efficient`` with 3 generations of polish (reaching's before
+  session 13; its preset has 1);
 * ``efficient_s7``: session 7's ``--efficient`` (``hybrid``'s first stage, the default Nλ);
 * ``efficient_s4``: the reaching ``--efficient`` before ``alpha_once`` and
   ``solved_first`` (warm_starts + hybrid + tiled; on today's code, which also skips the

@@ -112,7 +112,8 @@ class LearnerConfig(NamedTuple):
             (``jaxps.fallback``; ``TaskRecord.restarts`` counts it). A search its own
             restart rule restarted does not give up. A θ* the fallback found goes into
             the memory of solved tasks (``start_from_nearest``), not into PS (its record
-            says ``consolidated`` False). None (default, the seed): off.
+            says ``consolidated`` False; without a memory, into PS). None (default, the
+            seed): off.
         fallback_after_subspace: True: a two-stage search from home may give up too (the
             same test, after stage one); its fallback is the full-space search from home,
             without stage one, and its θ* is consolidated as any (PS knew nothing at τ,
@@ -126,8 +127,14 @@ class LearnerConfig(NamedTuple):
             if any) is searched once more, in the full space from home, on the task
             reward alone, with a cap of its own (the search's ``max_generations``; a task
             may then run up to 2 or 3 times the cap): a last chance that costs nothing
-            where every search solves (``jaxps.fallback.retry_from_home``). Its θ* goes
-            where a fallback's goes. None (default, the seed) or False: off.
+            where every search solves (``jaxps.fallback.retry_from_home``; the
+            optimizer's own covariance, not ``search_shape``'s). Its θ* goes into PS
+            and the memory where the task's search started from home (or PS was empty),
+            into the memory alone after a search from PS's side (as a fallback's θ*).
+            None (default, the seed) or False: off.
+
+    A fallback's or a retry's θ* from PS's side goes into PS where there is no memory
+    (``start_from_nearest`` off): a solution is never thrown away.
 
     "PS knows nothing at τ": the skill's ``count(state, τ)`` is 0 (a tiled skill counts
     τ's own cell), or, for a skill without ``count``, no search has been consolidated.
@@ -200,12 +207,13 @@ class TaskRecord(NamedTuple):
 
     tau: jax.Array  # (E,) the training task
     rollouts: jax.Array  # () int32, all: search + 1 for the PS check (+1 for home, +1 for
-    # the nearest θ*, +1 for home before a fallback) + manifold + subspace
+    # the nearest θ*, +1 for home before a fallback, +1 before a retry) + manifold + subspace
     generations: jax.Array  # () int32
     sigma0: jax.Array  # () initial step size of the search
     from_home: jax.Array  # () bool, the search started at home (``start_from_home``)
     from_nearest: jax.Array  # () bool, ... at the nearest solved θ* (``start_from_nearest``)
-    restarts: jax.Array  # () int32, restarts of the search (+1 for a fallback from home)
+    restarts: jax.Array  # () int32, restarts of the search (+1 for a fallback from home,
+    # +1 for the retry from home)
     manifold_rollouts: jax.Array  # () int32, rollouts of the hybrid search's first stage
     subspace_rollouts: jax.Array  # () int32, rollouts of the two-stage search's stage one
     r_ps: jax.Array  # () task reward of θ_PS
@@ -629,6 +637,8 @@ def _search_from_ps(parts: _Parts, key, state: LearnerState, tau, params: Learne
         checks = checks + n_home
         start = jnp.where(retry & ~near, task.theta_home, start)
         memory_only = memory_only | (retry & near)
+    # without a memory of solved tasks PS learns it: a solution is never thrown away
+    memory_only = memory_only & (parts.memory is not None)
     return (theta_ps, r_ps, u_tau, sigma, source, (start, empty), result, checks,
             (n_manifold, n_subspace, memory_only))
 

@@ -77,8 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="turn on what paid in the ablation: the first success becomes the "
                           "best, no α toward an empty PS, home start, σ₀ from the skill's "
                           "uncertainty, the hybrid search (planar arm: Nλ = 4 and hindsight "
-                          "labels; reaching: one "
-                          "ELM per opening, the nearest start and polish); see "
+                          "labels; reaching: one ELM per opening, the nearest start, the "
+                          "two-stage search from home, the fallback and the last search "
+                          "from home, 1 generation of polish); see "
                           "benchmarks/README.md")
     run.add_argument("--distributed", action="store_true",
                      help="one of several processes (hosts): jax.distributed from SLURM or "

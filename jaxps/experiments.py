@@ -22,7 +22,8 @@ from jaxps.bootstrap import Learner, LearnerConfig, build_learner
 # every task. A setting may add learner and search options and name its own skill
 # (planar arm: Nλ = 4 and hindsight labels; reaching: one ELM per opening of the grid, a
 # start from the nearest solved target of the same opening, a search from home that moves
-# the goal offsets first, and 3 generations of polish).
+# the goal offsets first, a fallback and a last search from home, and 1 generation of
+# polish).
 EFFICIENT = ({"sigma0_rule": "uncertainty", "start_from_home": True, "manifold_generations": 5,
               "manifold_pop_size": 4, "manifold_sigma": 0.05, "alpha_once_learned": True},
              {"solved_first": True})

@@ -47,7 +47,7 @@ A solution the fallback from PS's side found goes into the memory of solved task
 in another basin than the one PS knows at τ, and one readout blending both loses
 held-out success (reaching, probes of a first version, two sets of 16 seeds: 0.525 in
 both where PS did not learn it, 0.475 in both where it did; ``benchmarks/README.md``,
-session 12).
+session 12). Where the learner keeps no such memory, PS learns it: no solution is lost.
 """
 
 from __future__ import annotations
@@ -100,8 +100,9 @@ def search_from_home(task: Task, search: Search, subspace: Search | None, key, o
 
     Args:
         search: the full-space search; it goes on from ``given_up``'s generation count
-            (its own restart rule, if any, tests the new run from there), or, with
-            ``own_cap``, from 0 (its generations and rollouts then add to given_up's).
+            (its own restart rule, if any, tests the new run from there, with the
+            restarts left), or, with ``own_cap``, from 0 (its generations, rollouts and
+            restarts then add to given_up's; its restart rule has all its restarts).
         subspace: the two-stage search's first stage, or None (full space only).
         objective_fn: thetas (N, F) -> (objective (N,), R (N,)) of the new search (the
             learner's: R alone).
@@ -123,15 +124,16 @@ def search_from_home(task: Task, search: Search, subspace: Search | None, key, o
         reward_threshold, ~due, two_stage)
     carry = search.init(k_full, start, params, (obj, r), ~due | solved, (home, params))
     g = given_up.n_generations
-    carry = carry._replace(n_restarts=given_up.n_restarts)
-    if not own_cap:  # the generations left under the cap
-        carry = carry._replace(generation=g, run_start=g, history=(
-            given_up.best_reward_history.astype(carry.history.dtype)))
+    if not own_cap:  # the generations left under the cap (and restarts left: the rule's)
+        carry = carry._replace(generation=g, run_start=g, n_restarts=given_up.n_restarts,
+                               history=given_up.best_reward_history.astype(
+                                   carry.history.dtype))
     new = search_result(resume(search, carry, objective_fn, params, reward_threshold),
                         search.pop_size, reward_threshold)
-    if own_cap:  # a cap of its own: both searches' generations and rollouts
+    if own_cap:  # a cap of its own (and restarts): both searches' generations, rollouts
         new = new._replace(n_generations=new.n_generations + g,
-                           n_rollouts=new.n_rollouts + given_up.n_rollouts)
+                           n_rollouts=new.n_rollouts + given_up.n_rollouts,
+                           n_restarts=new.n_restarts + given_up.n_restarts)
     take = new.solved | (new.reward >= given_up.reward)  # the given-up one missed
     best = jax.tree.map(lambda a, b: jnp.where(take, a, b), new, given_up)
     result = new._replace(theta=best.theta, objective=best.objective, reward=best.reward,

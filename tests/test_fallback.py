@@ -141,9 +141,10 @@ def test_the_learner_falls_back_where_ps_points_into_the_wrong_basin(key, own_ca
     state, hist = jax.jit(learner.run)(key, make_params(learner, alpha=1.0, sigma0=0.1))
     restarts, generations = np.asarray(hist.restarts), np.asarray(hist.generations)
     np.testing.assert_array_equal(restarts, [0, 1, 1, 1])
-    # a fallback's θ* is the task's solution, but PS does not learn it (another basin)
-    np.testing.assert_array_equal(hist.consolidated, [True, False, False, False])
-    assert int(state.ps.count) == 1 and int(state.stats.count) == 1
+    # a fallback's θ* is the task's solution; it lies in another basin than PS's, but
+    # without a memory of solved tasks (start_from_nearest) PS learns it: none is lost
+    np.testing.assert_array_equal(hist.consolidated, [True, True, True, True])
+    assert int(state.ps.count) == 4
     assert np.all(np.asarray(hist.r_opt) >= THRESHOLD) and np.all(generations < 80)
     # both searches' generations, θ_PS's check, home's check and stage one
     np.testing.assert_array_equal(hist.rollouts, generations * 8 + 1 + restarts
@@ -310,3 +311,63 @@ def test_the_retry_after_a_search_from_ps_side_and_where_every_search_solves(key
         assert np.all(np.asarray(without.r_opt) >= THRESHOLD)
         for a, b in zip(without, with_retry, strict=True):
             np.testing.assert_array_equal(a, b)
+
+
+def _moving_goal_reward(theta, tau):
+    """The goal moves with τ (E = 1): GOAL + 0.3 τ · 1; the local optimum as BASINS'."""
+    return jnp.maximum(-jnp.sum((theta - GOAL - 0.3 * tau[0]) ** 2),
+                       -jnp.sum((theta - 3.0) ** 2) - 0.5)
+
+
+def test_a_retried_solution_from_ps_side_goes_into_the_memory_alone(key):
+    """With start_from_nearest, task 2 starts from task 1's θ* (τ = 0 → 1: it misses, but
+    it beats home and θ_PS), and α = 1 toward the wrong θ_PS with the seed's ranking draws
+    the search to an optimum outside r_th, to the cap; the retry on R alone solves, and its
+    θ* goes into the memory of solved tasks (a later target nearby starts from it), not
+    into PS."""
+    task = make_task("moving_goal", [0.0], [1.0], np.zeros(F), THRESHOLD, 0.1,
+                     reward=_moving_goal_reward)
+    base = nearest_skill(task, capacity=4)
+    wrong = base._replace(predict=lambda state, tau: jnp.where(state.count > 0, 2.8, 0.0)
+                          * jnp.ones(F))
+    seed_ranking = es_search(F, pop_size=8, max_generations=80)
+    config = LearnerConfig(n_train_tasks=2, n_eval_tasks=1, alpha_once_learned=True,
+                           start_from_nearest=True)
+    taus, eval_taus = jnp.array([[0.0], [1.0]]), jnp.array([[0.5]])
+    runs = {}
+    for retry in (None, True):
+        learner = make_learner(task, config._replace(retry_from_home=retry), wrong,
+                               seed_ranking)
+        params = make_params(learner, alpha=1.0, sigma0=0.1)
+        runs[retry] = jax.jit(learner.run_tasks)(learner.init(key, params), taus, eval_taus,
+                                                 params)
+    (_, capped), (state, hist) = runs[None], runs[True]
+    np.testing.assert_array_equal(capped.from_nearest, [False, True])
+    assert float(capped.r_opt[1]) < THRESHOLD and int(capped.generations[1]) == 80
+    assert np.all(np.asarray(hist.r_opt) >= THRESHOLD)
+    np.testing.assert_array_equal(hist.restarts, [0, 1])
+    np.testing.assert_array_equal(hist.consolidated, [True, False])
+    assert int(state.ps.count) == 1 and int(state.memory.count) == 2
+
+
+@pytest.mark.parametrize("own_cap", [None, True])
+def test_a_retry_after_a_fallback_that_failed_counts_every_rollout(key, own_cap):
+    """PS points into the subspace's dead end; the search from there gives up, the
+    two-stage fallback from home walks into the dead end too and fails; the retry (full
+    space from home, a cap of its own) solves. Every rollout is counted: the searches'
+    generations, stage one's, θ_PS's check and one home rollout per fallback or retry."""
+    base = nearest_skill(DEAD_END_TASK, capacity=4)
+    wrong = base._replace(predict=lambda state, tau: jnp.where(
+        state.count > 0, 1.0, 0.0) * jnp.asarray(DEAD_END, jnp.float32))
+    config = LearnerConfig(n_train_tasks=3, n_eval_tasks=1, subspace_generations=30,
+                           fallback_window=WINDOW, fallback_own_cap=own_cap,
+                           retry_from_home=True)
+    learner = make_learner(DEAD_END_TASK, config, wrong, SEARCH_F)
+    _, hist = jax.jit(learner.run)(key, make_params(learner, sigma0=0.1))
+    restarts, generations = np.asarray(hist.restarts), np.asarray(hist.generations)
+    assert np.all(np.asarray(hist.r_opt) >= THRESHOLD)
+    assert restarts.max() == 2  # a fallback and the retry on one task
+    np.testing.assert_array_equal(hist.rollouts, generations * 8 + 1 + restarts
+                                  + np.asarray(hist.subspace_rollouts))
+    cap = 80 * (3 if own_cap else 2)
+    assert np.all(generations[restarts == 2] > 80) and np.all(generations < cap)

@@ -67,11 +67,13 @@ class SearchResult(NamedTuple):
     # home that found θ*, the fallback's: R alone)
     reward: jax.Array  # () its task reward
     solved: jax.Array  # () bool, reward >= threshold
-    n_generations: jax.Array  # () int32 (with a fallback's own cap up to 2G)
+    n_generations: jax.Array  # () int32 (with a fallback's own cap up to 2G; with the
+    # learner's retry_from_home, which has a cap of its own too, up to 3G)
     n_rollouts: jax.Array  # () int32, n_generations * pop_size
     n_restarts: jax.Array  # () int32
     best_reward_history: jax.Array  # (G,) task reward of the best-so-far after each generation
-    # (with a fallback's own cap: the fallback's generations alone, its own best)
+    # (after a search with a cap of its own, a fallback's or a retry's: that search's
+    # generations alone, its own best, even where θ* stays the earlier search's)
 
 
 class SearchCarry(NamedTuple):
