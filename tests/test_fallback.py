@@ -285,9 +285,10 @@ def test_a_task_still_unsolved_gets_a_last_search_from_home_with_its_own_cap(key
 
 def test_the_retry_after_a_search_from_ps_side_and_where_every_search_solves(key):
     """A skill pointing into the local basin, α = 1 toward it, no fallback: each search
-    from θ_PS caps; the retry on R alone solves, and its θ* goes into the memory of
-    solved tasks, not PS (as a fallback's). With a fallback that solves, or where every
-    search solves, the retry is not due: the records are those without it, bit for bit."""
+    from θ_PS caps; the retry on R alone solves, and, as this learner keeps no memory of
+    solved tasks (start_from_nearest off), PS learns its θ* (the next test: with a
+    memory). With a fallback that solves, or where every search solves, the retry is not
+    due: the records are those without it, bit for bit."""
     base = nearest_skill(BASINS, capacity=4)
     wrong = base._replace(predict=lambda state, tau: jnp.where(state.count > 0, 2.8, 0.0)
                           * jnp.ones(F))
@@ -304,7 +305,7 @@ def test_the_retry_after_a_search_from_ps_side_and_where_every_search_solves(key
     assert np.all(np.asarray(capped.r_opt[1:]) < THRESHOLD)
     assert np.all(np.asarray(retried.r_opt) >= THRESHOLD)
     np.testing.assert_array_equal(retried.restarts, [0, 1, 1])
-    np.testing.assert_array_equal(retried.consolidated, [True, False, False])
+    np.testing.assert_array_equal(retried.consolidated, [True, True, True])
     assert np.all(np.asarray(retried.generations[1:]) > 80)
     for no_retry in ((True, WINDOW), (False, None)):
         without, with_retry = runs[(*no_retry, None)], runs[(*no_retry, True)]
