@@ -287,31 +287,30 @@ def test_the_retry_after_a_search_from_ps_side_and_where_every_search_solves(key
     """A skill pointing into the local basin, α = 1 toward it, no fallback: each search
     from θ_PS caps; the retry on R alone solves, and, as this learner keeps no memory of
     solved tasks (start_from_nearest off), PS learns its θ* (the next test: with a
-    memory). With a fallback that solves, or where every search solves, the retry is not
-    due: the records are those without it, bit for bit."""
+    memory). Where every search solves, the retry is not due: the records are those
+    without it, bit for bit."""
     base = nearest_skill(BASINS, capacity=4)
     wrong = base._replace(predict=lambda state, tau: jnp.where(state.count > 0, 2.8, 0.0)
                           * jnp.ones(F))
     config = LearnerConfig(n_train_tasks=3, n_eval_tasks=2, alpha_once_learned=True)
     runs = {}
-    for skill, window in ((wrong, None), (wrong, WINDOW), (base, None)):
+    for skill in (wrong, base):
         for retry in (None, True):
-            learner = make_learner(BASINS, config._replace(
-                fallback_window=window, retry_from_home=retry), skill, SEARCH_F)
+            learner = make_learner(BASINS, config._replace(retry_from_home=retry), skill,
+                                   SEARCH_F)
             params = make_params(learner, alpha=1.0 if skill is wrong else 0.0, sigma0=0.1)
-            runs[skill is wrong, window, retry] = jax.jit(learner.run)(key, params)[1]
-    capped, retried = runs[True, None, None], runs[True, None, True]
+            runs[skill is wrong, retry] = jax.jit(learner.run)(key, params)[1]
+    capped, retried = runs[True, None], runs[True, True]
     np.testing.assert_array_equal(capped.generations[1:], [80, 80])
     assert np.all(np.asarray(capped.r_opt[1:]) < THRESHOLD)
     assert np.all(np.asarray(retried.r_opt) >= THRESHOLD)
     np.testing.assert_array_equal(retried.restarts, [0, 1, 1])
     np.testing.assert_array_equal(retried.consolidated, [True, True, True])
     assert np.all(np.asarray(retried.generations[1:]) > 80)
-    for no_retry in ((True, WINDOW), (False, None)):
-        without, with_retry = runs[(*no_retry, None)], runs[(*no_retry, True)]
-        assert np.all(np.asarray(without.r_opt) >= THRESHOLD)
-        for a, b in zip(without, with_retry, strict=True):
-            np.testing.assert_array_equal(a, b)
+    without, with_retry = runs[False, None], runs[False, True]  # every search solves
+    assert np.all(np.asarray(without.r_opt) >= THRESHOLD)
+    for a, b in zip(without, with_retry, strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 def _moving_goal_reward(theta, tau):
@@ -351,18 +350,18 @@ def test_a_retried_solution_from_ps_side_goes_into_the_memory_alone(key):
     assert int(state.ps.count) == 1 and int(state.memory.count) == 2
 
 
-@pytest.mark.parametrize("own_cap", [None, True])
-def test_a_retry_after_a_fallback_that_failed_counts_every_rollout(key, own_cap):
+def test_a_retry_after_a_fallback_that_failed_counts_every_rollout(key):
     """PS points into the subspace's dead end; the search from there gives up, the
-    two-stage fallback from home walks into the dead end too and fails; the retry (full
-    space from home, a cap of its own) solves. Every rollout is counted: the searches'
-    generations, stage one's, θ_PS's check and one home rollout per fallback or retry."""
+    two-stage fallback from home (the generations left under the cap, as in the reaching
+    preset) walks into the dead end too and fails; the retry (full space from home, a cap
+    of its own) solves. Every rollout is counted: the searches' generations, stage one's,
+    θ_PS's check and one home rollout per fallback or retry. (A fallback with its own cap
+    and the retry run under x64 above.)"""
     base = nearest_skill(DEAD_END_TASK, capacity=4)
     wrong = base._replace(predict=lambda state, tau: jnp.where(
         state.count > 0, 1.0, 0.0) * jnp.asarray(DEAD_END, jnp.float32))
     config = LearnerConfig(n_train_tasks=3, n_eval_tasks=1, subspace_generations=30,
-                           fallback_window=WINDOW, fallback_own_cap=own_cap,
-                           retry_from_home=True)
+                           fallback_window=WINDOW, retry_from_home=True)
     learner = make_learner(DEAD_END_TASK, config, wrong, SEARCH_F)
     _, hist = jax.jit(learner.run)(key, make_params(learner, sigma0=0.1))
     restarts, generations = np.asarray(hist.restarts), np.asarray(hist.generations)
@@ -370,5 +369,4 @@ def test_a_retry_after_a_fallback_that_failed_counts_every_rollout(key, own_cap)
     assert restarts.max() == 2  # a fallback and the retry on one task
     np.testing.assert_array_equal(hist.rollouts, generations * 8 + 1 + restarts
                                   + np.asarray(hist.subspace_rollouts))
-    cap = 80 * (3 if own_cap else 2)
-    assert np.all(generations[restarts == 2] > 80) and np.all(generations < cap)
+    assert np.all(generations[restarts == 2] > 80) and np.all(generations < 2 * 80)
