@@ -161,7 +161,8 @@ _REACHING_SEARCH = {"name": "cma_es", "max_generations": 200}
 # 8,144 -> 8,176 and 8,688 -> 7,614, capped where scratch solves 3 -> 2 and 6 -> 2
 # ("Session 13"); since session 14 a task still unsolved gets a last search from home
 # with a cap of its own (``retry_from_home``): capped searches 2 -> 0 and 2 -> 0 in the two
-# sets, 2 retries in each (one in 400 tasks, about 1,200 rollouts each; "Session 14")
+# sets, 2 retries in each (one in 400 tasks, 550-1,670 rollouts each), and 11 -> 4 on a
+# third set (seeds 200-215), whose mean total rises 10 % ("Session 14")
 _REACHING_TILED = {"name": "tiled", "cells": [2, 2], "n_hidden": 50}
 _REACHING_POLISH = {"polish_generations": 1}
 _REACHING_STARTS = {"start_from_nearest": True, "subspace_generations": 60,

@@ -148,10 +148,10 @@ def retry_from_home(task: Task, search: Search, key, objective_fn, unsolved: Sea
     task is still unsolved after its search and any fallback), one more search in the
     full space from home on ``objective_fn`` (R alone), with a cap of its own.
 
-    A search from home fails about as often from one key as from another (reaching: of
-    22 two-stage searches from home that capped on 800 targets, 18 had targets that
-    CMA-ES from home solved with another key; ``benchmarks/README.md``, session 14), so a
-    fresh search mostly solves what one run missed. Where every search solves, no
+    Whether a search from home fails depends more on its key than on the target
+    (reaching: of 22 two-stage searches from home that capped on 800 targets, 18 had
+    targets that CMA-ES from home solved with another key; ``benchmarks/README.md``,
+    session 14), so a fresh search mostly solves what one run missed. Where every search solves, no
     generation runs (a while loop under vmap runs only while one learner is due).
 
     Returns ``search_from_home``'s (SearchResult over all searches, home rollouts): θ*
