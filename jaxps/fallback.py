@@ -151,8 +151,9 @@ def retry_from_home(task: Task, search: Search, key, objective_fn, unsolved: Sea
     Whether a search from home fails depends more on its key than on the target
     (reaching: of 22 two-stage searches from home that capped on 800 targets, 18 had
     targets that CMA-ES from home solved with another key; ``benchmarks/README.md``,
-    session 14), so a fresh search mostly solves what one run missed. Where every search solves, no
-    generation runs (a while loop under vmap runs only while one learner is due).
+    session 14), so a fresh search mostly solves what one run missed. Where every search
+    solves, no generation runs (a while loop under vmap runs only while one learner is
+    due).
 
     Returns ``search_from_home``'s (SearchResult over all searches, home rollouts): θ*
     the retry's best if it solves τ or reaches at least ``unsolved``'s task reward;

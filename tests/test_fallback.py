@@ -144,7 +144,7 @@ def test_the_learner_falls_back_where_ps_points_into_the_wrong_basin(key, own_ca
     # a fallback's θ* is the task's solution; it lies in another basin than PS's, but
     # without a memory of solved tasks (start_from_nearest) PS learns it: none is lost
     np.testing.assert_array_equal(hist.consolidated, [True, True, True, True])
-    assert int(state.ps.count) == 4
+    assert int(state.ps.count) == 4 and int(state.stats.count) == 4
     assert np.all(np.asarray(hist.r_opt) >= THRESHOLD) and np.all(generations < 80)
     # both searches' generations, θ_PS's check, home's check and stage one
     np.testing.assert_array_equal(hist.rollouts, generations * 8 + 1 + restarts
