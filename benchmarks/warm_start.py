@@ -72,6 +72,8 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
   back too, to the full-space search from home (``LearnerConfig.fallback_after_subspace``);
 * ``efficient_s13``: ``efficient`` without the last search from home for a task still
   unsolved (``LearnerConfig.retry_from_home``; reaching's preset has it since session 14);
+* ``efficient_s14``: ``efficient`` with the last search's Nλ the search's own, not twice
+  it (``LearnerConfig.retry_pop_size``; reaching's preset has 26 since session 15);
 * ``efficient_polish3``: ``efficient`` with 3 generations of polish (reaching's before
   session 13; its preset has 1);
 * ``efficient_s7``: session 7's ``--efficient`` (``hybrid``'s first stage, the default Nλ);
@@ -112,7 +114,8 @@ from jaxps import (  # noqa: E402
 SUBSPACE_GENERATIONS = 60  # the reaching preset's (probes: 30 / 60 / 100 generations)
 FALLBACK_WINDOW = 80  # W of fallback, the reaching preset's (probes: 40 / 60 / 80)
 NO_FALLBACK = {"fallback_window": None, "fallback_own_cap": None,  # sessions before 12
-               "fallback_after_subspace": None, "retry_from_home": None}
+               "fallback_after_subspace": None, "retry_from_home": None,
+               "retry_pop_size": None}
 SHAPE_WEIGHT = 0.95  # w of search_shape (reaching probes: 0.5–0.95 within the noise)
 VARIANTS = {
     "seed": ({}, {}),
@@ -165,7 +168,10 @@ VARIANTS = {
     "efficient_own_cap": ("efficient", {"fallback_own_cap": True}, {}),
     "efficient_after_subspace": ("efficient", {"fallback_after_subspace": True}, {}),
     # session 13's --efficient: without the last search from home (reaching's has it)
-    "efficient_s13": ("efficient", {"retry_from_home": None}, {}),
+    "efficient_s13": ("efficient", {"retry_from_home": None, "retry_pop_size": None}, {}),
+    # session 14's --efficient: the last search with the search's own Nλ (reaching's has
+    # twice that since session 15)
+    "efficient_s14": ("efficient", {"retry_pop_size": None}, {}),
     # the reaching preset's polish before session 13 (3 generations, not 1)
     "efficient_polish3": ("efficient", {}, {"polish_generations": 3}),
     # session 4's reaching --efficient, for a before/after on one table

@@ -132,6 +132,10 @@ class LearnerConfig(NamedTuple):
             and the memory where the task's search started from home (or PS was empty),
             into the memory alone after a search from PS's side (as a fallback's θ*).
             None (default, the seed) or False: off.
+        retry_pop_size: Nλ of the retry's CMA-ES, larger than the search's for a last
+            chance that is harder to miss (IPOP-CMA-ES doubles the population at each
+            restart, Auger & Hansen 2005); None (default): the search's own. Needs
+            ``retry_from_home`` and a search with a ``pop_size`` option (``es_search``).
 
     A fallback's or a retry's θ* from PS's side goes into PS where there is no memory
     (``start_from_nearest`` off): a solution is never thrown away.
@@ -162,6 +166,7 @@ class LearnerConfig(NamedTuple):
     fallback_after_subspace: bool | None = None
     fallback_own_cap: bool | None = None
     retry_from_home: bool | None = None
+    retry_pop_size: int | None = None
 
 
 def config_data(config: LearnerConfig) -> dict:
@@ -367,6 +372,7 @@ class _Parts(NamedTuple):
     memory: Skill | None  # the memory of solved tasks (``start_from_nearest``; None: off)
     manifold: Search | None  # the hybrid search's first stage (None: off)
     subspace: Search | None  # the two-stage search's first stage (None: off)
+    retry: Search | None  # the last search from home (``retry_from_home``; None: off)
     predict: Callable  # (state, τ (E,)) -> θ_PS (F,)
 
 
@@ -407,6 +413,14 @@ def _check_parts(task: Task, skill: Skill, search: Search, config: LearnerConfig
     check_fallback(config.fallback_window, search, config.subspace_generations,
                    config.fallback_after_subspace, config.fallback_own_cap)
     validation.switch("retry_from_home", config.retry_from_home)
+    if config.retry_pop_size is not None:
+        validation.positive_int("retry_pop_size", config.retry_pop_size, minimum=2,
+                                maximum=100_000)
+        if not config.retry_from_home:
+            raise ValueError("retry_pop_size needs retry_from_home")
+        if "pop_size" not in search.config:
+            raise ValueError(f"retry_pop_size needs a search with a pop_size option; "
+                             f"{search.name!r} has none")
     if search.num_dims != task.num_params:
         raise ValueError(f"search is for F={search.num_dims} but the task has "
                          f"F={task.num_params} policy parameters")
@@ -577,6 +591,17 @@ def _subspace_search(task: Task, config: LearnerConfig, search: Search) -> Searc
     return make_subspace_search(task, config.subspace_generations, _solved_first(search))
 
 
+def _retry_search(config: LearnerConfig, search: Search) -> Search | None:
+    """The search of ``retry_from_home`` (None: off): ``search`` itself, or rebuilt with
+    Nλ = ``retry_pop_size``."""
+    if not config.retry_from_home:
+        return None
+    if config.retry_pop_size is None:
+        return search
+    return searches.make(search.name, search.num_dims,
+                         **{**search.config, "pop_size": config.retry_pop_size})
+
+
 def _search_from_ps(parts: _Parts, key, state: LearnerState, tau, params: LearnerParams):
     """θ_PS, its reward, and the search started from it (or from home, the nearest solved
     θ*, the manifold's best; after the subspace stage where it starts from home)."""
@@ -632,7 +657,7 @@ def _search_from_ps(parts: _Parts, key, state: LearnerState, tau, params: Learne
         memory_only = due & near
     if k_retry is not None:  # the last chance, where the task is still unsolved
         retry = ~skip & ~result.solved
-        result, n_home = retry_from_home(task, parts.search, k_retry, home_objective,
+        result, n_home = retry_from_home(task, parts.retry, k_retry, home_objective,
                                          result, params.search, threshold, retry)
         checks = checks + n_home
         start = jnp.where(retry & ~near, task.theta_home, start)
@@ -678,7 +703,8 @@ def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill |
         return home + skill.predict(state.ps, as_task(tau)).astype(home.dtype)
 
     parts = _Parts(task, config, skill, search, memory, _manifold_search(task, config, search),
-                   _subspace_search(task, config, search), predict)
+                   _subspace_search(task, config, search), _retry_search(config, search),
+                   predict)
 
     def step(state: LearnerState, tau, eval_taus, params: LearnerParams):
         key, k_search = jax.random.split(state.key)

@@ -79,7 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
                           "uncertainty, the hybrid search (planar arm: Nλ = 4 and hindsight "
                           "labels; reaching: one ELM per opening, the nearest start, the "
                           "two-stage search from home, the fallback and the last search "
-                          "from home, 1 generation of polish); see "
+                          "from home with 2 × Nλ, 1 generation of polish); see "
                           "benchmarks/README.md")
     run.add_argument("--distributed", action="store_true",
                      help="one of several processes (hosts): jax.distributed from SLURM or "

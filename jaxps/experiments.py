@@ -22,8 +22,8 @@ from jaxps.bootstrap import Learner, LearnerConfig, build_learner
 # every task. A setting may add learner and search options and name its own skill
 # (planar arm: Nλ = 4 and hindsight labels; reaching: one ELM per opening of the grid, a
 # start from the nearest solved target of the same opening, a search from home that moves
-# the goal offsets first, a fallback and a last search from home, and 1 generation of
-# polish).
+# the goal offsets first, a fallback and a last search from home with twice the
+# population, and 1 generation of polish).
 EFFICIENT = ({"sigma0_rule": "uncertainty", "start_from_home": True, "manifold_generations": 5,
               "manifold_pop_size": 4, "manifold_sigma": 0.05, "alpha_once_learned": True},
              {"solved_first": True})
@@ -162,11 +162,14 @@ _REACHING_SEARCH = {"name": "cma_es", "max_generations": 200}
 # ("Session 13"); since session 14 a task still unsolved gets a last search from home
 # with a cap of its own (``retry_from_home``): capped searches 2 -> 0 and 2 -> 0 in the two
 # sets, 2 retries in each (one in 400 tasks, 550-1,670 rollouts each), and 11 -> 4 on a
-# third set (seeds 200-215), whose mean total rises 10 % ("Session 14")
+# third set (seeds 200-215), whose mean total rises 10 % ("Session 14"); since session 15
+# the last search has twice the population (``retry_pop_size`` 26, IPOP-style): on 60
+# targets where a retry ran it solves 96 % within the cap against 81 %, and the capped
+# searches on targets scratch solves are 0, 0, 0 in the three sets ("Session 15")
 _REACHING_TILED = {"name": "tiled", "cells": [2, 2], "n_hidden": 50}
 _REACHING_POLISH = {"polish_generations": 1}
 _REACHING_STARTS = {"start_from_nearest": True, "subspace_generations": 60,
-                    "fallback_window": 80, "retry_from_home": True}
+                    "fallback_window": 80, "retry_from_home": True, "retry_pop_size": 26}
 register(Experiment(
     name="reaching",
     description="humanoid upper body reaching through a grid, MuJoCo C or MJX (seed Fig. 3.2)",

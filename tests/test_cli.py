@@ -87,7 +87,8 @@ def test_a_run_identity_leaves_out_unset_options():
                                                    "hindsight", "subspace_generations",
                                                    "fallback_window",
                                                    "fallback_after_subspace",
-                                                   "fallback_own_cap", "retry_from_home"}
+                                                   "fallback_own_cap", "retry_from_home",
+                                                   "retry_pop_size"}
     assert config["n_train_tasks"] == setting.config.n_train_tasks
     set_once = dataclasses.replace(setting, config=setting.config._replace(manifold_pop_size=4))
     assert _parts(set_once)["config"]["manifold_pop_size"] == 4
@@ -102,6 +103,6 @@ def test_a_run_identity_leaves_out_unset_options():
     reaching = reaching_parts["config"]
     assert reaching["subspace_generations"] == 60 and "hindsight" not in reaching
     assert reaching["fallback_window"] == 80 and "fallback_own_cap" not in reaching
-    assert reaching["retry_from_home"] is True
+    assert reaching["retry_from_home"] is True and reaching["retry_pop_size"] == 26
     efficient = get_experiment("planar-arm").setting(True, efficient=True)
     assert _parts(efficient)["config"]["hindsight"] is True  # older --efficient runs differ

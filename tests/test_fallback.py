@@ -174,9 +174,15 @@ def test_bad_fallback_options_are_refused():
                        ({"fallback_window": 3, "fallback_after_subspace": True},
                         "needs subspace_generations"),
                        ({"fallback_window": 3, "fallback_own_cap": 1}, "fallback_own_cap"),
-                       ({"retry_from_home": "yes"}, "retry_from_home")):
+                       ({"retry_from_home": "yes"}, "retry_from_home"),
+                       ({"retry_pop_size": 12}, "retry_pop_size needs retry_from_home"),
+                       ({"retry_from_home": True, "retry_pop_size": 1}, "retry_pop_size")):
         with pytest.raises(ValueError, match=match):
             make_learner(TASK, CONFIG._replace(**bad), SKILL, SEARCH)
+    no_population = SEARCH._replace(config={"max_generations": SEARCH.max_generations})
+    with pytest.raises(ValueError, match="a search with a pop_size option"):
+        make_learner(TASK, CONFIG._replace(retry_from_home=True, retry_pop_size=12), SKILL,
+                     no_population)
 
 
 GOAL_OFF = np.array([0.3, -0.2, 0.0, 0.0])  # off home in parameters 0 and 1, out of the subspace
@@ -262,25 +268,30 @@ def test_the_fallback_keeps_the_given_up_best_unless_it_reaches_its_task_reward(
 def test_a_task_still_unsolved_gets_a_last_search_from_home_with_its_own_cap(key):
     """retry_from_home: the two-stage search from home walks into the subspace's dead end
     and runs to the cap (no fallback_window); the retry, in the full space from home,
-    solves, past the cap (its generations and rollouts add up), and PS learns its θ*."""
+    solves, past the cap (its generations and rollouts add up), and PS learns its θ*;
+    with ``retry_pop_size`` 16 its generations cost 16 rollouts each (the search's 8)."""
     config = LearnerConfig(n_train_tasks=1, n_eval_tasks=1, subspace_generations=30)
     results = {}
-    for retry in (None, True):
-        learner = make_learner(DEAD_END_TASK, config._replace(retry_from_home=retry),
+    for retry, pop in ((None, None), (True, None), (True, 16)):
+        learner = make_learner(DEAD_END_TASK, config._replace(retry_from_home=retry,
+                                                              retry_pop_size=pop),
                                nearest_skill(DEAD_END_TASK, capacity=2), SEARCH_F)
-        results[retry] = jax.jit(learner.run)(key, make_params(learner, sigma0=0.1))
-    (_, stuck), (state, hist) = results[None], results[True]
+        results[retry, pop] = jax.jit(learner.run)(key, make_params(learner, sigma0=0.1))
+    _, stuck = results[None, None]
     assert not bool(stuck.r_opt[0] >= THRESHOLD) and int(stuck.generations[0]) == 80
-    assert bool(hist.r_opt[0] >= THRESHOLD) and int(hist.restarts[0]) == 1
-    assert 80 < int(hist.generations[0]) < 160 and bool(hist.consolidated[0])
-    assert int(state.ps.count) == 1
-    n_stage = int(hist.subspace_rollouts[0])  # stage one once, not again in the retry
-    assert n_stage == int(stuck.subspace_rollouts[0]) > 0
-    # the search's and the retry's generations, θ_PS's check, home's check, stage one
-    assert int(hist.rollouts[0]) == int(hist.generations[0]) * 8 + 2 + n_stage
-    np.testing.assert_allclose(float(hist.r_opt[0]),
-                               -np.sum((np.asarray(hist.theta_opt[0]) - GOAL_OFF) ** 2),
-                               rtol=1e-5)
+    for pop in (None, 16):
+        state, hist = results[True, pop]
+        assert bool(hist.r_opt[0] >= THRESHOLD) and int(hist.restarts[0]) == 1
+        assert 80 < int(hist.generations[0]) < 160 and bool(hist.consolidated[0])
+        assert int(state.ps.count) == 1
+        n_stage = int(hist.subspace_rollouts[0])  # stage one once, not again in the retry
+        assert n_stage == int(stuck.subspace_rollouts[0]) > 0
+        # the search's 80 and the retry's generations, θ_PS's check, home's, stage one
+        n_retry = int(hist.generations[0]) - 80
+        assert int(hist.rollouts[0]) == 80 * 8 + n_retry * (pop or 8) + 2 + n_stage
+        np.testing.assert_allclose(float(hist.r_opt[0]),
+                                   -np.sum((np.asarray(hist.theta_opt[0]) - GOAL_OFF) ** 2),
+                                   rtol=1e-5)
 
 
 def test_the_retry_after_a_search_from_ps_side_and_where_every_search_solves(key):

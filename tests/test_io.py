@@ -36,7 +36,8 @@ def test_skill_round_trip_and_resume_learning(tmp_path, key, learner):
     assert meta["extra"]["experiment"] == "tiny" and learner2.config == learner.config
     # options newer than the format, left unset, are not written (older jaxps reads it)
     assert not {"hindsight", "subspace_generations", "fallback_window",
-                "fallback_after_subspace", "fallback_own_cap", "retry_from_home"} & set(
+                "fallback_after_subspace", "fallback_own_cap", "retry_from_home",
+                "retry_pop_size"} & set(
         meta["learner_config"])
     assert learner2.skill.name == learner.skill.name and learner2.search.config == SEARCH.config
     for tau in taus:
