@@ -132,10 +132,11 @@ class LearnerConfig(NamedTuple):
             and the memory where the task's search started from home (or PS was empty),
             into the memory alone after a search from PS's side (as a fallback's θ*).
             None (default, the seed) or False: off.
-        retry_pop_size: Nλ of the retry's CMA-ES, larger than the search's for a last
-            chance that is harder to miss (IPOP-CMA-ES doubles the population at each
-            restart, Auger & Hansen 2005); None (default): the search's own. Needs
-            ``retry_from_home`` and a search with a ``pop_size`` option (``es_search``).
+        retry_pop_size: Nλ of the retry's search (the search rebuilt from its spec with
+            this population), meant to be larger than the search's for a last chance
+            that is harder to miss (IPOP-CMA-ES doubles the population at each restart,
+            Auger & Hansen 2005); None (default): the search's own. Needs
+            ``retry_from_home`` and a registered search with a ``pop_size`` option.
 
     A fallback's or a retry's θ* from PS's side goes into PS where there is no memory
     (``start_from_nearest`` off): a solution is never thrown away.
@@ -598,8 +599,13 @@ def _retry_search(config: LearnerConfig, search: Search) -> Search | None:
         return None
     if config.retry_pop_size is None:
         return search
-    return searches.make(search.name, search.num_dims,
-                         **{**search.config, "pop_size": config.retry_pop_size})
+    try:
+        return searches.make(search.name, search.num_dims,
+                             **{**search.config, "pop_size": config.retry_pop_size})
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"retry_pop_size={config.retry_pop_size}: the search "
+                         f"{search.name!r} cannot be rebuilt with that population: {err}"
+                         ) from err
 
 
 def _search_from_ps(parts: _Parts, key, state: LearnerState, tau, params: LearnerParams):

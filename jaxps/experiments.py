@@ -163,9 +163,11 @@ _REACHING_SEARCH = {"name": "cma_es", "max_generations": 200}
 # with a cap of its own (``retry_from_home``): capped searches 2 -> 0 and 2 -> 0 in the two
 # sets, 2 retries in each (one in 400 tasks, 550-1,670 rollouts each), and 11 -> 4 on a
 # third set (seeds 200-215), whose mean total rises 10 % ("Session 14"); since session 15
-# the last search has twice the population (``retry_pop_size`` 26, IPOP-style): on 60
-# targets where a retry ran it solves 96 % within the cap against 81 %, and the capped
-# searches on targets scratch solves are 0, 0, 0 in the three sets ("Session 15")
+# the last search has twice the population (``retry_pop_size`` 26 = 2 × the search's Nλ
+# for F = 28, IPOP-style): CMA-ES from home alone, 4 keys on each of 60 targets where a
+# fallback or a retry ran, solves 96 % within the cap with Nλ = 26 against 81 % with 13,
+# and the capped searches on targets scratch solves are 0, 0, 0 in the three sets
+# ("Session 15")
 _REACHING_TILED = {"name": "tiled", "cells": [2, 2], "n_hidden": 50}
 _REACHING_POLISH = {"polish_generations": 1}
 _REACHING_STARTS = {"start_from_nearest": True, "subspace_generations": 60,

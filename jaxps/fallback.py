@@ -39,8 +39,10 @@ The fallback's search has the optimizer's own covariance (not ``search_shape``'s
 
 With ``LearnerConfig.retry_from_home``, a task still unsolved after all of that (a search
 that ran to its cap without giving up, or a fallback that failed) gets a last search: the
-full space from home, on R alone, with a cap of its own (``retry_from_home`` below). Its
-θ* goes where the fallback's would (the memory alone after a search from PS's side).
+full space from home, on R alone, with a cap of its own (``retry_from_home`` below), and
+with ``retry_pop_size`` a population of its own (IPOP-style: larger, so that it misses
+less). Its θ* goes where the fallback's would (the memory alone after a search from PS's
+side).
 
 A solution the fallback from PS's side found goes into the memory of solved tasks behind
 ``start_from_nearest`` (a later target nearby starts from it), but not into PS: it lies
@@ -153,7 +155,8 @@ def retry_from_home(task: Task, search: Search, key, objective_fn, unsolved: Sea
     targets that CMA-ES from home solved with another key; ``benchmarks/README.md``,
     session 14), so a fresh search mostly solves what one run missed. Where every search
     solves, no generation runs (a while loop under vmap runs only while one learner is
-    due).
+    due). ``search`` may be the learner's search rebuilt with its own Nλ
+    (``retry_pop_size``): its generations count at that Nλ.
 
     Returns ``search_from_home``'s (SearchResult over all searches, home rollouts): θ*
     the retry's best if it solves τ or reaches at least ``unsolved``'s task reward;

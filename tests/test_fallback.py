@@ -8,7 +8,7 @@ import pytest
 from _tiny import CONFIG, PARAMS, SEARCH, SKILL, TASK
 
 from jaxps import LearnerConfig, es_search, make_learner, make_params, make_task, nearest_skill
-from jaxps.bootstrap import regularized_objective
+from jaxps.bootstrap import _retry_search, regularized_objective
 from jaxps.fallback import give_up_test, search_from_home
 from jaxps.search import SearchParams
 from jaxps.search.base import run_search
@@ -179,10 +179,17 @@ def test_bad_fallback_options_are_refused():
                        ({"retry_from_home": True, "retry_pop_size": 1}, "retry_pop_size")):
         with pytest.raises(ValueError, match=match):
             make_learner(TASK, CONFIG._replace(**bad), SKILL, SEARCH)
+    retry = CONFIG._replace(retry_from_home=True, retry_pop_size=7)
     no_population = SEARCH._replace(config={"max_generations": SEARCH.max_generations})
     with pytest.raises(ValueError, match="a search with a pop_size option"):
-        make_learner(TASK, CONFIG._replace(retry_from_home=True, retry_pop_size=12), SKILL,
-                     no_population)
+        make_learner(TASK, retry, SKILL, no_population)
+    even_only = es_search(TASK.num_params, strategy="open_es", pop_size=6, max_generations=40)
+    with pytest.raises(ValueError, match="retry_pop_size=7: the search 'open_es' cannot"):
+        make_learner(TASK, retry, SKILL, even_only)
+    # the retry's search is the search rebuilt: every option kept, the population its own
+    rebuilt = _retry_search(retry._replace(retry_pop_size=SEARCH.pop_size), SEARCH)
+    assert rebuilt.config == SEARCH.config and rebuilt.pop_size == SEARCH.pop_size
+    assert _retry_search(retry, SEARCH).config == {**SEARCH.config, "pop_size": 7}
 
 
 GOAL_OFF = np.array([0.3, -0.2, 0.0, 0.0])  # off home in parameters 0 and 1, out of the subspace

@@ -69,7 +69,8 @@ class SearchResult(NamedTuple):
     solved: jax.Array  # () bool, reward >= threshold
     n_generations: jax.Array  # () int32 (with a fallback's own cap up to 2G; with the
     # learner's retry_from_home, which has a cap of its own too, up to 3G)
-    n_rollouts: jax.Array  # () int32, n_generations * pop_size
+    n_rollouts: jax.Array  # () int32, n_generations * pop_size (a retry with its own
+    # population, ``retry_pop_size``: its generations at its Nλ)
     n_restarts: jax.Array  # () int32
     best_reward_history: jax.Array  # (G,) task reward of the best-so-far after each generation
     # (after a search with a cap of its own, a fallback's or a retry's: that search's
