@@ -22,8 +22,9 @@ batch; ``wall_s`` is that call's time for both). Writes the JSON
 ``success_rate[method]``), a PNG of the curves (log y) next to it, and prints the totals
 with the ratios total(scratch)/total(ps) and total(nearest)/total(ps), and per method the
 searches that hit the generation cap (all, and those on a task scratch solved) and the
-90 % bootstrap interval over seeds of total(scratch)/total (``ratio_scratch_over_90``;
-``jaxps.report.ratio_interval``: how far the ratio of a rerun on other seeds may lie).
+90 % bootstrap confidence interval over seeds of total(scratch)/total
+(``ratio_scratch_over_ci90``, ``jaxps.report.ratio_interval``: for the ratio over all task
+sequences and keys; 2 seeds or more).
 """
 
 from __future__ import annotations
@@ -125,7 +126,7 @@ def main(argv=None):
     first10 = {m: float(np.median(r[:, :10].sum(axis=1))) for m, r in per_task.items()}
     best = f"ps_alpha{BEST_ALPHA:g}"
     intervals = {m: list(ratio_interval(per_task["scratch"].sum(axis=1), r.sum(axis=1)))
-                 for m, r in per_task.items()}
+                 for m, r in per_task.items() if m != "scratch" and n_seeds >= 2}
 
     def curve(r):
         q25, med, q75 = np.percentile(r, [25, 50, 75], axis=0)
@@ -155,8 +156,8 @@ def main(argv=None):
             totals["scratch_efficient_population"] / totals["ps_efficient"]}
            if "scratch_efficient_population" in totals else {}),
         "ratio_nearest_over_ps": totals["nearest"] / totals[best],
-        # 90 % bootstrap interval over seeds of scratch / each method (seeds paired)
-        "ratio_scratch_over_90": intervals,
+        # 90 % bootstrap confidence interval over seeds of scratch / each method (paired)
+        "ratio_scratch_over_ci90": intervals,
     }
     out = _common.write_json(args.out, payload)
 
@@ -178,10 +179,11 @@ def main(argv=None):
 
     rows = [[m, totals[m], mean_last[m], first10[m], success[m], int(np.sum(capped[m])),
              capped_solvable[m], totals["scratch"] / totals[m],
-             "{:.1f} – {:.1f}".format(*intervals[m])] for m in per_task]
+             "[{:.1f}, {:.1f}]".format(*intervals[m]) if m in intervals else "–"]
+            for m in per_task]
     print(_common.table(rows, ["method", "total rollouts (median)", "mean, last third",
                                "first 10", "success rate", "capped", "capped, scratch solved",
-                               "scratch / total", "90 % interval"]))
+                               "scratch / total", "90 % CI"]))
     print(f"scratch/ps = {payload['ratio_scratch_over_ps']:.1f}, "
           f"nearest/ps = {payload['ratio_nearest_over_ps']:.1f}; wrote {out}")
 

@@ -41,25 +41,47 @@ def tail_comparison(rollouts, scratch, n_tail=20) -> dict:
             "scratch_tail_median_rollouts": ref, "tail_ratio_ps_over_scratch": ps / ref}
 
 
+MAX_DRAWS = 10_000_000  # seed draws per chunk of resamples (80 MB of int64 indices)
+
+
 def ratio_interval(numerator, denominator, level: float = 0.9, n_resamples: int = 10_000,
                    seed: int = 0) -> tuple[float, float]:
-    """Percentile-bootstrap interval of median(numerator) / median(denominator).
+    """Percentile-bootstrap confidence interval of median(numerator) / median(denominator).
 
-    numerator, denominator: (S,) per-seed totals of the same S seeds (e.g. scratch and
-    PS on each seed's tasks); a resample draws S seeds with replacement and takes both
-    totals of each drawn seed (paired), so the interval is that of the ratio a rerun on
-    other seeds would give. Returns the (1 − level)/2 and (1 + level)/2 quantiles.
+    numerator, denominator: (S,) per-seed totals of the same S ≥ 2 seeds (e.g. scratch and
+    PS on each seed's tasks), finite and > 0; a resample draws S seeds with replacement
+    and takes both totals of each drawn seed (paired). The interval is for the ratio of
+    the medians over all seeds (the population of task sequences and keys), not for the
+    ratio one more run of S seeds would give (that spreads wider: it has noise of its
+    own). Returns the (1 − level)/2 and (1 + level)/2 quantiles of the resampled ratios.
     """
     num, den = np.asarray(numerator, np.float64), np.asarray(denominator, np.float64)
-    if num.ndim != 1 or num.shape != den.shape or num.size == 0:
-        raise ValueError(f"ratio_interval: two (S,) arrays of per-seed totals, got shapes "
-                         f"{num.shape} and {den.shape}")
+    if num.ndim != 1 or num.shape != den.shape or num.size < 2:
+        raise ValueError(f"ratio_interval: two (S,) arrays of per-seed totals with S >= 2, "
+                         f"got shapes {num.shape} and {den.shape}")
+    if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den)) and np.all(den > 0)):
+        raise ValueError("ratio_interval: per-seed totals must be finite and the "
+                         "denominator's > 0")
     if not 0.0 < level < 1.0:
         raise ValueError(f"ratio_interval: level must be in (0, 1), got {level!r}")
-    draws = np.random.default_rng(seed).integers(0, num.size, (n_resamples, num.size))
-    ratios = np.median(num[draws], axis=1) / np.median(den[draws], axis=1)
-    low, high = np.quantile(ratios, [(1 - level) / 2, (1 + level) / 2])
+    if int(n_resamples) < 1:
+        raise ValueError(f"ratio_interval: n_resamples must be >= 1, got {n_resamples!r}")
+    rng, total = np.random.default_rng(seed), int(n_resamples)
+    chunk = max(1, MAX_DRAWS // num.size)  # resamples per draw (bounded memory)
+    ratios = []
+    for done in range(0, total, chunk):
+        draws = rng.integers(0, num.size, (min(chunk, total - done), num.size))
+        ratios.append(np.median(num[draws], axis=1) / np.median(den[draws], axis=1))
+    low, high = np.quantile(np.concatenate(ratios), [(1 - level) / 2, (1 + level) / 2])
     return float(low), float(high)
+
+
+def _ratio_ci90(scratch_totals, totals):
+    """[low, high] of scratch/PS over the seeds (None for fewer than 2 seeds, or where the
+    learners of one condition are not one per seed)."""
+    if totals.shape != scratch_totals.shape or totals.size < 2:
+        return None
+    return list(ratio_interval(scratch_totals, totals))
 
 
 def _conditions(history, alphas, scratch_totals) -> dict:
@@ -73,8 +95,7 @@ def _conditions(history, alphas, scratch_totals) -> dict:
             "n_learners": int(sel.sum()),
             "total_rollouts": float(np.median(totals)),
             "scratch_over_ps": float(np.median(scratch_totals) / np.median(totals)),
-            "scratch_over_ps_90": (list(ratio_interval(scratch_totals, totals))
-                                   if totals.shape == scratch_totals.shape else None),
+            "scratch_over_ps_ci90": _ratio_ci90(scratch_totals, totals),
             "final_eval_success_rate": f32(np.median(history.eval_success_rate[sel, -1])),
             "final_eval_error": f32(np.median(history.eval_error[sel, -1])),
         }
@@ -121,12 +142,14 @@ def summarize(exp_name, learner, params, history, scratch, timing, n_seeds) -> d
 
 
 def _ratio_rows(summary: dict) -> list[tuple[str, str]]:
-    """scratch/PS of each condition, with its 90 % bootstrap interval over seeds."""
+    """scratch/PS of each condition, with its 90 % bootstrap confidence interval over
+    seeds."""
     rows = []
     for name, c in summary["conditions"].items():
-        ci = c["scratch_over_ps_90"]
-        interval = "" if ci is None else f" [{ci[0]:.1f}, {ci[1]:.1f}]"
-        rows.append((f"scratch/PS, α = {name} (90 %)", f"{c['scratch_over_ps']:.1f}{interval}"))
+        ci = c["scratch_over_ps_ci90"]
+        label = f"scratch/PS, α = {name}" + ("" if ci is None else " (90 % CI)")
+        rows.append((label, f"{c['scratch_over_ps']:.1f}" + (
+            "" if ci is None else f" [{ci[0]:.1f}, {ci[1]:.1f}]")))
     return rows
 
 

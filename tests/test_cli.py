@@ -74,9 +74,11 @@ def test_quick_main_job_bootstraps(tmp_path):
     assert np.median(r[-n3:]) <= 0.25 * np.median(scratch)
     assert summary["final_eval_success_rate"] >= 0.8
     for condition in summary["conditions"].values():  # scratch/PS and its interval
-        low, high = condition["scratch_over_ps_90"]
-        assert 1.0 < low <= condition["scratch_over_ps"] <= high
-    assert "scratch/PS, α = 0.001 (90 %)" in proc.stdout
+        low, high = condition["scratch_over_ps_ci90"]
+        assert 1.0 < low <= high  # (the point lies inside here; percentile intervals may not)
+        assert condition["scratch_over_ps"] == pytest.approx(
+            summary["scratch_total_rollouts"] / condition["total_rollouts"])
+    assert "scratch/PS, α = 0.001 (90 % CI)" in proc.stdout
     for name in ("history.npz", "skill.npz", "rollouts.png"):
         assert (out / name).stat().st_size > 0
 

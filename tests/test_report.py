@@ -1,9 +1,12 @@
-"""The bootstrap interval of scratch/PS (``jaxps.report.ratio_interval``)."""
+"""The bootstrap interval of scratch/PS (``jaxps.report.ratio_interval``) and where a run
+reports it (``summary.json``'s conditions)."""
+
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from jaxps.report import ratio_interval
+from jaxps.report import _conditions, ratio_interval
 
 
 def test_a_constant_ratio_has_no_spread():
@@ -12,18 +15,19 @@ def test_a_constant_ratio_has_no_spread():
     assert low == pytest.approx(5.0) and high == pytest.approx(5.0)
 
 
-def test_the_interval_covers_the_true_ratio_at_its_level():
+@pytest.mark.parametrize("level", [0.9, 0.5])
+def test_the_interval_covers_the_true_ratio_at_its_level(level):
     """Lognormal per-seed totals whose medians are known: scratch 43,000, PS 8,600
-    (ratio 5); the 90 % interval from 16 seeds covers 5 in about 90 % of reruns."""
+    (ratio 5); the interval from 16 seeds covers 5 in about ``level`` of 1,000 reruns (a
+    90 % interval mistaken for an 80 % or a 95 % one would fall outside the bounds)."""
     rng = np.random.default_rng(1)
     covered = []
-    for _ in range(300):
+    for rerun in range(1_000):
         scratch = 43_000.0 * np.exp(0.1 * rng.standard_normal(16))
         ps = 8_600.0 * np.exp(0.4 * rng.standard_normal(16))
-        low, high = ratio_interval(scratch, ps, n_resamples=2_000, seed=int(rng.integers(99)))
-        assert low <= np.median(scratch) / np.median(ps) <= high
+        low, high = ratio_interval(scratch, ps, level, n_resamples=1_000, seed=rerun)
         covered.append(low <= 5.0 <= high)
-    assert 0.8 <= np.mean(covered) <= 0.97
+    assert abs(np.mean(covered) - level) <= 0.04
 
 
 def test_seeds_are_resampled_in_pairs():
@@ -32,17 +36,34 @@ def test_seeds_are_resampled_in_pairs():
     rng = np.random.default_rng(2)
     hardness = np.exp(0.5 * rng.standard_normal(16))
     scratch, ps = 40_000.0 * hardness, 8_000.0 * hardness * np.exp(0.05 * rng.standard_normal(16))
-    paired = np.subtract(*ratio_interval(scratch, ps)[::-1])
-    broken = np.subtract(*ratio_interval(scratch, rng.permutation(ps))[::-1])
-    assert paired < 0.5 * broken
+    low, high = ratio_interval(scratch, ps)
+    broken_low, broken_high = ratio_interval(scratch, rng.permutation(ps))
+    assert high - low < 0.5 * (broken_high - broken_low)
 
 
-@pytest.mark.parametrize("num, den, level, needle", [
-    (np.ones(4), np.ones(5), 0.9, "per-seed totals"),
-    (np.ones((2, 2)), np.ones((2, 2)), 0.9, "per-seed totals"),
-    (np.ones(0), np.ones(0), 0.9, "per-seed totals"),
-    (np.ones(4), np.ones(4), 1.0, "level"),
+def test_a_summary_pairs_each_condition_with_scratch_seed_by_seed():
+    """Learner b = seed * C + condition (``make_batch``): with PS at a fifth of scratch on
+    every seed for α = 0 and a half for α = 1e-3, the intervals are the points."""
+    scratch = np.array([30_000.0, 41_000.0, 45_000.0, 60_000.0])  # (S,) seeds
+    per_task = np.stack([scratch / 5, scratch / 2], axis=1).reshape(-1) / 10  # (S * C,)
+    history = SimpleNamespace(rollouts=np.repeat(per_task[:, None], 10, axis=1),
+                              eval_success_rate=np.ones((8, 10)), eval_error=np.zeros((8, 10)))
+    out = _conditions(history, np.tile([0.0, 1e-3], 4), scratch)
+    for name, ratio in (("0", 5.0), ("0.001", 2.0)):
+        assert out[name]["scratch_over_ps"] == pytest.approx(ratio)
+        assert out[name]["scratch_over_ps_ci90"] == pytest.approx([ratio, ratio])
+    assert _conditions(history, np.zeros(8), scratch)["0"]["scratch_over_ps_ci90"] is None
+
+
+@pytest.mark.parametrize("num, den, kwargs, needle", [
+    (np.ones(4), np.ones(5), {}, "S >= 2"),
+    (np.ones((2, 2)), np.ones((2, 2)), {}, "S >= 2"),
+    (np.ones(1), np.ones(1), {}, "S >= 2"),
+    (np.ones(4), np.array([1.0, 2.0, 0.0, 3.0]), {}, "> 0"),
+    (np.array([1.0, np.nan, 2.0]), np.ones(3), {}, "finite"),
+    (np.ones(4), np.ones(4), {"level": 1.0}, "level"),
+    (np.ones(4), np.ones(4), {"n_resamples": 0}, "n_resamples"),
 ])
-def test_bad_input_is_refused(num, den, level, needle):
+def test_bad_input_is_refused(num, den, kwargs, needle):
     with pytest.raises(ValueError, match=needle):
-        ratio_interval(num, den, level)
+        ratio_interval(num, den, **kwargs)
