@@ -8,7 +8,9 @@ Every variant runs the experiment's preset (α = 1e-3, the same task sequences a
 as one jitted, vmapped call of ``--seeds`` learners; ``scratch`` is the search from home
 on the same tasks. Per variant: total rollouts (median over seeds), mean rollouts per
 task over the last third (mean over tasks and seeds), rollouts of the first 10 tasks,
-searches that hit the generation cap, held-out success of PS alone at the end. The
+searches that hit the generation cap, held-out success of PS alone at the end, and
+scratch's median total over the variant's with its 90 % bootstrap confidence interval over
+seeds (``scratch_over_total``, ``scratch_over_total_ci90``). The
 variants (``jaxps.warm_start``; restarts and polish are options of the search):
 
 * ``seed``: the seed's algorithm (start at θ_PS with the task's σ₀);
@@ -106,6 +108,7 @@ from jaxps import (  # noqa: E402
     get_experiment,
     make_batch,
     make_params,
+    ratio_interval,
     run_batch,
     run_scratch,
     tasks,
@@ -239,6 +242,15 @@ def summary(rollouts, capped, success, reference=None) -> dict:
     return out
 
 
+def scratch_over_total(scratch, rollouts) -> dict:
+    """median total from scratch / a variant's, and its 90 % bootstrap confidence interval
+    over seeds (``jaxps.report.ratio_interval``; both (seeds, tasks), on the same tasks)."""
+    num, den = scratch.sum(axis=1), rollouts.sum(axis=1)
+    return {"scratch_over_total": float(np.median(num) / np.median(den)),
+            "scratch_over_total_ci90": (list(ratio_interval(num, den)) if len(den) >= 2
+                                        else None)}
+
+
 def scratch_reference(setting, exp, args, name: str, results: dict, curves: dict):
     """Run ``setting``'s search from home on the seeds' tasks into ``results[name]`` and
     ``curves[name]``; returns which of the (seeds, tasks) it solved."""
@@ -303,9 +315,10 @@ def main(argv=None):
                              if np.any(hist.generations > 0) else None)
         curves[name] = rollouts
         r = results[name]
+        r.update(scratch_over_total(curves["scratch"], rollouts))
         print(f"  {name}: total {r['total']:.0f}, mean last third {r['mean_last_third']:.1f}, "
-              f"held-out {r['final_eval_success_rate']:.2f}, capped {r['capped']} "
-              f"({wall:.1f} s)", flush=True)
+              f"held-out {r['final_eval_success_rate']:.2f}, capped {r['capped']}, "
+              f"scratch/total {r['scratch_over_total']:.2f} ({wall:.1f} s)", flush=True)
     payload = {**_common.provenance(args), "task": task_spec, "n_seeds": args.seeds,
                "n_train_tasks": n_tasks, "alpha": ALPHA, "max_generations": cap,
                "variants": {k: variant_spec(base, k) for k in args.variants},
@@ -326,12 +339,18 @@ def main(argv=None):
     fig.tight_layout()
     fig.savefig(out.with_suffix(".png"), dpi=120)
     plt.close(fig)
+    def ratio(r):
+        ci = r.get("scratch_over_total_ci90")
+        return "" if "scratch_over_total" not in r else f"{r['scratch_over_total']:.2f}" + (
+            "" if ci is None else f" [{ci[0]:.1f}, {ci[1]:.1f}]")
+
     rows = [[k, r["total"], r["mean_total"], r["total_uncapped"], r["mean_last_third"],
              r["first_10"], r["capped"], r.get("capped_where_scratch_solved", ""),
-             r["final_eval_success_rate"]] for k, r in results.items()]
+             r["final_eval_success_rate"], ratio(r)] for k, r in results.items()]
     print(_common.table(rows, ["variant", "total (median)", "total (mean)", "uncapped",
                                "mean last third", "first 10", "capped",
-                               "capped, scratch solved", "held-out success"]))
+                               "capped, scratch solved", "held-out success",
+                               "scratch / total (90 % CI)"]))
     print(f"wrote {out}")
 
 
