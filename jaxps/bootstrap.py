@@ -222,6 +222,7 @@ class TaskRecord(NamedTuple):
     # +1 for the retry from home)
     manifold_rollouts: jax.Array  # () int32, rollouts of the hybrid search's first stage
     subspace_rollouts: jax.Array  # () int32, rollouts of the two-stage search's stage one
+    # (its own and the fallback's)
     r_ps: jax.Array  # () task reward of θ_PS
     r_opt: jax.Array  # () task reward of θ*
     consolidated: jax.Array  # () bool, θ* went into the skill
@@ -229,6 +230,9 @@ class TaskRecord(NamedTuple):
     eval_success_rate: jax.Array  # () fraction of held-out tasks the skill alone solves
     eval_error: jax.Array  # () mean task error of the skill alone on held-out tasks
     theta_opt: jax.Array  # (F,) θ*
+    fallback_rollouts: jax.Array  # () int32, of ``rollouts``: the fallback from home's (its
+    # home rollout, stage one, its generations; 0 where none ran, ``jaxps.fallback``)
+    retry_rollouts: jax.Array  # () int32, of ``rollouts``: the retry from home's (0: none)
 
 
 class Learner(NamedTuple):
@@ -379,14 +383,15 @@ class _Parts(NamedTuple):
 
 def _record(tau, result: SearchResult, checks, stages, sigma, source, r_ps, consolidate,
             complexity, success, error) -> TaskRecord:
-    n_manifold, n_subspace, _ = stages
+    n_manifold, n_subspace, _, n_fallback, n_retry = stages
     return TaskRecord(tau=tau, rollouts=result.n_rollouts + checks + n_manifold + n_subspace,
                       generations=result.n_generations, sigma0=sigma,
                       from_home=source == START_HOME, from_nearest=source == START_NEAREST,
                       restarts=result.n_restarts, manifold_rollouts=n_manifold,
                       subspace_rollouts=n_subspace, r_ps=r_ps,
                       r_opt=result.reward, consolidated=consolidate, w_out_norm=complexity,
-                      eval_success_rate=success, eval_error=error, theta_opt=result.theta)
+                      eval_success_rate=success, eval_error=error, theta_opt=result.theta,
+                      fallback_rollouts=n_fallback, retry_rollouts=n_retry)
 
 
 def _check_parts(task: Task, skill: Skill, search: Search, config: LearnerConfig) -> None:
@@ -649,7 +654,13 @@ def _search_from_ps(parts: _Parts, key, state: LearnerState, tau, params: Learne
                          (obj_start, r_start), skip, (task.theta_home, params.search), stop)
     memory_only = jnp.bool_(False)
     home_objective = reward_objective(task, tau)  # the searches from home after a failure
+
+    def spent():  # the task's rollouts so far, but the manifold stage's
+        return result.n_rollouts + checks + n_subspace
+
+    n_fallback = n_retry = jnp.int32(0)  # the rollouts of each: spent after − before
     if stop is not None:
+        before = spent()
         due = may_give_up & ~skip & ~result.solved & (
             result.n_generations < parts.search.max_generations)
         result, n_stage, n_home = search_from_home(
@@ -661,17 +672,20 @@ def _search_from_ps(parts: _Parts, key, state: LearnerState, tau, params: Learne
         # the shape); one from PS's side found θ* in another basin than PS's
         start = jnp.where(due & ~near, task.theta_home, start)
         memory_only = due & near
+        n_fallback = spent() - before
     if k_retry is not None:  # the last chance, where the task is still unsolved
+        before = spent()
         retry = ~skip & ~result.solved
         result, n_home = retry_from_home(task, parts.retry, k_retry, home_objective,
                                          result, params.search, threshold, retry)
         checks = checks + n_home
         start = jnp.where(retry & ~near, task.theta_home, start)
         memory_only = memory_only | (retry & near)
+        n_retry = spent() - before
     # without a memory of solved tasks PS learns it: a solution is never thrown away
     memory_only = memory_only & (parts.memory is not None)
     return (theta_ps, r_ps, u_tau, sigma, source, (start, empty), result, checks,
-            (n_manifold, n_subspace, memory_only))
+            (n_manifold, n_subspace, memory_only, n_fallback, n_retry))
 
 
 def make_learner(task: Task, config: LearnerConfig | None = None, skill: Skill | None = None,

@@ -233,7 +233,8 @@ def read_checkpoint_header(path) -> dict:
 
 # TaskRecord fields newer than the checkpoint format, and the learner option that makes
 # them nonzero: a checkpoint without one, of a run without the option, reads zeros
-ADDED_HISTORY = {"subspace_rollouts": "subspace_generations"}
+ADDED_HISTORY = {"subspace_rollouts": "subspace_generations",
+                 "fallback_rollouts": "fallback_window", "retry_rollouts": "retry_from_home"}
 
 
 def _check_history(path, history: dict, record, tasks_done: int, config) -> TaskRecord:

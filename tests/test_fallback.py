@@ -150,6 +150,13 @@ def test_the_learner_falls_back_where_ps_points_into_the_wrong_basin(key, own_ca
     np.testing.assert_array_equal(hist.rollouts, generations * 8 + 1 + restarts
                                   + np.asarray(hist.subspace_rollouts))
     assert np.all(np.asarray(hist.subspace_rollouts) == 0)  # subspace_generations unset
+    # the fallback's share: home's rollout and its generations; the rest is the given-up
+    # search's generations (it gave up after W of them at the least) and θ_PS's check
+    fallback = np.asarray(hist.fallback_rollouts)
+    assert fallback[0] == 0 and np.all(fallback[1:] > 0)
+    given_up = np.asarray(hist.rollouts)[1:] - fallback[1:] - 1
+    assert np.all(given_up % 8 == 0) and np.all(given_up >= WINDOW * 8)
+    assert np.all(np.asarray(hist.retry_rollouts) == 0)
 
 
 @pytest.mark.parametrize("own_cap", [None, True])
@@ -231,6 +238,11 @@ def test_a_two_stage_search_from_home_that_stalls_falls_back_to_the_full_space(k
         # stage one ran its 30 generations (the dead end never solves), and once only
         assert n_stage == 30 * make_subspace_search(DEAD_END_TASK, 30, True).pop_size
         assert int(hist.rollouts[0]) == int(hist.generations[0]) * pop + 2 + n_stage
+        # the fallback's share: home's rollout and its generations after the given-up's
+        n_fallback = int(hist.fallback_rollouts[0])
+        given_up = int(hist.rollouts[0]) - n_fallback - 1 - n_stage  # - θ_PS's check
+        assert given_up % pop == 0 and given_up >= WINDOW * pop and n_fallback > 1
+        assert int(hist.retry_rollouts[0]) == 0
 
 
 def test_a_fallback_with_its_own_cap_runs_past_the_given_up_searchs_cap(key):
@@ -286,6 +298,7 @@ def test_a_task_still_unsolved_gets_a_last_search_from_home_with_its_own_cap(key
         results[retry, pop] = jax.jit(learner.run)(key, make_params(learner, sigma0=0.1))
     _, stuck = results[None, None]
     assert not bool(stuck.r_opt[0] >= THRESHOLD) and int(stuck.generations[0]) == 80
+    assert int(stuck.retry_rollouts[0]) == int(stuck.fallback_rollouts[0]) == 0
     for pop in (None, 16):
         state, hist = results[True, pop]
         assert bool(hist.r_opt[0] >= THRESHOLD) and int(hist.restarts[0]) == 1
@@ -296,6 +309,8 @@ def test_a_task_still_unsolved_gets_a_last_search_from_home_with_its_own_cap(key
         # the search's 80 and the retry's generations, θ_PS's check, home's, stage one
         n_retry = int(hist.generations[0]) - 80
         assert int(hist.rollouts[0]) == 80 * 8 + n_retry * (pop or 8) + 2 + n_stage
+        assert int(hist.retry_rollouts[0]) == n_retry * (pop or 8) + 1  # + home's
+        assert int(hist.fallback_rollouts[0]) == 0
         np.testing.assert_allclose(float(hist.r_opt[0]),
                                    -np.sum((np.asarray(hist.theta_opt[0]) - GOAL_OFF) ** 2),
                                    rtol=1e-5)
@@ -388,3 +403,14 @@ def test_a_retry_after_a_fallback_that_failed_counts_every_rollout(key):
     np.testing.assert_array_equal(hist.rollouts, generations * 8 + 1 + restarts
                                   + np.asarray(hist.subspace_rollouts))
     assert np.all(generations[restarts == 2] > 80) and np.all(generations < 2 * 80)
+    # each task's shares: the retry's past the cap (its home rollout and generations) and
+    # the fallback's up to the cap (home, stage one, its generations after the given-up's)
+    retry, fallback = np.asarray(hist.retry_rollouts), np.asarray(hist.fallback_rollouts)
+    retried, fell_back = retry > 0, fallback > 0
+    np.testing.assert_array_equal(restarts, retried.astype(int) + fell_back)
+    np.testing.assert_array_equal(retry[retried], (generations[retried] - 80) * 8 + 1)
+    after_stage = (fallback - 1 - np.asarray(hist.subspace_rollouts))[fell_back]
+    assert np.all(after_stage % 8 == 0) and np.all(after_stage >= 0)  # (PS's side: no
+    # stage one of its own) and the given-up search's generations and θ_PS's check
+    given_up = (np.asarray(hist.rollouts) - retry - fallback - 1)[fell_back]
+    assert np.all(given_up % 8 == 0) and np.all(given_up >= WINDOW * 8)

@@ -91,11 +91,13 @@ def test_killed_run_resumes_to_the_same_history(tmp_path):
     batch = make_batch(LEARNER, 0, 2, PARAMS)
     start = io.load_checkpoint(ckpt, LEARNER, batch, {"run": "test"})
     assert start[0] == 4 and start[2].rollouts.shape == (2, 4)
-    older = tmp_path / "older.npz"  # as written before TaskRecord.subspace_rollouts
+    older = tmp_path / "older.npz"  # as written before TaskRecord.subspace_rollouts (and
+    added = [f"history_{name}" for name in io.ADDED_HISTORY]  # the fallback's, the retry's)
     with np.load(ckpt) as f:
-        np.savez(older, **{k: f[k] for k in f.files if k != "history_subspace_rollouts"})
+        np.savez(older, **{k: f[k] for k in f.files if k not in added})
     old_start = io.load_checkpoint(older, LEARNER, batch, {"run": "test"})
-    np.testing.assert_array_equal(old_start[2].subspace_rollouts, np.zeros((2, 4), np.int32))
+    for name in io.ADDED_HISTORY:  # a run without the option that fills them: zeros
+        np.testing.assert_array_equal(getattr(old_start[2], name), np.zeros((2, 4), np.int32))
     _, resumed, _ = run_batch(LEARNER, batch, 2, progress=None, start=start)
     _, uninterrupted, _ = run_batch(LEARNER, batch, 2, progress=None)
     for f in uninterrupted._fields:
