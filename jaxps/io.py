@@ -243,7 +243,11 @@ def _check_history(path, history: dict, record, tasks_done: int, config) -> Task
     for name, want in record._asdict().items():
         arr = history.get(f"history_{name}")
         shape = (want.shape[0], tasks_done) + want.shape[1:]
-        if arr is None and name in ADDED_HISTORY and not getattr(config, ADDED_HISTORY[name]):
+        if arr is None and name in ADDED_HISTORY:
+            if getattr(config, ADDED_HISTORY[name]):
+                raise ValueError(f"{path}: the checkpoint predates TaskRecord.{name}, which "
+                                 f"this run's {ADDED_HISTORY[name]} fills: start the run "
+                                 f"afresh (another --out, or without --resume)")
             arr = np.zeros(shape, want.dtype)
         if arr is None or arr.shape != shape or arr.dtype != want.dtype:
             got = None if arr is None else (arr.shape, str(arr.dtype))

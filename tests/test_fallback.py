@@ -150,12 +150,13 @@ def test_the_learner_falls_back_where_ps_points_into_the_wrong_basin(key, own_ca
     np.testing.assert_array_equal(hist.rollouts, generations * 8 + 1 + restarts
                                   + np.asarray(hist.subspace_rollouts))
     assert np.all(np.asarray(hist.subspace_rollouts) == 0)  # subspace_generations unset
-    # the fallback's share: home's rollout and its generations; the rest is the given-up
-    # search's generations (it gave up after W of them at the least) and θ_PS's check
+    # the fallback's share: home's rollout and its generations (home misses r_th: one at
+    # least); the rest is the given-up search's generations (it is tested after W + 1 of
+    # them) and θ_PS's check
     fallback = np.asarray(hist.fallback_rollouts)
-    assert fallback[0] == 0 and np.all(fallback[1:] > 0)
+    assert fallback[0] == 0 and np.all(fallback[1:] > 1) and np.all((fallback[1:] - 1) % 8 == 0)
     given_up = np.asarray(hist.rollouts)[1:] - fallback[1:] - 1
-    assert np.all(given_up % 8 == 0) and np.all(given_up >= WINDOW * 8)
+    assert np.all(given_up % 8 == 0) and np.all(given_up >= (WINDOW + 1) * 8)
     assert np.all(np.asarray(hist.retry_rollouts) == 0)
 
 
@@ -241,7 +242,7 @@ def test_a_two_stage_search_from_home_that_stalls_falls_back_to_the_full_space(k
         # the fallback's share: home's rollout and its generations after the given-up's
         n_fallback = int(hist.fallback_rollouts[0])
         given_up = int(hist.rollouts[0]) - n_fallback - 1 - n_stage  # - θ_PS's check
-        assert given_up % pop == 0 and given_up >= WINDOW * pop and n_fallback > 1
+        assert given_up % pop == 0 and given_up >= (WINDOW + 1) * pop and n_fallback > 1
         assert int(hist.retry_rollouts[0]) == 0
 
 
@@ -407,10 +408,14 @@ def test_a_retry_after_a_fallback_that_failed_counts_every_rollout(key):
     # the fallback's up to the cap (home, stage one, its generations after the given-up's)
     retry, fallback = np.asarray(hist.retry_rollouts), np.asarray(hist.fallback_rollouts)
     retried, fell_back = retry > 0, fallback > 0
+    both = retried & fell_back  # the fallback failed, the retry solved
     np.testing.assert_array_equal(restarts, retried.astype(int) + fell_back)
     np.testing.assert_array_equal(retry[retried], (generations[retried] - 80) * 8 + 1)
     after_stage = (fallback - 1 - np.asarray(hist.subspace_rollouts))[fell_back]
-    assert np.all(after_stage % 8 == 0) and np.all(after_stage >= 0)  # (PS's side: no
-    # stage one of its own) and the given-up search's generations and θ_PS's check
+    assert np.all(after_stage % 8 == 0) and np.all(after_stage > 0)  # (PS's side: no
+    # stage one of its own; the dead end never solves it) and the given-up search's
+    # generations and θ_PS's check
     given_up = (np.asarray(hist.rollouts) - retry - fallback - 1)[fell_back]
-    assert np.all(given_up % 8 == 0) and np.all(given_up >= WINDOW * 8)
+    assert np.all(given_up % 8 == 0) and np.all(given_up >= (WINDOW + 1) * 8)
+    # a fallback that failed ran to the shared cap: both searches' generations are 80
+    np.testing.assert_array_equal((given_up + after_stage)[both[fell_back]], 80 * 8)

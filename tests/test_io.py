@@ -98,6 +98,10 @@ def test_killed_run_resumes_to_the_same_history(tmp_path):
     old_start = io.load_checkpoint(older, LEARNER, batch, {"run": "test"})
     for name in io.ADDED_HISTORY:  # a run without the option that fills them: zeros
         np.testing.assert_array_equal(getattr(old_start[2], name), np.zeros((2, 4), np.int32))
+    retrying = make_learner(TASK, CONFIG._replace(retry_from_home=True), LEARNER.skill,
+                            LEARNER.search)  # with it, zeros would be false: refused
+    with pytest.raises(ValueError, match="predates TaskRecord.retry_rollouts"):
+        io.load_checkpoint(older, retrying, batch, {"run": "test"})
     _, resumed, _ = run_batch(LEARNER, batch, 2, progress=None, start=start)
     _, uninterrupted, _ = run_batch(LEARNER, batch, 2, progress=None)
     for f in uninterrupted._fields:
