@@ -77,9 +77,10 @@ def ratio_interval(numerator, denominator, level: float = 0.9, n_resamples: int 
 
 
 def _ratio_ci90(scratch_totals, totals):
-    """[low, high] of scratch/PS over the seeds (None for fewer than 2 seeds, or where the
-    learners of one condition are not one per seed)."""
-    if totals.shape != scratch_totals.shape or totals.size < 2:
+    """[low, high] of scratch/PS over the seeds (None for fewer than 2 seeds, where the
+    learners of one condition are not one per seed, or a total is 0: a summary at the end
+    of a run never fails on it)."""
+    if totals.shape != scratch_totals.shape or totals.size < 2 or not np.all(totals > 0):
         return None
     return list(ratio_interval(scratch_totals, totals))
 
