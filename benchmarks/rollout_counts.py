@@ -45,7 +45,7 @@ from jaxps import (  # noqa: E402
     get_experiment,
     make_batch,
     make_params,
-    ratio_interval,
+    ratio_with_interval,
     run_batch,
     run_scratch,
 )
@@ -125,8 +125,8 @@ def main(argv=None):
     mean_last = {m: float(np.mean(r[:, -n3:])) for m, r in per_task.items()}
     first10 = {m: float(np.median(r[:, :10].sum(axis=1))) for m, r in per_task.items()}
     best = f"ps_alpha{BEST_ALPHA:g}"
-    intervals = {m: list(ratio_interval(per_task["scratch"].sum(axis=1), r.sum(axis=1)))
-                 for m, r in per_task.items() if m != "scratch" and n_seeds >= 2}
+    intervals = {m: ratio_with_interval(per_task["scratch"].sum(axis=1), r.sum(axis=1))[1]
+                 for m, r in per_task.items() if m != "scratch"}
 
     def curve(r):
         q25, med, q75 = np.percentile(r, [25, 50, 75], axis=0)
@@ -179,7 +179,7 @@ def main(argv=None):
 
     rows = [[m, totals[m], mean_last[m], first10[m], success[m], int(np.sum(capped[m])),
              capped_solvable[m], totals["scratch"] / totals[m],
-             "[{:.1f}, {:.1f}]".format(*intervals[m]) if m in intervals else "–"]
+             "[{:.1f}, {:.1f}]".format(*intervals[m]) if intervals.get(m) else "–"]
             for m in per_task]
     print(_common.table(rows, ["method", "total rollouts (median)", "mean, last third",
                                "first 10", "success rate", "capped", "capped, scratch solved",

@@ -108,7 +108,7 @@ from jaxps import (  # noqa: E402
     get_experiment,
     make_batch,
     make_params,
-    ratio_interval,
+    ratio_with_interval,
     run_batch,
     run_scratch,
     tasks,
@@ -244,11 +244,9 @@ def summary(rollouts, capped, success, reference=None) -> dict:
 
 def scratch_over_total(scratch, rollouts) -> dict:
     """median total from scratch / a variant's, and its 90 % bootstrap confidence interval
-    over seeds (``jaxps.report.ratio_interval``; both (seeds, tasks), on the same tasks)."""
-    num, den = scratch.sum(axis=1), rollouts.sum(axis=1)
-    return {"scratch_over_total": float(np.median(num) / np.median(den)),
-            "scratch_over_total_ci90": (list(ratio_interval(num, den)) if len(den) >= 2
-                                        else None)}
+    over seeds (``jaxps.report.ratio_with_interval``; both (seeds, tasks), same tasks)."""
+    ratio, ci = ratio_with_interval(scratch.sum(axis=1), rollouts.sum(axis=1))
+    return {"scratch_over_total": ratio, "scratch_over_total_ci90": ci}
 
 
 def scratch_reference(setting, exp, args, name: str, results: dict, curves: dict):
@@ -339,6 +337,7 @@ def main(argv=None):
     fig.tight_layout()
     fig.savefig(out.with_suffix(".png"), dpi=120)
     plt.close(fig)
+
     def ratio(r):
         ci = r.get("scratch_over_total_ci90")
         return "" if "scratch_over_total" not in r else f"{r['scratch_over_total']:.2f}" + (

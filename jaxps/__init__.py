@@ -54,6 +54,7 @@ _EXPORTS = {
     "save_skill": "jaxps.io",
     "device_description": "jaxps.report",
     "ratio_interval": "jaxps.report",
+    "ratio_with_interval": "jaxps.report",
     "summarize": "jaxps.report",
     "tail_comparison": "jaxps.report",
     "Batch": "jaxps.runner",
@@ -115,7 +116,7 @@ __all__ = [
     "search_task", "regularized_objective",
     "Batch", "make_batch", "run_batch", "run_scratch",
     "EFFICIENT", "EXPERIMENTS", "Experiment", "Setting", "get_experiment", "run_experiment",
-    "device_description", "ratio_interval", "summarize", "tail_comparison",
+    "device_description", "ratio_interval", "ratio_with_interval", "summarize", "tail_comparison",
     "save_skill", "load_skill", "save_history", "load_history",
     "tasks", "skills", "search", "plot", "studies", "io", "distributed",
 ]

@@ -76,13 +76,16 @@ def ratio_interval(numerator, denominator, level: float = 0.9, n_resamples: int 
     return float(low), float(high)
 
 
-def _ratio_ci90(scratch_totals, totals):
-    """[low, high] of scratch/PS over the seeds (None for fewer than 2 seeds, where the
-    learners of one condition are not one per seed, or a total is 0: a summary at the end
-    of a run never fails on it)."""
-    if totals.shape != scratch_totals.shape or totals.size < 2 or not np.all(totals > 0):
-        return None
-    return list(ratio_interval(scratch_totals, totals))
+def ratio_with_interval(numerator, denominator) -> tuple[float, list[float] | None]:
+    """median(numerator) / median(denominator) of per-seed totals (S,), and its 90 %
+    ``ratio_interval`` as [low, high]: None for fewer than 2 seeds, totals not paired by
+    seed (other shapes), or a zero denominator (a summary at the end of a run never fails
+    on it)."""
+    num, den = np.asarray(numerator), np.asarray(denominator)
+    ratio = float(np.median(num) / np.median(den))
+    if num.shape != den.shape or den.size < 2 or not np.all(den > 0):
+        return ratio, None
+    return ratio, list(ratio_interval(num, den))
 
 
 def _conditions(history, alphas, scratch_totals) -> dict:
@@ -91,12 +94,13 @@ def _conditions(history, alphas, scratch_totals) -> dict:
     for a in np.unique(alphas):
         sel = alphas == a  # learner b = seed * C + condition: the rows in seed order
         totals = rollouts[sel].sum(axis=1)
+        ratio, ci = ratio_with_interval(scratch_totals, totals)
         out[f"{f32(a):g}"] = {
             "alpha": f32(a),
             "n_learners": int(sel.sum()),
             "total_rollouts": float(np.median(totals)),
-            "scratch_over_ps": float(np.median(scratch_totals) / np.median(totals)),
-            "scratch_over_ps_ci90": _ratio_ci90(scratch_totals, totals),
+            "scratch_over_ps": ratio,
+            "scratch_over_ps_ci90": ci,
             "final_eval_success_rate": f32(np.median(history.eval_success_rate[sel, -1])),
             "final_eval_error": f32(np.median(history.eval_error[sel, -1])),
         }
