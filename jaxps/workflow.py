@@ -59,10 +59,22 @@ def _parts(setting: Setting) -> dict:
     return json.loads(json.dumps(parts))
 
 
+def reference_params(reference, exp_params: dict, params):
+    """``params`` (the learners', fields (B,)) with the search params of ``reference``
+    (built with the experiment's ``params``): the reference searches with its own σ₀ (the
+    task's), not with one an ``--efficient`` preset sets for the learners."""
+    own = make_params(reference, **exp_params).search
+    return params._replace(search=jax.tree.map(
+        lambda mine, ref: jnp.broadcast_to(ref, mine.shape).astype(mine.dtype),
+        params.search, own))
+
+
 def _reference(exp: Experiment, quick, backend, batch, seed, timing):
-    """The seed's search from home (no warm-start options) on the batch's tasks."""
+    """The seed's search from home (no warm-start options, its own σ₀) on the batch's
+    tasks."""
     t0 = time.perf_counter()
     reference = _with_backend(exp.setting(quick), backend).build()
+    batch = batch._replace(params=reference_params(reference, exp.params, batch.params))
     scratch = run_scratch(reference, batch, len(exp.alphas), seed)
     timing["scratch_wall_s"] = time.perf_counter() - t0
     return scratch

@@ -5,11 +5,13 @@ import json
 import subprocess
 import sys
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
+from _tiny import LEARNER
 
-from jaxps import EFFICIENT, LearnerConfig, cli, get_experiment
-from jaxps.workflow import _parts
+from jaxps import EFFICIENT, LearnerConfig, cli, get_experiment, make_params
+from jaxps.workflow import _parts, reference_params
 
 
 def run_cli(*args):
@@ -40,6 +42,16 @@ def test_efficient_adds_the_common_options_and_the_presets_own():
     planar = get_experiment("planar-arm").setting(False, True)
     assert "polish_generations" not in planar.search and planar.search["pop_size"] == 4
     assert "pop_size" not in reaching.search and "pop_size" not in plain.search
+
+
+def test_the_reference_searches_with_its_own_sigma0():
+    """An --efficient preset may set its learners' σ₀ (reaching: 0.07); the reference,
+    the seed's search from home, keeps its own (here the tiny search's 0.1)."""
+    learners = make_params(LEARNER, alpha=jnp.array([0.0, 1e-3]), sigma0=0.07)
+    params = reference_params(LEARNER, {}, learners)
+    np.testing.assert_allclose(params.search.sigma0, [0.1, 0.1])
+    assert params.search.sigma0.dtype == learners.search.sigma0.dtype
+    np.testing.assert_array_equal(params.alpha, learners.alpha)  # the rest: the learners'
 
 
 @pytest.mark.parametrize("args,needle", [
