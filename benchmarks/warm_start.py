@@ -78,6 +78,8 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
   it (``LearnerConfig.retry_pop_size``; reaching's preset has 26 since session 15);
 * ``efficient_polish3``: ``efficient`` with 3 generations of polish (reaching's before
   session 13; its preset has 1);
+* ``efficient_s16``: ``efficient`` with the task's σ₀ (search option ``sigma0`` unset;
+  reaching's preset starts its searches with 0.07 since session 17, the task's is 0.1);
 * ``efficient_s7``: session 7's ``--efficient`` (``hybrid``'s first stage, the default Nλ);
 * ``efficient_s4``: the reaching ``--efficient`` before ``alpha_once`` and
   ``solved_first`` (warm_starts + hybrid + tiled; on today's code, which also skips the
@@ -177,6 +179,9 @@ VARIANTS = {
     "efficient_s14": ("efficient", {"retry_pop_size": None}, {}),
     # the reaching preset's polish before session 13 (3 generations, not 1)
     "efficient_polish3": ("efficient", {}, {"polish_generations": 3}),
+    # session 16's --efficient: the task's σ₀ (reaching's searches start with 0.07 since
+    # session 17; on the planar arm = efficient, so left out there)
+    "efficient_s16": ("efficient", {}, {"sigma0": None}),
     # session 4's reaching --efficient, for a before/after on one table
     "efficient_s4": ({"sigma0_rule": "uncertainty", "start_from_home": True,
                       "manifold_generations": 5}, {"polish_generations": 3}, "tiled"),
@@ -207,8 +212,10 @@ def variant_setting(base, name: str):
     if VARIANTS[name][0] == "efficient":  # the preset's --efficient with more options
         _, learner_opts, search_opts = VARIANTS[name]
         eff = base.efficient()
+        search = {k: v for k, v in {**eff.search, **search_opts}.items()
+                  if v is not None}  # None: the option's default (unset)
         return dataclasses.replace(eff, config=eff.config._replace(**learner_opts),
-                                   search={**eff.search, **search_opts})
+                                   search=search)
     learner_opts, search_opts, *tiled = VARIANTS[name]
     return dataclasses.replace(base, config=base.config._replace(**learner_opts),
                                search={**base.search, **search_opts},

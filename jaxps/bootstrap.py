@@ -147,6 +147,10 @@ class LearnerConfig(NamedTuple):
     Restarts and polishing are options of the search (``restart_after``,
     ``restart_window``, ``restart_progress``, ``max_restarts``, ``polish_generations``); a
     restart starts from home with the task's σ₀.
+
+    "The task's σ₀" here is the σ₀ of the learner's search params (``make_params``): the
+    search's ``sigma0`` option where it sets one (reaching's ``--efficient``: 0.07, below
+    the task's 0.1), else the task's.
     """
 
     n_train_tasks: int = 30
@@ -262,7 +266,7 @@ def make_params(learner: Learner, alpha=0.0, reward_threshold=None, **overrides)
         reward_threshold: r_th (default the task's).
         **overrides: fields of the skill's or the search's params by name, e.g.
             ``ridge=1e-5`` (ELM), ``forgetting=0.99`` (ELM), ``sigma0=0.1`` (search;
-            default the task's σ₀).
+            default the search's ``sigma0`` option, else the task's σ₀).
 
     Every value may be a scalar or an array of one common shape (a batch of learners).
     """

@@ -167,20 +167,25 @@ _REACHING_SEARCH = {"name": "cma_es", "max_generations": 200}
 # for F = 28, IPOP-style): CMA-ES from home alone, 4 keys on each of 60 targets where a
 # fallback or a retry ran, solves 96 % within the cap with Nλ = 26 against 81 % with 13,
 # and the capped searches on targets scratch solves are 0, 0, 0 in the three sets
-# ("Session 15")
+# ("Session 15"); since session 17 the learner's searches start with σ₀ = 0.07 instead of
+# the task's 0.1 (a search from home, and the upper clip of the σ₀ from what PS knows):
+# over 64 seeds scratch/PS 5.09 -> 5.61 (90 % CI 4.21-6.01 -> 5.35-6.25), >= 5 on each of
+# the four sets of 16, held-out success 0.475-0.55 -> 0.55-0.60; σ₀ 0.2 made it worse
+# (seeds 0-15: 8,952 -> 13,586) ("Session 17"). The reference, CMA-ES from home, keeps
+# the task's σ₀ (the seed's algorithm)
 _REACHING_TILED = {"name": "tiled", "cells": [2, 2], "n_hidden": 50}
-_REACHING_POLISH = {"polish_generations": 1}
+_REACHING_EFFICIENT_SEARCH = {"polish_generations": 1, "sigma0": 0.07}
 _REACHING_STARTS = {"start_from_nearest": True, "subspace_generations": 60,
                     "fallback_window": 80, "retry_from_home": True, "retry_pop_size": 26}
 register(Experiment(
     name="reaching",
     description="humanoid upper body reaching through a grid, MuJoCo C or MJX (seed Fig. 3.2)",
     full=Setting(task=_REACHING_TASK, skill=_REACHING_SKILL, efficient_skill=_REACHING_TILED,
-                 efficient_config=_REACHING_STARTS, efficient_search=_REACHING_POLISH,
+                 efficient_config=_REACHING_STARTS, efficient_search=_REACHING_EFFICIENT_SEARCH,
                  search=_REACHING_SEARCH, seeds=8,
                  config=LearnerConfig(n_train_tasks=50, n_eval_tasks=20)),
     quick=Setting(task=_REACHING_TASK, skill=_REACHING_SKILL, efficient_skill=_REACHING_TILED,
-                  efficient_config=_REACHING_STARTS, efficient_search=_REACHING_POLISH,
+                  efficient_config=_REACHING_STARTS, efficient_search=_REACHING_EFFICIENT_SEARCH,
                   search=_REACHING_SEARCH, seeds=3,
                   config=LearnerConfig(n_train_tasks=40, n_eval_tasks=10)),
     alphas=(1e-3,),

@@ -340,3 +340,18 @@ def test_a_shaped_search_runs_in_u_and_maps_back():
     np.testing.assert_allclose(seen["value"][0], [-np.sum(theta ** 2)], rtol=1e-5)
     np.testing.assert_allclose(a @ np.asarray(seen["restart"]), np.asarray(home - start),
                                rtol=1e-4, atol=1e-5)
+
+
+def test_the_search_sigma0_option_sets_the_learners_sigma0():
+    """σ₀ of the learner's searches: an override, else the search's ``sigma0`` option
+    (reaching's --efficient sets 0.07), else the task's."""
+    def sigma0(search_sigma0, **override):
+        search = es_search(TASK.num_params, pop_size=6, max_generations=40,
+                           sigma0=search_sigma0)
+        learner = make_learner(TASK, CONFIG, SKILL, search)
+        return float(make_params(learner, **override).search.sigma0)
+
+    assert TASK.sigma0 != pytest.approx(0.05)
+    assert sigma0(None) == pytest.approx(TASK.sigma0)
+    assert sigma0(0.05) == pytest.approx(0.05)
+    assert sigma0(0.05, sigma0=0.2) == pytest.approx(0.2)

@@ -39,6 +39,9 @@ def test_efficient_adds_the_common_options_and_the_presets_own():
     reaching = get_experiment("reaching").setting(False, efficient=True)
     assert reaching.skill["name"] == "tiled" and reaching.search["polish_generations"] == 1
     assert reaching.config.start_from_nearest
+    # σ₀ 0.07 for the learner's searches; the reference from home keeps the task's
+    assert reaching.search["sigma0"] == 0.07
+    assert "sigma0" not in get_experiment("reaching").setting(False).search
     planar = get_experiment("planar-arm").setting(False, True)
     assert "polish_generations" not in planar.search and planar.search["pop_size"] == 4
     assert "pop_size" not in reaching.search and "pop_size" not in plain.search
