@@ -59,14 +59,18 @@ def _parts(setting: Setting) -> dict:
     return json.loads(json.dumps(parts))
 
 
-def reference_params(reference, exp_params: dict, params):
-    """``params`` (the learners', fields (B,)) with the search params of ``reference``
-    (built with the experiment's ``params``): the reference searches with its own σ₀ (the
-    task's), not with one an ``--efficient`` preset sets for the learners."""
-    own = make_params(reference, **exp_params).search
-    return params._replace(search=jax.tree.map(
-        lambda mine, ref: jnp.broadcast_to(ref, mine.shape).astype(mine.dtype),
-        params.search, own))
+def reference_params(reference, exp: Experiment, params):
+    """``params`` (the learners', from ``make_batch``: fields (S·C,)) with the search params
+    ``reference`` gets from the experiment (``_params``: fields (C,)), tiled as
+    ``make_batch`` tiles them: the reference searches with its own σ₀ (its search's, i.e.
+    the task's unless the base setting's search sets one), not with one an
+    ``--efficient`` preset sets for the learners."""
+    def tiled(mine, ref):
+        ref = jnp.atleast_1d(jnp.asarray(ref, mine.dtype))
+        return jnp.tile(ref, mine.shape[0] // ref.shape[0])
+
+    return params._replace(search=jax.tree.map(tiled, params.search,
+                                               _params(reference, exp).search))
 
 
 def _reference(exp: Experiment, quick, backend, batch, seed, timing):
@@ -74,7 +78,7 @@ def _reference(exp: Experiment, quick, backend, batch, seed, timing):
     tasks."""
     t0 = time.perf_counter()
     reference = _with_backend(exp.setting(quick), backend).build()
-    batch = batch._replace(params=reference_params(reference, exp.params, batch.params))
+    batch = batch._replace(params=reference_params(reference, exp, batch.params))
     scratch = run_scratch(reference, batch, len(exp.alphas), seed)
     timing["scratch_wall_s"] = time.perf_counter() - t0
     return scratch

@@ -5,13 +5,11 @@ import json
 import subprocess
 import sys
 
-import jax.numpy as jnp
 import numpy as np
 import pytest
-from _tiny import LEARNER
 
-from jaxps import EFFICIENT, LearnerConfig, cli, get_experiment, make_params
-from jaxps.workflow import _parts, reference_params
+from jaxps import EFFICIENT, LearnerConfig, cli, get_experiment, make_batch, make_params, workflow
+from jaxps.workflow import _parts
 
 
 def run_cli(*args):
@@ -47,14 +45,24 @@ def test_efficient_adds_the_common_options_and_the_presets_own():
     assert "pop_size" not in reaching.search and "pop_size" not in plain.search
 
 
-def test_the_reference_searches_with_its_own_sigma0():
-    """An --efficient preset may set its learners' σ₀ (reaching: 0.07); the reference,
-    the seed's search from home, keeps its own (here the tiny search's 0.1)."""
-    learners = make_params(LEARNER, alpha=jnp.array([0.0, 1e-3]), sigma0=0.07)
-    params = reference_params(LEARNER, {}, learners)
-    np.testing.assert_allclose(params.search.sigma0, [0.1, 0.1])
-    assert params.search.sigma0.dtype == learners.search.sigma0.dtype
-    np.testing.assert_array_equal(params.alpha, learners.alpha)  # the rest: the learners'
+def test_the_reference_searches_with_its_own_sigma0(monkeypatch):
+    """An --efficient preset may set its learners' σ₀ (reaching: 0.07); ``jaxps run``'s
+    reference, the seed's search from home, keeps its own (here the planar arm's)."""
+    planar = get_experiment("planar-arm")
+    quick = dataclasses.replace(planar.quick, efficient_search={
+        **planar.quick.efficient_search, "sigma0": 0.05})
+    exp = dataclasses.replace(planar, quick=quick)  # 2 alphas: 3 seeds x 2 = 6 learners
+    learner = exp.setting(True, efficient=True).build()
+    batch = make_batch(learner, 0, 3, workflow._params(learner, exp))
+    np.testing.assert_allclose(batch.params.search.sigma0, np.full(6, 0.05))
+    seen = {}
+    monkeypatch.setattr(workflow, "run_scratch",
+                        lambda ref, b, n_conditions, seed: seen.update(params=b.params))
+    workflow._reference(exp, True, None, batch, 0, {})
+    own = float(make_params(exp.setting(True).build()).search.sigma0)
+    assert own != pytest.approx(0.05)
+    np.testing.assert_allclose(seen["params"].search.sigma0, np.full(6, own))
+    np.testing.assert_array_equal(seen["params"].alpha, batch.params.alpha)  # the learners'
 
 
 @pytest.mark.parametrize("args,needle", [
