@@ -4,7 +4,8 @@
 
 The search the reaching preset's ``--efficient`` runs where PS knows nothing (the first
 task of each opening of the grid), without a skill: on the same ``--targets`` targets
-(the task's own sampler, all four openings), from home, α = 0, the task's σ₀,
+(the task's own sampler, all four openings), from home, α = 0, the task's σ₀ (0.1; the
+preset's searches start with 0.07 since session 17),
 
 * ``full``: CMA-ES over all F = 28 parameters (Nλ = 13, cap 200 generations), what
   scratch and the seed's algorithm run from home;

@@ -56,7 +56,7 @@ variants (``jaxps.warm_start``; restarts and polish are options of the search):
 * ``common_tiled``: that with the tiled skill;
 * ``efficient``: exactly what ``jaxps run TASK --efficient`` runs (``Setting.efficient()``:
   ``common`` and the preset's own additions; reaching: the tiled skill, the nearest
-  start, the two-stage search, the fallback, the retry and polish);
+  start, the two-stage search, the fallback, the retry, polish and σ₀ 0.07);
 * ``efficient_nearest``: ``efficient`` with ``nearest_start`` (reaching: = ``efficient``,
   so left out of the default list, as is every variant that is the preset on the task);
 * ``efficient_s5``: ``efficient`` without it (reaching: session 5's ``--efficient`` with

@@ -65,9 +65,9 @@ class LearnerConfig(NamedTuple):
         n_train_tasks: training tasks per run (scan length of ``run``).
         n_eval_tasks: held-out tasks evaluated after every training task.
         mode: "when_ps_fails" (search only if PS(τ) fails; seed line 10) or "always".
-        sigma0_rule: σ₀ of a task's search: "task" (the seed: always the task's σ₀),
-            "residual" or "uncertainty" (from what PS knows; ``jaxps.warm_start``).
-        sigma0_min: lower clip of an adaptive σ₀, as a fraction of the task's.
+        sigma0_rule: σ₀ of a task's search: "task" (the seed: always the search's σ₀,
+            below), "residual" or "uncertainty" (from what PS knows; ``jaxps.warm_start``).
+        sigma0_min: lower clip of an adaptive σ₀, as a fraction of the search's.
         start_from_home: when PS fails, also roll out home and start from the better.
         start_from_nearest: when PS fails, also roll out the θ* of the nearest task
             solved so far (a memory of consolidated pairs in ``LearnerState.memory``,
@@ -146,11 +146,13 @@ class LearnerConfig(NamedTuple):
 
     Restarts and polishing are options of the search (``restart_after``,
     ``restart_window``, ``restart_progress``, ``max_restarts``, ``polish_generations``); a
-    restart starts from home with the task's σ₀.
+    restart starts from home with the search's σ₀.
 
-    "The task's σ₀" here is the σ₀ of the learner's search params (``make_params``): the
-    search's ``sigma0`` option where it sets one (reaching's ``--efficient``: 0.07, below
-    the task's 0.1), else the task's.
+    "The search's σ₀" (the task's σ₀ in the seed, and below where no search sets one) is
+    ``params.search.sigma0`` of ``make_params``: an override there, else the search's
+    ``sigma0`` option (reaching's ``--efficient``: 0.07, below the task's 0.1), else the
+    task's. A search from home, the fallback and the retry start with it; an adaptive σ₀
+    is clipped to [``sigma0_min``, 1] times it.
     """
 
     n_train_tasks: int = 30
@@ -548,7 +550,8 @@ def _alternative_starts(config: LearnerConfig, home, memory: Skill | None, state
 
 
 def _sigma0(config: LearnerConfig, stats: StartStats, u_tau, sigma_task, source):
-    """σ₀ of a task's search: the rule's (``jaxps.warm_start``), the task's from home."""
+    """σ₀ of a task's search: the rule's (``jaxps.warm_start``), the search's own
+    (``sigma_task``: ``params.search.sigma0``) from home."""
     sigma = initial_sigma(config.sigma0_rule, stats, u_tau, sigma_task, config.sigma0_min)
     return jnp.where(source == START_HOME, sigma_task, sigma)
 

@@ -12,7 +12,8 @@ gap to r_th still left,
 
 (the test of ``jaxps.search.base.closes_gap_slowly``; a search that its own restart
 rule has restarted does not give up), and the learner searches from home instead, with
-the task's σ₀ and on the task reward R alone, as a search from scratch does (R_α's pull
+the search's σ₀ (``params.search.sigma0``: the task's unless the search sets one) and on
+the task reward R alone, as a search from scratch does (R_α's pull
 toward θ_PS, α‖θ − θ_PS‖, would draw it back to the basin it left: on reaching α = 1e-3
 times a few radians outweighs r_th = −9e-4): first over the task's subspace where
 ``subspace_generations`` is set (``jaxps.subspace``, its own generations), then in the
@@ -108,7 +109,7 @@ def search_from_home(task: Task, search: Search, subspace: Search | None, key, o
         subspace: the two-stage search's first stage, or None (full space only).
         objective_fn: thetas (N, F) -> (objective (N,), R (N,)) of the new search (the
             learner's: R alone).
-        params: the search's params from home (the task's σ₀).
+        params: the search's params from home (its σ₀, not an adaptive one).
         two_stage: () bool, run ``subspace`` first (where it is not None).
 
     Returns:

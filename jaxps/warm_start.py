@@ -12,7 +12,8 @@ The seed starts every search at θ_PS with the task's σ₀. Two options here:
 * **a better start** (``start_from_home``, ``start_from_nearest``): when PS fails, the
   home θ and/or the θ* of the nearest task solved so far (in τ; in τ's cell for a tiled
   skill) are rolled out too, and the search starts from whichever has the highest task
-  reward (from home with the task's σ₀; from the nearest θ* with the rule's σ₀); a start
+  reward (from home with the search's σ₀, ``params.search.sigma0``; from the nearest θ*
+  with the rule's σ₀); a start
   that already reaches r_th is the task's solution (no search). These rollouts are
   counted where a search is due (PS failed, or mode "always": a sequential algorithm
   would not run them otherwise).

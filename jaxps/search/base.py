@@ -14,7 +14,7 @@ the bookkeeping every search needs, so that any optimizer gets the same accounti
 * under ``vmap`` the ``lax.while_loop`` runs until every search of the batch stopped and
   keeps the carry of a stopped one unchanged, so it neither changes nor counts rollouts;
 * optionally, a search restarts its optimizer from a given mean and params (e.g. home,
-  the task's σ₀) within the same generation cap, keeping the best found so far, when its
+  the search's σ₀) within the same generation cap, keeping the best found so far, when its
   run (since the start or the last restart) has
   - not improved its best objective for ``restart_after`` generations (a stall), or
   - progressed too slowly (``restart_window`` W, ``restart_progress`` p): with R*_g the
