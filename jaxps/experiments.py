@@ -170,8 +170,9 @@ _REACHING_SEARCH = {"name": "cma_es", "max_generations": 200}
 # ("Session 15"); since session 17 the learner's searches start with σ₀ = 0.07 instead of
 # the task's 0.1 (a search from home, and the upper clip of the σ₀ from what PS knows):
 # over 64 seeds scratch/PS 5.09 -> 5.61 (90 % CI 4.21-6.01 -> 5.35-6.25), >= 5 on each of
-# the four sets of 16, held-out success 0.475-0.55 -> 0.55-0.60; σ₀ 0.2 made it worse
-# (seeds 0-15: 8,952 -> 13,586) ("Session 17"). The reference, CMA-ES from home, keeps
+# the four sets of 16, held-out success 0.475-0.55 -> 0.55-0.60, and 4.82 -> 5.02 on a
+# fifth set run after the choice; σ₀ 0.2 made it worse (seeds 0-15: 8,952 -> 13,586)
+# ("Session 17"). The reference, CMA-ES from home, keeps
 # the task's σ₀ (the seed's algorithm)
 _REACHING_TILED = {"name": "tiled", "cells": [2, 2], "n_hidden": 50}
 _REACHING_EFFICIENT_SEARCH = {"polish_generations": 1, "sigma0": 0.07}
