@@ -39,6 +39,12 @@ class Batch(NamedTuple):
     params: LearnerParams  # fields (B,)
 
 
+def tile_params(params, n_seeds: int):
+    """Per-condition params (fields (C,) or ()) for every learner of a batch (fields
+    (n_seeds·C,)), in ``make_batch``'s order: learner b = (seed b // C, condition b % C)."""
+    return jax.tree.map(lambda p: jnp.tile(jnp.atleast_1d(p), n_seeds), params)
+
+
 def make_batch(learner: Learner, seed: int, n_seeds: int, params: LearnerParams) -> Batch:
     """Seeds × conditions: learner b = (seed s, condition c), B = n_seeds * C.
 
@@ -63,7 +69,7 @@ def make_batch(learner: Learner, seed: int, n_seeds: int, params: LearnerParams)
         keys=learner_keys.reshape(-1),
         taus=per_learner(taus),
         eval_taus=per_learner(eval_taus),
-        params=jax.tree.map(lambda p: jnp.tile(p, n_seeds), params),
+        params=tile_params(params, n_seeds),
     )
 
 

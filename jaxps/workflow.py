@@ -22,7 +22,7 @@ from jaxps import io, plot, report, validation
 from jaxps.bootstrap import config_data, make_params
 from jaxps.distributed import is_writer as distributed_is_writer
 from jaxps.experiments import Experiment, Setting, get_experiment
-from jaxps.runner import make_batch, run_batch, run_scratch, select_devices
+from jaxps.runner import make_batch, run_batch, run_scratch, select_devices, tile_params
 
 
 def _chunk(exp: Experiment, quick: bool, checkpoint_every: int | None) -> int:
@@ -60,17 +60,13 @@ def _parts(setting: Setting) -> dict:
 
 
 def reference_params(reference, exp: Experiment, params):
-    """``params`` (the learners', from ``make_batch``: fields (S·C,)) with the search params
-    ``reference`` gets from the experiment (``_params``: fields (C,)), tiled as
-    ``make_batch`` tiles them: the reference searches with its own σ₀ (its search's, i.e.
-    the task's unless the base setting's search sets one), not with one an
+    """``params`` (the learners', from ``make_batch``: fields (S·C,), C = the experiment's
+    alphas) with the search params ``reference`` gets from the experiment (``_params``),
+    tiled as ``make_batch`` tiles them: the reference searches with its own σ₀ (its
+    search's, i.e. the task's unless the base setting's search sets one), not with one an
     ``--efficient`` preset sets for the learners."""
-    def tiled(mine, ref):
-        ref = jnp.atleast_1d(jnp.asarray(ref, mine.dtype))
-        return jnp.tile(ref, mine.shape[0] // ref.shape[0])
-
-    return params._replace(search=jax.tree.map(tiled, params.search,
-                                               _params(reference, exp).search))
+    n_seeds = params.alpha.shape[0] // len(exp.alphas)
+    return params._replace(search=tile_params(_params(reference, exp).search, n_seeds))
 
 
 def _reference(exp: Experiment, quick, backend, batch, seed, timing):
