@@ -23,7 +23,7 @@ batch; ``wall_s`` is that call's time for both). Writes the JSON
 with the ratios total(scratch)/total(ps) and total(nearest)/total(ps), and per method the
 searches that hit the generation cap (all, and those on a task scratch solved) and the
 90 % bootstrap confidence interval over seeds of total(scratch)/total
-(``ratio_scratch_over_ci90``, ``jaxps.report.ratio_interval``: for the ratio over all task
+(``ratio_scratch_over_ci90``, ``jaxps.app.report.ratio_interval``: for the ratio over all task
 sequences and keys; 2 seeds or more).
 """
 

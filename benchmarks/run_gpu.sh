@@ -26,7 +26,7 @@ run() {
       for flag in --efficient ""; do
         dir="$out/reaching${flag:+-efficient}"
         resume=(); [ -f "$dir/checkpoint.npz" ] && resume=(--resume)
-        python3 -m jaxps.cli run reaching --backend mjx $flag --out "$dir" "${resume[@]}"
+        python3 -m jaxps run reaching --backend mjx $flag --out "$dir" "${resume[@]}"
       done ;;
     throughput) python3 "$here/throughput.py" --profile ${THROUGHPUT_BATCHES:+--batches $THROUGHPUT_BATCHES} \
                   --out "$out/throughput.json" ;;

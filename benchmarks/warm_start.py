@@ -251,7 +251,7 @@ def summary(rollouts, capped, success, reference=None) -> dict:
 
 def scratch_over_total(scratch, rollouts) -> dict:
     """median total from scratch / a variant's, and its 90 % bootstrap confidence interval
-    over seeds (``jaxps.report.ratio_with_interval``; both (seeds, tasks), same tasks)."""
+    over seeds (``jaxps.app.report.ratio_with_interval``; both (seeds, tasks), same tasks)."""
     ratio, ci = ratio_with_interval(scratch.sum(axis=1), rollouts.sum(axis=1))
     return {"scratch_over_total": ratio, "scratch_over_total_ci90": ci}
 

@@ -43,20 +43,20 @@ _EXPORTS = {
     "ELMState": "jaxps.elm",
     "make_elm": "jaxps.elm",
     "readout_norm": "jaxps.elm",
-    "EFFICIENT": "jaxps.experiments",
-    "EXPERIMENTS": "jaxps.experiments",
-    "Experiment": "jaxps.experiments",
-    "Setting": "jaxps.experiments",
-    "get_experiment": "jaxps.experiments",
+    "EFFICIENT": "jaxps.app.presets",
+    "EXPERIMENTS": "jaxps.app.presets",
+    "Experiment": "jaxps.app.presets",
+    "Setting": "jaxps.app.presets",
+    "get_experiment": "jaxps.app.presets",
     "load_history": "jaxps.io",
     "load_skill": "jaxps.io",
     "save_history": "jaxps.io",
     "save_skill": "jaxps.io",
-    "device_description": "jaxps.report",
-    "ratio_interval": "jaxps.report",
-    "ratio_with_interval": "jaxps.report",
-    "summarize": "jaxps.report",
-    "tail_comparison": "jaxps.report",
+    "device_description": "jaxps.app.report",
+    "ratio_interval": "jaxps.app.report",
+    "ratio_with_interval": "jaxps.app.report",
+    "summarize": "jaxps.app.report",
+    "tail_comparison": "jaxps.app.report",
     "Batch": "jaxps.runner",
     "make_batch": "jaxps.runner",
     "run_batch": "jaxps.runner",
@@ -79,13 +79,13 @@ _EXPORTS = {
     "make_task": "jaxps.tasks",
     "uniform_box_sampler": "jaxps.tasks",
     "make_planar_arm": "jaxps.tasks.planar_arm",
-    "run_experiment": "jaxps.workflow",
+    "run_experiment": "jaxps.app.workflow",
 }
 _MODULES = {"tasks": "jaxps.tasks", "plot": "jaxps.plot", "studies": "jaxps.studies",
             "search": "jaxps.search", "skills": "jaxps.skills", "io": "jaxps.io",
             "distributed": "jaxps.distributed"}
 
-__version__ = "0.2.0"  # also jaxps.cli.VERSION
+__version__ = "0.2.0"  # also jaxps.app.cli.VERSION
 
 
 

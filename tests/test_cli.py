@@ -8,12 +8,13 @@ import sys
 import numpy as np
 import pytest
 
-from jaxps import EFFICIENT, LearnerConfig, cli, get_experiment, make_batch, make_params, workflow
-from jaxps.workflow import _parts
+from jaxps import EFFICIENT, LearnerConfig, get_experiment, make_batch, make_params
+from jaxps.app import cli, workflow
+from jaxps.app.workflow import _parts
 
 
 def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "jaxps.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "jaxps", *args], capture_output=True,
                           text=True, timeout=600)
 
 

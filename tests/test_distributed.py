@@ -103,7 +103,7 @@ def test_cli_distributed_two_processes_one_writer(tmp_path):
                "JAX_PLATFORMS": "cpu", "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{port}",
                "JAX_NUM_PROCESSES": "2", "JAX_PROCESS_ID": str(i)}
         procs.append(subprocess.Popen(
-            [sys.executable, "-m", "jaxps.cli", "run", "planar-arm", "--quick", "--seeds", "1",
+            [sys.executable, "-m", "jaxps", "run", "planar-arm", "--quick", "--seeds", "1",
              "--distributed", "--out", str(tmp_path / "run")], env=env, text=True,
             stdout=subprocess.PIPE, stderr=subprocess.PIPE))
     outs = [p.communicate(timeout=300) for p in procs]

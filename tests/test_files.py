@@ -205,7 +205,7 @@ def lock_is_held(path) -> bool:
 
 def test_a_second_run_on_the_same_folder_exits_2_and_the_first_completes(tmp_path):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "jaxps.cli", "run", "planar-arm", "--quick", "--seeds", "1",
+    cmd = [sys.executable, "-m", "jaxps", "run", "planar-arm", "--quick", "--seeds", "1",
            "--out", str(out), "--quiet"]
     first = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120

@@ -119,7 +119,7 @@ def test_killed_run_resumes_to_the_same_history(tmp_path):
 
 
 def test_cli_resume_without_checkpoint_is_an_error(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "jaxps.cli", "run", "planar-arm", "--quick",
+    proc = subprocess.run([sys.executable, "-m", "jaxps", "run", "planar-arm", "--quick",
                            "--resume", "--out", str(tmp_path)], capture_output=True, text=True,
                           timeout=300)
     assert proc.returncode == 2

@@ -163,7 +163,7 @@ def _parse_flags(flags):
     import contextlib
     import io as _io
 
-    from jaxps import cli
+    from jaxps.app import cli
 
     err = _io.StringIO()
     with contextlib.redirect_stderr(err), pytest.raises(SystemExit) as info:

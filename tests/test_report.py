@@ -1,4 +1,4 @@
-"""The bootstrap interval of scratch/PS (``jaxps.report.ratio_interval``) and where a run
+"""The bootstrap interval of scratch/PS (``jaxps.app.report.ratio_interval``) and where a run
 reports it (``summary.json``'s conditions)."""
 
 from types import SimpleNamespace
@@ -6,7 +6,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from jaxps.report import _conditions, ratio_interval
+from jaxps.app.report import _conditions, ratio_interval
 
 
 def test_a_constant_ratio_has_no_spread():

@@ -106,7 +106,8 @@ def _run(args) -> int:
         index, count = distributed.initialize()
         if index:
             print(f"jaxps: process {index} of {count} joined; process 0 reports", flush=True)
-    from jaxps import experiments, workflow
+    from jaxps.app import presets as experiments
+    from jaxps.app import workflow
 
     if args.name not in experiments.EXPERIMENTS:
         known = ", ".join(sorted(experiments.EXPERIMENTS))
@@ -127,7 +128,7 @@ def main(argv=None) -> int:
         parser.print_help(sys.stderr)
         return 2
     if args.command == "list":
-        from jaxps import experiments
+        from jaxps.app import presets as experiments
 
         for name, exp in sorted(experiments.EXPERIMENTS.items()):
             print(f"{name:16s} {exp.description}")

@@ -18,10 +18,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxps import io, plot, report, validation
+from jaxps import io, plot, validation
+from jaxps.app import report
 from jaxps.bootstrap import config_data, make_params
 from jaxps.distributed import is_writer as distributed_is_writer
-from jaxps.experiments import Experiment, Setting, get_experiment
+from jaxps.app.presets import Experiment, Setting, get_experiment
 from jaxps.runner import make_batch, run_batch, run_scratch, select_devices, tile_params
 
 

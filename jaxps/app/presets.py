@@ -1,7 +1,7 @@
 """Named experiments (presets): a task, a skill, a search, learner settings and conditions.
 
 Each part is given by its registry name and config, so that an experiment is plain data:
-``Setting.build()`` turns it into a Learner. ``jaxps.workflow.run_experiment`` runs one.
+``Setting.build()`` turns it into a Learner. ``jaxps.app.workflow.run_experiment`` runs one.
 """
 
 from __future__ import annotations
