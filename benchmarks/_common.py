@@ -11,16 +11,31 @@ from pathlib import Path
 import jax
 
 
+class _Parser(argparse.ArgumentParser):
+    """Arguments of a benchmark; ``--markdown`` makes every ``table`` Markdown."""
+
+    def parse_args(self, *args, **kwargs):
+        global MARKDOWN
+        parsed = super().parse_args(*args, **kwargs)
+        MARKDOWN = bool(parsed.markdown)
+        return parsed
+
+
+MARKDOWN = False  # set from --markdown by the parser
+
+
 def parser(description: str, default_out: str) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=description)
+    p = _Parser(description=description)
     p.add_argument("--quick", action="store_true", help="small setting (CPU, minutes)")
     p.add_argument("--out", default=default_out, help="output JSON path (PNG next to it)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--markdown", action="store_true",
+                   help="print the table as Markdown (as in benchmarks/README.md)")
     return p
 
 
 def provenance(args) -> dict:
-    from jaxps import device_description
+    from jaxps.app.report import device_description
 
     return {
         "device": device_description(),
@@ -46,8 +61,13 @@ def _cell(c) -> str:
     return f"{c:.3g}" if isinstance(c, float) else str(c)
 
 
-def table(rows: list[list], header: list[str]) -> str:
+def table(rows: list[list], header: list[str], markdown: bool | None = None) -> str:
+    """The rows as an aligned text table, or (``markdown``; default: the ``--markdown``
+    flag) as a Markdown table."""
     cells = [header] + [[_cell(c) for c in r] for r in rows]
+    if MARKDOWN if markdown is None else markdown:
+        lines = ["| " + " | ".join(r) + " |" for r in cells]
+        return "\n".join([lines[0], "|" + "---|" * len(header), *lines[1:]])
     widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
     lines = ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in cells]
     lines.insert(1, "  ".join("-" * w for w in widths))

@@ -6,12 +6,12 @@ Per seed, every method is scored on the same M held-out tasks (the learners' own
 tasks, ``make_batch``'s ``eval_taus``); success is the task's own test (``info.success``)
 of the method's policy for each held-out task. Methods:
 
-* ``ps``: the seed's algorithm (the preset's setting, α = 1e-3 as in rollout_counts.py,
+* ``ps``: the thesis's algorithm (the preset's setting, α = 1e-3 as in rollout_counts.py,
   the preset's params); its curve is (cumulative rollouts after training task k, held-out
   success of PS alone after task k) from the learner's TaskRecord history;
-* ``ps_hybrid``: the same with the hybrid search (``manifold_generations=5``);
-* ``ps_efficient``: ``Setting.efficient()``, what ``--efficient`` turns on (warm starts,
-  hybrid search; reaching: the tiled skill, one ELM per opening);
+* ``ps_hybrid``: the same with the manifold search first (``manifold_search(5)``);
+* ``ps_efficient``: the efficient preset (``planar-arm-efficient``, ``reaching``: its plan,
+  skill and search);
 * ``nearest``: the θ* of the nearest solved training task (the ``nearest`` skill);
 * ``ccmaes``: contextual CMA-ES (``jaxps.search.contextual``, Abdolmaleki et al. 2017)
   learning an affine policy θ = Aᵀφ(τ), φ(τ) = (1, τ), on the task itself: each
@@ -63,7 +63,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common  # noqa: E402
 from rollout_counts import BEST_ALPHA  # noqa: E402
 
-from jaxps import get_experiment, make_batch, make_params, run_batch, run_scratch  # noqa: E402
+from jaxps import make_batch, make_params, run_batch, run_scratch  # noqa: E402
+from jaxps.app.presets import get_experiment  # noqa: E402
 from jaxps.search.contextual import make_contextual_cmaes  # noqa: E402
 
 TARGET = 0.8  # held-out success that counts as "learned"
@@ -96,8 +97,8 @@ def parse(argv):
 
 
 def base_setting(args):
-    """(experiment, setting of the seed's algorithm with the task-count overrides)."""
-    exp = get_experiment(args.task)
+    """(experiment, setting of the thesis's algorithm with the task-count overrides)."""
+    exp = get_experiment({"reaching": "reaching-thesis"}.get(args.task, args.task))
     setting = exp.setting(args.quick)
     n_train, n_eval = QUICK_TASKS if args.quick else (None, None)
     n_train, n_eval = args.tasks or n_train, args.eval_tasks or n_eval
@@ -110,11 +111,13 @@ def base_setting(args):
 def learner_settings(setting) -> dict:
     """Method name -> Setting of the learner methods."""
     def hybrid(s):
-        return dataclasses.replace(
-            s, config=s.config._replace(manifold_generations=MANIFOLD_GENERATIONS))
+        manifold = {"name": "manifold", "generations": MANIFOLD_GENERATIONS}
+        return dataclasses.replace(s, plan=(manifold, *s.plan))
 
+    efficient = get_experiment(setting.name, efficient=True)
+    efficient = dataclasses.replace(efficient, config=setting.config, task=setting.task)
     nearest = {"name": "nearest", "capacity": setting.config.n_train_tasks}
-    return {"ps": setting, "ps_hybrid": hybrid(setting), "ps_efficient": setting.efficient(),
+    return {"ps": setting, "ps_hybrid": hybrid(setting), "ps_efficient": efficient,
             "nearest": dataclasses.replace(setting, skill=nearest)}
 
 
@@ -315,7 +318,7 @@ def table_rows(results: dict) -> list[list]:
 
 
 def reference(setting, exp, seed, n_seeds):
-    """(learner, batch) of the seed's algorithm: its eval_taus (S, M, E) are every method's
+    """(learner, batch) of the thesis's algorithm: its eval_taus (S, M, E) are every method's
     held-out tasks (all learners of one seed sample the same ones)."""
     learner = setting.build()
     return learner, make_batch(learner, seed, n_seeds,

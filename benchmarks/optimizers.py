@@ -27,14 +27,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common  # noqa: E402
 
-from jaxps import (  # noqa: E402
-    default_pop_size,
-    get_experiment,
-    make_batch,
-    make_params,
-    run_batch,
-    run_scratch,
-)
+from jaxps import default_pop_size, make_batch, make_params, run_batch, run_scratch  # noqa: E402
+from jaxps.app.presets import get_experiment  # noqa: E402
 
 SEARCHES = ("cma_es", "sep_cma_es", "snes", "xnes", "cr_fm_nes", "open_es", "pgpe", "pg")
 ALPHA = 1e-3
@@ -78,7 +72,7 @@ def main(argv=None):
     p.add_argument("--tasks", type=int, default=None, help="training tasks (default: preset)")
     p.add_argument("--searches", nargs="*", default=list(SEARCHES), choices=SEARCHES)
     args = p.parse_args(argv)
-    exp = get_experiment(args.task)
+    exp = get_experiment({"reaching": "reaching-thesis"}.get(args.task, args.task))
     setting = exp.setting(args.quick and args.task == "reaching")
     n_tasks = args.tasks or (30 if args.quick else setting.config.n_train_tasks)
     setting = dataclasses.replace(setting, config=setting.config._replace(n_train_tasks=n_tasks))

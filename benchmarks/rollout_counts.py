@@ -9,10 +9,8 @@ reach the task's reward threshold (median and IQR over seeds) when CMA-ES starts
 * ``nearest``: the optimized θ of the nearest task solved before (a simple warm start);
 * ``ps_alpha0``: the bootstrapped PS with α = 0;
 * ``ps_alphaX``: the bootstrapped PS with the regularization study's best α (1e-3);
-* ``ps_efficient`` (with ``--efficient``): that PS with what ``--efficient`` turns on
-  (``Setting.efficient()``: ``jaxps.EFFICIENT``'s warm starts, hybrid search,
-  ``alpha_once_learned`` and ``solved_first``, and the preset's ``efficient_skill``,
-  ``efficient_config`` and ``efficient_search``; see benchmarks/warm_start.py);
+* ``ps_efficient`` (with ``--efficient``): the preset's efficient variant (its plan,
+  skill and search; ``planar-arm-efficient``, ``reaching``; see benchmarks/ablation.py);
 * ``scratch_efficient_population`` (with ``--efficient``, where it changes the search's
   Nλ: the planar arm): the search from home with that Nλ, the fair reference for it.
 
@@ -41,16 +39,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common  # noqa: E402
 
-from jaxps import (  # noqa: E402
-    get_experiment,
-    make_batch,
-    make_params,
-    ratio_with_interval,
-    run_batch,
-    run_scratch,
-)
+from jaxps import make_batch, make_params, run_batch, run_scratch  # noqa: E402
+from jaxps.app.presets import get_experiment  # noqa: E402
+from jaxps.app.report import ratio_with_interval  # noqa: E402
 
 BEST_ALPHA = 1e-3  # benchmarks/README.md, planar-arm regularization study
+THESIS_PRESET = {"planar-arm": "planar-arm", "reaching": "reaching-thesis"}
 
 
 def main(argv=None):
@@ -62,13 +56,14 @@ def main(argv=None):
     p.add_argument("--efficient", action="store_true",
                    help="add ps_efficient: PS (α = 1e-3) with what --efficient turns on")
     args = p.parse_args(argv)
-    exp = get_experiment(args.task)
-    setting = exp.setting(args.quick)
+    exp = get_experiment(THESIS_PRESET[args.task])
+    setting, efficient = (get_experiment(exp.name, eff).setting(args.quick)
+                          for eff in (False, True))
     if args.tasks:
-        setting = dataclasses.replace(
-            setting, config=setting.config._replace(n_train_tasks=args.tasks))
+        setting, efficient = (dataclasses.replace(
+            e, config=e.config._replace(n_train_tasks=args.tasks)) for e in (setting, efficient))
     if args.links:
-        setting = dataclasses.replace(setting, task={**setting.task, "n_links": args.links})
+        setting, efficient = (e.with_task(n_links=args.links) for e in (setting, efficient))
     config = setting.config
     n_seeds = args.seeds or (2 if args.quick else 8)
     # Learners that share a setting share one call: PS with both α values is one batch.
@@ -77,7 +72,7 @@ def main(argv=None):
                                                          "capacity": config.n_train_tasks}),
                     (BEST_ALPHA,)),
         "ps": (setting, (0.0, BEST_ALPHA)),
-        **({"ps_efficient": (setting.efficient(), (BEST_ALPHA,))} if args.efficient else {}),
+        **({"ps_efficient": (efficient, (BEST_ALPHA,))} if args.efficient else {}),
     }
     cap = setting.search.get("max_generations", 100)
     chunk = 10 if config.n_train_tasks % 10 == 0 else None
@@ -101,9 +96,9 @@ def main(argv=None):
             success[name] = float(np.mean(solved[c :: len(alphas)]))
             walls[name] = wall
         print(f"  {run_name}: {wall:.1f} s for {batch.keys.shape[0]} learners", flush=True)
-    # the seed's search from home on the same tasks (and with --efficient's Nλ, if other)
+    # the thesis's search from home on the same tasks (and with --efficient's Nλ, if other)
     references = {"scratch": setting}
-    pop = setting.efficient().search.get("pop_size")
+    pop = efficient.search.get("pop_size")
     if args.efficient and pop != setting.search.get("pop_size"):
         references["scratch_efficient_population"] = dataclasses.replace(
             setting, search={**setting.search, "pop_size": pop})
@@ -183,7 +178,7 @@ def main(argv=None):
             for m in per_task]
     print(_common.table(rows, ["method", "total rollouts (median)", "mean, last third",
                                "first 10", "success rate", "capped", "capped, scratch solved",
-                               "scratch / total", "90 % CI"]))
+                               "scratch / total", "90 % CI"], args.markdown))
     print(f"scratch/ps = {payload['ratio_scratch_over_ps']:.1f}, "
           f"nearest/ps = {payload['ratio_nearest_over_ps']:.1f}; wrote {out}")
 

@@ -32,7 +32,8 @@ def measure(task_name: str, n_learners: int, n_tasks: int, devices, quick: bool,
     import jax.numpy as jnp
     import numpy as np
 
-    from jaxps import get_experiment, make_batch, make_params, run_batch
+    from jaxps import make_batch, make_params, run_batch
+    from jaxps.app.presets import get_experiment
 
     exp = get_experiment(task_name)
     setting = exp.setting(quick)

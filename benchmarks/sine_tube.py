@@ -57,7 +57,7 @@ def main(argv=None):
         plot.plot_heatmap(axes[1, ci], med_e[ci].T, [f"{g:g}" for g in gammas], omegas,
                           "ridge γ", "tube size ω", fmt="{:.1e}")
         axes[1, ci].set_title(f"MAE to the tube, {cond} solution")
-    fig.suptitle(f"Sine tube (seed Fig. 3.5), median of {n_seeds} seeds")
+    fig.suptitle(f"Sine tube (the thesis's Fig. 3.5), median of {n_seeds} seeds")
     fig.tight_layout()
     fig.savefig(out.with_suffix(".png"), dpi=110)
     plt.close(fig)

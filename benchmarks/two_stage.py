@@ -2,16 +2,16 @@
 
     python benchmarks/two_stage.py [--targets 96] [--generations 30 60 100] --out X.json
 
-The search the reaching preset's ``--efficient`` runs where PS knows nothing (the first
-task of each opening of the grid), without a skill: on the same ``--targets`` targets
-(the task's own sampler, all four openings), from home, α = 0, the task's σ₀ (0.1; the
-preset's searches start with 0.07 since session 17),
+The search the ``reaching`` preset runs where PS knows nothing (the first task of each
+opening of the grid), without a skill: on the same ``--targets`` targets (the task's own
+sampler, all four openings), from home, α = 0, the task's σ₀ (0.1; the preset's searches
+start with 0.07),
 
 * ``full``: CMA-ES over all F = 28 parameters (Nλ = 13, cap 200 generations), what
-  scratch and the seed's algorithm run from home;
+  scratch and the thesis's algorithm run from home;
 * ``two_stage_G``: CMA-ES over the DMP's 7 goal offsets alone (``Task.subspace``, Nλ = 9)
   for up to G generations, then ``full`` from its best if that misses r_th
-  (``jaxps.subspace``; the full stage keeps its own cap of 200 generations).
+  (``jaxps.stages.subspace``; the full stage keeps its own cap of 200 generations).
 
 Per variant and opening: median and mean rollouts, and the searches that end unsolved
 (capped). Every variant's searches run in one jitted, vmapped call. Writes the JSON and
@@ -32,9 +32,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common  # noqa: E402
 
 from jaxps import tasks  # noqa: E402
-from jaxps.bootstrap import regularized_objective  # noqa: E402
 from jaxps.search import SearchParams, es_search  # noqa: E402
-from jaxps.subspace import make_subspace_search, start_in_subspace  # noqa: E402
+from jaxps.stages import regularized_objective  # noqa: E402
+from jaxps.stages.base import Parts  # noqa: E402
+from jaxps.stages.subspace import search_subspace  # noqa: E402
 from jaxps.tasks.reaching import OPENING_CENTERS_Y, OPENING_CENTERS_Z  # noqa: E402
 
 # the openings in the (y, z) plane, y to the right (as in the plots)
@@ -49,8 +50,8 @@ def opening_of(targets: np.ndarray) -> np.ndarray:
 
 
 def searches_from_home(task, full, first_stage, keys, targets):
-    """Rollouts (N,) and solved (N,) of the search from home for each target; with a
-    ``first_stage`` search (None: full space only) the two-stage search."""
+    """Rollouts (N,) and solved (N,) of the search from home for each target; with
+    ``first_stage`` generations of the subspace search first (None: full space only)."""
     sigma, threshold = jnp.float32(task.sigma0), jnp.float32(task.reward_threshold)
     params = SearchParams(sigma)
 
@@ -58,11 +59,13 @@ def searches_from_home(task, full, first_stage, keys, targets):
         k_stage, k_full = jax.random.split(key)
         objective_fn = regularized_objective(task, tau, task.theta_home, 0.0)
         r0 = objective_fn(task.theta_home[None])[1][0]
-        start, done, n_stage = (task.theta_home, r0, r0), jnp.bool_(False), jnp.int32(0)
+        start, n_stage = (task.theta_home, r0, r0), jnp.int32(0)
         if first_stage is not None:
-            start, done, n_stage = start_in_subspace(task, first_stage, k_stage, objective_fn,
-                                                     start, sigma, threshold, done)
-        result = full.run(k_full, objective_fn, start[0], params, threshold, start[1:], done)
+            start, n_stage = search_subspace(Parts(task, None, full, 1), first_stage, k_stage,
+                                             objective_fn, start, sigma, threshold,
+                                             jnp.bool_(False))
+        result = full.run(k_full, objective_fn, start[0], params, threshold, start[1:],
+                          start[2] >= threshold)
         return n_stage + result.n_rollouts, result.solved
 
     rollouts, solved = jax.jit(jax.vmap(one))(keys, targets)
@@ -81,8 +84,7 @@ def main(argv=None):
     targets = task.sample_train(jax.random.key(args.seed), n)
     which = opening_of(np.asarray(targets))
     keys = jax.random.split(jax.random.key(args.seed + 1), n)
-    variants = {"full": None, **{f"two_stage_{g}": make_subspace_search(task, g)
-                                 for g in args.generations}}
+    variants = {"full": None, **{f"two_stage_{g}": g for g in args.generations}}
     results, rows = {}, []
     for name, first_stage in variants.items():
         t0 = time.perf_counter()
@@ -105,7 +107,7 @@ def main(argv=None):
                "max_generations": 200, "results": results}
     out = _common.write_json(args.out, payload)
     print(_common.table(rows, ["variant", "opening", "targets", "median rollouts",
-                               "mean rollouts", "capped"]))
+                               "mean rollouts", "capped"], args.markdown))
     print(f"wrote {out}")
 
 

@@ -14,8 +14,8 @@ with K Gaussians ``psi_i`` equally spaced over the movement (fixed, equal widths
 the phase ``x`` from one of two canonical systems (movement time t_m = ``move_fraction``
 of the duration, rounded to a whole step):
 
-* ``"linear"`` (seed Eq. 3.1, after Kulvicius et al. 2012): x(t) = max(1 - t/t_m, 0),
-  which in steps of dt is the seed's "x decreases by a constant step while x >= step,
+* ``"linear"`` (the thesis's Eq. 3.1, after Kulvicius et al. 2012): x(t) = max(1 - t/t_m, 0),
+  which in steps of dt is the thesis's "x decreases by a constant step while x >= step,
   then stays 0"; ``gate(x) = x``.
 * ``"exponential"`` (classic): ``x(t) = exp(-alpha_x * t / t_m)``;
   ``gate(x) = max(x - x_end, 0) / (1 - x_end)`` with ``x_end = exp(-alpha_x)``.
@@ -66,7 +66,7 @@ class DMPConfig(NamedTuple):
         n_steps: integration steps T.
         duration: seconds covered by the T steps (dt = duration / T).
         move_fraction: fraction of the steps during which the forcing acts.
-        canonical: "linear" (seed Eq. 3.1) or "exponential".
+        canonical: "linear" (the thesis's Eq. 3.1) or "exponential".
         alpha_z, beta_z: spring-damper gains (critically damped when beta_z = alpha_z/4).
         alpha_x: decay rate of the exponential canonical system.
         width: kernel standard deviation in units of the kernel spacing.
@@ -217,6 +217,28 @@ def trajectory_maps(cfg: DMPConfig) -> TrajectoryMaps:
     return TrajectoryMaps(out[:, :, 0], out[:, :, 1], out[:, :, 2:])
 
 
+def _split(cfg: DMPConfig, theta: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(forcing weights (K, D), goal offsets (D,)) of θ (DOF-major layout)."""
+    k, d = cfg.n_kernels, cfg.n_dof
+    weights = theta[: k * d].reshape(d, k).T
+    offset = theta[k * d :] if cfg.learn_goal else jnp.zeros((d,), theta.dtype)
+    return weights, offset
+
+
+def _exact_rollout(cfg: DMPConfig, maps: TrajectoryMaps, theta, y0, goal) -> Trajectory:
+    """Positions, velocities, accelerations (T, D), each c_y0 y0 + c_g g + Q W."""
+    weights, offset = _split(cfg, theta)
+    dtype = theta.dtype
+    g = goal.astype(dtype) + offset
+
+    def linear_map(i: int) -> jax.Array:
+        c_y0, c_g = (jnp.asarray(c[i], dtype)[:, None] for c in (maps.c_y0, maps.c_g))
+        q_w = jnp.matmul(jnp.asarray(maps.q[i], dtype), weights, precision=HIGHEST)
+        return c_y0 * y0.astype(dtype) + c_g * g + q_w
+
+    return Trajectory(linear_map(0), linear_map(1), linear_map(2))
+
+
 def make_dmp(config: DMPConfig) -> DMP:
     """Build a DMP for ``config``.
 
@@ -244,13 +266,8 @@ def make_dmp(config: DMPConfig) -> DMP:
     def basis() -> jax.Array:
         return jnp.asarray(phi_np)
 
-    def _split(theta: jax.Array) -> tuple[jax.Array, jax.Array]:
-        weights = theta[: k * d].reshape(d, k).T  # (K, D): DOF-major layout of theta
-        offset = theta[k * d :] if cfg.learn_goal else jnp.zeros((d,), theta.dtype)
-        return weights, offset
-
     def forcing(theta: jax.Array) -> jax.Array:
-        weights, _ = _split(theta)
+        weights, _ = _split(cfg, theta)
         return jnp.matmul(jnp.asarray(phi_np, theta.dtype), weights, precision=HIGHEST)
 
     def rollout(theta: jax.Array, y0: jax.Array, goal: jax.Array) -> Trajectory:
@@ -258,15 +275,6 @@ def make_dmp(config: DMPConfig) -> DMP:
             raise ValueError(f"theta must have shape ({num_params},), got {theta.shape}")
         if y0.shape != (d,) or goal.shape != (d,):
             raise ValueError(f"y0 and goal must have shape ({d},), got {y0.shape}, {goal.shape}")
-        weights, offset = _split(theta)
-        dtype = theta.dtype
-        g = goal.astype(dtype) + offset
-
-        def linear_map(i: int) -> jax.Array:  # pos, vel or acc: c_y0 y0 + c_g g + Q W
-            c_y0, c_g = (jnp.asarray(c[i], dtype)[:, None] for c in (maps.c_y0, maps.c_g))
-            q_w = jnp.matmul(jnp.asarray(maps.q[i], dtype), weights, precision=HIGHEST)
-            return c_y0 * y0.astype(dtype) + c_g * g + q_w
-
-        return Trajectory(linear_map(0), linear_map(1), linear_map(2))
+        return _exact_rollout(cfg, maps, theta, y0, goal)
 
     return DMP(cfg, num_params, phase, basis, forcing, rollout)

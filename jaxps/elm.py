@@ -1,6 +1,6 @@
 """Extreme Learning Machine readout and its regularized online-sequential update (OS-ELM).
 
-The parameterized skill (seed Eq. 3.2):
+The parameterized skill (the thesis's Eq. 3.2):
 
     PS_i(tau) = sum_j W_out[i, j] * sigmoid(sum_k W_inp[j, k] * tau_hat_k + b_j)
 
@@ -86,15 +86,18 @@ def scale_to_unit(tau: jax.Array, low: jax.Array, high: jax.Array) -> jax.Array:
     return 2.0 * (tau - low) / (high - low) - 1.0
 
 
-def make_elm(
-    task_low,
-    task_high,
-    n_hidden: int,
-    n_out: int,
-    input_scale: float = 1.0,
-    bias_scale: float = 1.0,
-    dtype=jnp.float32,
-) -> ELM:
+def _checked(task_low, task_high, n_hidden, n_out, input_scale, bias_scale):
+    """``make_elm``'s arguments, validated: the task box (low, high) as NumPy."""
+    low, high = validation.bounds("task bounds", task_low, task_high)
+    validation.positive_int("ELM n_hidden", n_hidden, maximum=4096)  # P is N_H x N_H
+    validation.positive_int("ELM n_out", n_out)
+    validation.positive_float("ELM input_scale", input_scale)
+    validation.positive_float("ELM bias_scale", bias_scale, allow_zero=True)
+    return low, high
+
+
+def make_elm(task_low, task_high, n_hidden: int, n_out: int, input_scale: float = 1.0,
+             bias_scale: float = 1.0, dtype=jnp.float32) -> ELM:
     """Build an ELM readout for tasks inside the box [task_low, task_high].
 
     Args:
@@ -108,21 +111,14 @@ def make_elm(
     Returns:
         ELM (init, features, predict, update, fit); ValueError for bad sizes or bounds.
     """
-    low, high = validation.bounds("task bounds", task_low, task_high)
-    validation.positive_int("ELM n_hidden", n_hidden, maximum=4096)  # P is N_H x N_H
-    validation.positive_int("ELM n_out", n_out)
-    validation.positive_float("ELM input_scale", input_scale)
-    validation.positive_float("ELM bias_scale", bias_scale, allow_zero=True)
+    low, high = _checked(task_low, task_high, n_hidden, n_out, input_scale, bias_scale)
     n_in = low.size
     low_j, high_j = jnp.asarray(low, dtype), jnp.asarray(high, dtype)
 
     def init(key: jax.Array, gamma) -> ELMState:
         _check_gamma(gamma)
-        k_w, k_b = jax.random.split(key)
-        w_inp = jax.random.uniform(k_w, (n_hidden, n_in), dtype, -input_scale, input_scale)
-        b = jax.random.uniform(k_b, (n_hidden,), dtype, -bias_scale, bias_scale)
-        p = jnp.eye(n_hidden, dtype=dtype) / jnp.asarray(gamma, dtype)
-        return ELMState(w_inp, b, jnp.zeros((n_out, n_hidden), dtype), p, jnp.int32(0))
+        return _empty_state(key, gamma, (n_hidden, n_in, n_out), input_scale, bias_scale,
+                            dtype)
 
     def features(state: ELMState, tau: jax.Array) -> jax.Array:
         tau = as_task(tau)
@@ -138,31 +134,60 @@ def make_elm(
                gamma=None) -> ELMState:
         if y.shape != (n_out,):
             raise ValueError(f"target y must have shape ({n_out},), got {y.shape}")
-        h = features(state, tau)
-        ph = state.p @ h
-        gain = ph / (forgetting + h @ ph)
-        w_out = state.w_out + jnp.outer(y.astype(dtype) - state.w_out @ h, gain)
-        p = (state.p - jnp.outer(gain, ph)) / forgetting
-        p = 0.5 * (p + p.T)
-        if gamma is not None:
-            p = jnp.where(forgetting < 1.0, capped_trace(p, n_hidden / gamma), p)
-        return state._replace(w_out=w_out, p=p, n_updates=state.n_updates + 1)
+        return rls_update(state, features(state, tau), y.astype(dtype), forgetting, gamma)
 
     def fit(state: ELMState, taus: jax.Array, ys: jax.Array, gamma) -> ELMState:
         _check_gamma(gamma)
         if taus.ndim != 2 or ys.ndim != 2 or taus.shape[0] != ys.shape[0]:
             raise ValueError(f"taus (N, E) and ys (N, F) expected, got {taus.shape}, {ys.shape}")
         h = jax.vmap(lambda t: features(state, t))(taus)  # (N, N_H)
-        eye = jnp.eye(n_hidden, dtype=dtype)
-        # Ridge as least squares on [H; sqrt(gamma) I] (better conditioned than the
-        # normal equations): min ||H W^T - Y||^2 + gamma ||W||^2.
-        h_aug = jnp.concatenate([h, jnp.sqrt(jnp.asarray(gamma, dtype)) * eye])
-        y_aug = jnp.concatenate([ys.astype(dtype), jnp.zeros((n_hidden, n_out), dtype)])
-        w_out = jnp.linalg.lstsq(h_aug, y_aug)[0].T
-        p = jnp.linalg.inv(h.T @ h + gamma * eye)
-        return state._replace(w_out=w_out, p=0.5 * (p + p.T), n_updates=jnp.int32(taus.shape[0]))
+        w_out, p = ridge_readout(h, ys.astype(dtype), gamma)
+        return state._replace(w_out=w_out, p=p, n_updates=jnp.int32(taus.shape[0]))
 
     return ELM(n_hidden, n_out, init, features, predict, update, fit)
+
+
+def _empty_state(key, gamma, sizes, input_scale, bias_scale, dtype) -> ELMState:
+    """Random W_inp ~ U(±input_scale) (N_H, E) and b ~ U(±bias_scale) (N_H,), W_out = 0
+    (F, N_H), P₀ = I/γ; ``sizes`` = (N_H, E, F)."""
+    n_hidden, n_in, n_out = sizes
+    k_w, k_b = jax.random.split(key)
+    w_inp = jax.random.uniform(k_w, (n_hidden, n_in), dtype, -input_scale, input_scale)
+    b = jax.random.uniform(k_b, (n_hidden,), dtype, -bias_scale, bias_scale)
+    p = jnp.eye(n_hidden, dtype=dtype) / jnp.asarray(gamma, dtype)
+    return ELMState(w_inp, b, jnp.zeros((n_out, n_hidden), dtype), p, jnp.int32(0))
+
+
+def rls_update(state: ELMState, h: jax.Array, y: jax.Array, forgetting=1.0,
+               gamma=None) -> ELMState:
+    """One regularized OS-ELM step (recursive least squares with forgetting λ) for the
+    features h (N_H,) of a task and its target y (F,):
+
+        g = P h / (λ + hᵀ P h),  W_out ← W_out + (y − W_out h) gᵀ,  P ← (P − g hᵀ P) / λ,
+
+    P re-symmetrized; with λ < 1 and γ given, trace(P) is capped at N_H/γ."""
+    ph = state.p @ h
+    gain = ph / (forgetting + h @ ph)
+    w_out = state.w_out + jnp.outer(y - state.w_out @ h, gain)
+    p = (state.p - jnp.outer(gain, ph)) / forgetting
+    p = 0.5 * (p + p.T)
+    if gamma is not None:
+        p = jnp.where(forgetting < 1.0, capped_trace(p, h.shape[0] / gamma), p)
+    return state._replace(w_out=w_out, p=p, n_updates=state.n_updates + 1)
+
+
+def ridge_readout(h: jax.Array, ys: jax.Array, gamma) -> tuple[jax.Array, jax.Array]:
+    """Batch ridge regression of the readout on features H (N, N_H) and targets Y (N, F):
+    (W_out (F, N_H), P (N_H, N_H)) with W_out = argmin ‖H Wᵀ − Y‖² + γ‖W‖² (solved as least
+    squares on [H; √γ I], better conditioned than the normal equations) and
+    P = (HᵀH + γI)⁻¹."""
+    n_hidden = h.shape[1]
+    eye = jnp.eye(n_hidden, dtype=h.dtype)
+    h_aug = jnp.concatenate([h, jnp.sqrt(jnp.asarray(gamma, h.dtype)) * eye])
+    y_aug = jnp.concatenate([ys, jnp.zeros((n_hidden, ys.shape[1]), h.dtype)])
+    w_out = jnp.linalg.lstsq(h_aug, y_aug)[0].T
+    p = jnp.linalg.inv(h.T @ h + gamma * eye)
+    return w_out, 0.5 * (p + p.T)
 
 
 def capped_trace(p: jax.Array, max_trace) -> jax.Array:
@@ -171,5 +196,5 @@ def capped_trace(p: jax.Array, max_trace) -> jax.Array:
 
 
 def readout_norm(state: ELMState) -> jax.Array:
-    """Frobenius norm ||W_out|| (the seed's measure of model complexity)."""
+    """Frobenius norm ||W_out|| (the thesis's measure of model complexity)."""
     return jnp.linalg.norm(state.w_out)

@@ -22,19 +22,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxps import tasks
-from jaxps.bootstrap import (
+from jaxps.learner import (
     Learner,
     LearnerConfig,
     LearnerState,
     TaskRecord,
     build_learner,
-    config_data,
     make_params,
     part_spec,
 )
+from jaxps.stages import stage_spec
 
-SKILL_FORMAT = "jaxps-skill-v2"
-CHECKPOINT_FORMAT = "jaxps-checkpoint-v2"
+SKILL_FORMAT = "jaxps-skill-v3"
+CHECKPOINT_FORMAT = "jaxps-checkpoint-v3"
 MAX_ARRAY_BYTES = 1 << 29  # 512 MiB: far above any skill or checkpoint of this project
 MAX_HEADER_CHARS = 1 << 16
 # Whatever a damaged or crafted archive makes numpy, zipfile or json raise.
@@ -123,6 +123,14 @@ def _leaves_matching(path, template, leaves) -> list:
     return [jnp.asarray(x) for x in leaves]
 
 
+def learner_spec(learner: Learner) -> dict:
+    """The specs that rebuild ``learner`` (JSON-able): task, skill, search, plan, config."""
+    return {"task": {"name": learner.task.name, **learner.task.config},
+            "skill": part_spec(learner.skill), "search": part_spec(learner.search),
+            "plan": [stage_spec(stage) for stage in learner.plan],
+            "learner_config": learner.config._asdict()}
+
+
 def save_skill(path, learner: Learner, state: LearnerState, extra=None) -> None:
     """Save one learner's state and how to rebuild it.
 
@@ -132,22 +140,10 @@ def save_skill(path, learner: Learner, state: LearnerState, extra=None) -> None:
         state: an unbatched LearnerState.
         extra: optional JSON-serialisable metadata (e.g. the experiment's name).
     """
-    meta = {
-        "format": SKILL_FORMAT,
-        "task": {"name": learner.task.name, **learner.task.config},
-        "skill": part_spec(learner.skill),
-        "search": part_spec(learner.search),
-        "learner_config": config_data(learner.config),  # unset newer options left out
-        "num_params": learner.task.num_params,
-        "task_dim": learner.task.task_dim,
-        "extra": extra or {},
-    }
-    arrays = {f"skill_{i}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(state.ps))}
-    arrays.update({f"stats_{i}": np.asarray(x) for i, x in enumerate(state.stats)})
-    for prefix in ("memory", "shape"):  # None (no arrays) where the option is off
-        arrays.update({f"{prefix}_{i}": np.asarray(x)
-                       for i, x in enumerate(jax.tree.leaves(getattr(state, prefix)))})
-    arrays["key_data"] = np.asarray(jax.random.key_data(state.key))
+    meta = {"format": SKILL_FORMAT, **learner_spec(learner),
+            "num_params": learner.task.num_params, "task_dim": learner.task.task_dim,
+            "extra": extra or {}}
+    arrays = {f"state_{i}": x for i, x in enumerate(_flatten_state(state))}
     write_atomically(path, lambda f: np.savez(f, meta=np.asarray(json.dumps(meta)), **arrays))
 
 
@@ -183,23 +179,28 @@ def load_skill(path, task=None) -> tuple[Learner, LearnerState, dict]:
         if (task.num_params, task.task_dim) != (meta["num_params"], meta["task_dim"]):
             raise ValueError(f"skill has F={meta['num_params']}, E={meta['task_dim']} but the "
                              f"task has F={task.num_params}, E={task.task_dim}")
-        learner = build_learner(task, LearnerConfig(**meta["learner_config"]), meta["skill"],
-                                meta["search"])
-        key = jax.random.wrap_key_data(jnp.asarray(arrays["key_data"]))
+        learner = build_learner(task, meta["skill"], meta["search"], meta["plan"],
+                                LearnerConfig(**meta["learner_config"]))
     except (KeyError, TypeError, ValueError) as err:
         raise ValueError(f"{path}: cannot rebuild the learner ({type(err).__name__}: {err})"
                          ) from None
     template = jax.eval_shape(learner.init, jax.random.key(0), make_params(learner))
-    parts = []
-    for prefix, part in (("skill", template.ps), ("stats", template.stats),
-                         ("memory", template.memory), ("shape", template.shape)):
-        n = len(jax.tree.leaves(part))
-        leaves = [arrays.get(f"{prefix}_{i}") for i in range(n)]
-        if any(x is None for x in leaves):
-            raise ValueError(f"{path}: skill file lacks the {prefix} arrays of this learner")
-        parts.append(jax.tree.unflatten(jax.tree.structure(part),
-                                        _leaves_matching(path, part, leaves)))
-    return learner, LearnerState(parts[0], key, parts[1], parts[2], parts[3]), meta
+    return learner, _state_from(path, arrays, template), meta
+
+
+def _state_from(path, arrays: dict, template: LearnerState) -> LearnerState:
+    """The state whose leaves are ``arrays["state_{i}"]``, checked against ``template``'s
+    (shapes, dtypes, no NaN); the key travels as its key data."""
+    key_template = template._replace(key=jax.eval_shape(jax.random.key_data, template.key))
+    leaves = [arrays.get(f"state_{i}") for i in range(len(jax.tree.leaves(key_template)))]
+    if any(x is None for x in leaves) or len(arrays) != len(leaves):
+        raise ValueError(f"{path}: holds {len(arrays)} state arrays where "
+                         f"{len(leaves)} are expected (another learner's)")
+    leaves = _leaves_matching(path, key_template, leaves)
+    if any(jnp.issubdtype(x.dtype, jnp.floating) and bool(jnp.any(jnp.isnan(x))) for x in leaves):
+        raise ValueError(f"{path}: the learner state holds NaN")
+    state = jax.tree.unflatten(jax.tree.structure(key_template), leaves)
+    return state._replace(key=jax.random.wrap_key_data(state.key))
 
 
 def _flatten_state(state: LearnerState) -> list[np.ndarray]:
@@ -231,24 +232,12 @@ def read_checkpoint_header(path) -> dict:
     return header
 
 
-# TaskRecord fields newer than the checkpoint format, and the learner option that makes
-# them nonzero: a checkpoint without one, of a run without the option, reads zeros
-ADDED_HISTORY = {"subspace_rollouts": "subspace_generations",
-                 "fallback_rollouts": "fallback_window", "retry_rollouts": "retry_from_home"}
-
-
-def _check_history(path, history: dict, record, tasks_done: int, config) -> TaskRecord:
+def _check_history(path, history: dict, record, tasks_done: int) -> TaskRecord:
     """History arrays (B, tasks_done, ...) of the record's dtypes, no NaN."""
     fields = {}
     for name, want in record._asdict().items():
         arr = history.get(f"history_{name}")
         shape = (want.shape[0], tasks_done) + want.shape[1:]
-        if arr is None and name in ADDED_HISTORY:
-            if getattr(config, ADDED_HISTORY[name]):
-                raise ValueError(f"{path}: the checkpoint predates TaskRecord.{name}, which "
-                                 f"this run's {ADDED_HISTORY[name]} fills: start the run "
-                                 f"afresh (another --out, or without --resume)")
-            arr = np.zeros(shape, want.dtype)
         if arr is None or arr.shape != shape or arr.dtype != want.dtype:
             got = None if arr is None else (arr.shape, str(arr.dtype))
             raise ValueError(f"{path}: history {name} is {got}, expected {shape} {want.dtype}")
@@ -281,15 +270,8 @@ def load_checkpoint(path, learner: Learner, batch, meta: dict):
         raise ValueError(f"{path}: tasks_done {done!r} is not a multiple of {chunk} in "
                          f"[1, {n_tasks}]")
     template = jax.eval_shape(jax.vmap(learner.init), batch.keys, batch.params)
-    key_template = template._replace(key=jax.eval_shape(jax.random.key_data, template.key))
-    leaves = [arrays.get(f"state_{i}") for i in range(len(jax.tree.leaves(key_template)))]
-    if any(x is None for x in leaves):
-        raise ValueError(f"{path}: incompatible checkpoint (state arrays missing)")
-    leaves = _leaves_matching(path, key_template, leaves)
-    if any(jnp.issubdtype(x.dtype, jnp.floating) and bool(jnp.any(jnp.isnan(x))) for x in leaves):
-        raise ValueError(f"{path}: the learner state holds NaN")
-    state = jax.tree.unflatten(jax.tree.structure(key_template), leaves)
-    state = state._replace(key=jax.random.wrap_key_data(state.key))
+    states = {k: v for k, v in arrays.items() if k.startswith("state_")}
+    state = _state_from(path, states, template)
     record = jax.eval_shape(jax.vmap(learner.step), state, batch.taus[:, 0], batch.eval_taus,
                             batch.params)[1]
-    return done, state, _check_history(path, arrays, record, done, learner.config)
+    return done, state, _check_history(path, arrays, record, done)

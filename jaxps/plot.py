@@ -85,7 +85,7 @@ def save_summary_figure(path, history, scratch_rollouts, groups=None, title=None
 
 def plot_heatmap(ax, values, row_labels, col_labels, row_title, col_title, log=False,
                  fmt="{:.2g}", cmap="viridis"):
-    """Annotated heatmap of a (R, C) table (e.g. Fig. 3.5 / 3.7 of the seed)."""
+    """Annotated heatmap of a (R, C) table (e.g. Fig. 3.5 / 3.7 of the thesis)."""
     values = np.asarray(values, dtype=float)
     shown = np.log10(np.maximum(values, 1e-30)) if log else values
     im = ax.imshow(shown, cmap=cmap, aspect="auto")
@@ -120,7 +120,7 @@ def plot_arm_postures(ax, joint_xy, target=None, color="C0", alpha=0.6, label=No
 
 
 def plot_reaching_paths(ax_front, ax_side, paths, targets, bars, success=None):
-    """End-effector paths with the grid (seed Fig. 3.2), in two views.
+    """End-effector paths with the grid (the thesis's Fig. 3.2), in two views.
 
     Args:
         ax_front: Axes for the y-z view (looking at the grid from the robot).

@@ -12,12 +12,16 @@ class Registry:
         self.kind = kind
         self._factories = dict(factories)
 
-    def register(self, name: str, factory: Callable) -> None:
-        """Add (or replace) the factory called by ``make(name, ...)``."""
+    def register(self, name: str, factory: Callable, replace: bool = False) -> None:
+        """Add the factory called by ``make(name, ...)``; a name already taken only with
+        ``replace=True``."""
         if not isinstance(name, str) or not name:
             raise ValueError(f"{self.kind} name must be a non-empty string, got {name!r}")
         if not callable(factory):
             raise TypeError(f"factory for {self.kind} {name!r} must be callable")
+        if name in self._factories and replace is not True:
+            raise ValueError(f"{self.kind} {name!r} is registered already; pass replace=True "
+                             "to replace it")
         self._factories[name] = factory
 
     def names(self) -> list[str]:

@@ -19,7 +19,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxps import validation
-from jaxps.bootstrap import (
+from jaxps.learner import (
     Learner,
     LearnerParams,
     LearnerState,

@@ -31,7 +31,7 @@ def test_numpy_task_equals_the_jax_task_and_batches_every_learner():
     histories = []
     for task in (from_callback("numpy", numpy_reward, **KW),
                  make_task("jax", reward=jax_reward, **KW)):
-        learner = make_learner(task, config)
+        learner = make_learner(task, config=config)
         params = make_params(learner, alpha=jnp.array([0.0, 1e-3, 1e-2]), ridge=1e-4)
         histories.append(jax.jit(jax.vmap(learner.run))(keys, params)[1])
     numpy_run, jax_run = histories

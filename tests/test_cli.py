@@ -8,8 +8,9 @@ import sys
 import numpy as np
 import pytest
 
-from jaxps import EFFICIENT, LearnerConfig, get_experiment, make_batch, make_params
+from jaxps import make_batch, make_params
 from jaxps.app import cli, workflow
+from jaxps.app.presets import EFFICIENT, EXPERIMENTS, get_experiment
 from jaxps.app.workflow import _parts
 
 
@@ -23,45 +24,42 @@ def test_list_names_experiments(capsys):
     assert "planar-arm" in capsys.readouterr().out
 
 
-def test_efficient_adds_the_common_options_and_the_presets_own():
-    """--efficient = EFFICIENT's learner and search options on every preset, plus what a
-    preset adds (planar arm: Nλ = 4; reaching: the tiled skill, the nearest start and
-    polish); the seed's setting is untouched."""
-    learner_opts, search_opts = EFFICIENT
-    for name in ("planar-arm", "reaching"):
-        exp = get_experiment(name)
-        plain, efficient = exp.setting(True), exp.setting(True, efficient=True)
-        assert efficient.config == plain.config._replace(**learner_opts,
-                                                         **plain.efficient_config)
-        assert efficient.search == {**plain.search, **search_opts, **plain.efficient_search}
-        assert not plain.config.alpha_once_learned and "solved_first" not in plain.search
-    reaching = get_experiment("reaching").setting(False, efficient=True)
-    assert reaching.skill["name"] == "tiled" and reaching.search["polish_generations"] == 1
-    assert reaching.config.start_from_nearest
-    # σ₀ 0.07 for the learner's searches; the reference from home keeps the task's
-    assert reaching.search["sigma0"] == 0.07
-    assert "sigma0" not in get_experiment("reaching").setting(False).search
-    planar = get_experiment("planar-arm").setting(False, True)
-    assert "polish_generations" not in planar.search and planar.search["pop_size"] == 4
-    assert "pop_size" not in reaching.search and "pop_size" not in plain.search
+def test_presets_are_data_and_quick_is_derived_from_full():
+    """Every preset builds; its quick setting changes only sizes; the efficient presets
+    begin with ``EFFICIENT``'s stages and name their variant; the reference searches from
+    home with the task's σ₀ (the learners' search may set its own)."""
+    for name, exp in EXPERIMENTS.items():
+        quick = exp.small()
+        assert dataclasses.replace(quick, config=exp.config, seeds=exp.seeds) == exp
+        assert quick.config.n_train_tasks < exp.config.n_train_tasks and quick.seeds < exp.seeds
+        assert exp.reference_learner().plan == (__import__("jaxps").stages.THESIS)
+        assert "sigma0" not in (exp.reference or exp.search)
+        if name.endswith("thesis") or name == "planar-arm":
+            assert exp.plan == ({"name": "search"},)
+        else:
+            assert tuple(s for s in exp.plan if s in EFFICIENT) == EFFICIENT
+    assert get_experiment("planar-arm", efficient=True).name == "planar-arm-efficient"
+    assert get_experiment("reaching-thesis", efficient=True).name == "reaching"
+    reaching = get_experiment("reaching")
+    assert reaching.skill["name"] == "tiled" and reaching.search["sigma0"] == 0.07
+    assert [s["name"] for s in reaching.plan][-4:] == ["subspace", "search", "fallback", "retry"]
+    assert reaching.build().plan[-1].name == "retry"
 
 
 def test_the_reference_searches_with_its_own_sigma0(monkeypatch):
-    """An --efficient preset may set its learners' σ₀ (reaching: 0.07); ``jaxps run``'s
-    reference, the seed's search from home, keeps its own (here the planar arm's)."""
-    planar = get_experiment("planar-arm")
-    quick = dataclasses.replace(planar.quick, efficient_search={
-        **planar.quick.efficient_search, "sigma0": 0.05})
-    exp = dataclasses.replace(planar, quick=quick)  # 2 alphas: 3 seeds x 2 = 6 learners
-    learner = exp.setting(True, efficient=True).build()
+    """A preset may set its learners' σ₀ (reaching: 0.07); ``jaxps run``'s reference, the
+    thesis's search from home, keeps its own (the task's)."""
+    planar = get_experiment("planar-arm-efficient").small()
+    exp = dataclasses.replace(planar, search={**planar.search, "sigma0": 0.05})
+    learner = exp.build()  # 2 alphas: 3 seeds x 2 = 6 learners
     batch = make_batch(learner, 0, 3, workflow._params(learner, exp))
     np.testing.assert_allclose(batch.params.search.sigma0, np.full(6, 0.05))
     seen = {}
     monkeypatch.setattr(workflow, "run_scratch",
                         lambda ref, b, n_conditions, seed: seen.update(params=b.params))
-    workflow._reference(exp, True, None, batch, 0, {})
-    own = float(make_params(exp.setting(True).build()).search.sigma0)
-    assert own != pytest.approx(0.05)
+    workflow._reference(exp, batch, 0, {})
+    own = float(make_params(exp.reference_learner()).search.sigma0)
+    assert own == pytest.approx(learner.task.sigma0) != pytest.approx(0.05)
     np.testing.assert_allclose(seen["params"].search.sigma0, np.full(6, own))
     np.testing.assert_array_equal(seen["params"].alpha, batch.params.alpha)  # the learners'
 
@@ -107,32 +105,13 @@ def test_quick_main_job_bootstraps(tmp_path):
         assert (out / name).stat().st_size > 0
 
 
-def test_a_run_identity_leaves_out_unset_options():
-    """A checkpoint keeps the learner's parts (``workflow._parts``); an option whose
-    default is None is not among them while unset, so adding one keeps older checkpoints
-    resumable."""
-    setting = get_experiment("planar-arm").setting(True)
-    config = _parts(setting)["config"]
-    assert set(config) == set(LearnerConfig._fields) - {"manifold_pop_size", "search_shape",
-                                                   "hindsight", "subspace_generations",
-                                                   "fallback_window",
-                                                   "fallback_after_subspace",
-                                                   "fallback_own_cap", "retry_from_home",
-                                                   "retry_pop_size"}
-    assert config["n_train_tasks"] == setting.config.n_train_tasks
-    set_once = dataclasses.replace(setting, config=setting.config._replace(manifold_pop_size=4))
-    assert _parts(set_once)["config"]["manifold_pop_size"] == 4
-    off = dataclasses.replace(setting, config=setting.config._replace(hindsight=False))
-    assert _parts(off) == _parts(setting)  # a switch left off is unset too
-    numpy_ints = dataclasses.replace(setting, config=setting.config._replace(
-        n_train_tasks=np.int64(setting.config.n_train_tasks)))
-    assert _parts(numpy_ints) == _parts(setting)  # a NumPy int is its number
-    reaching_parts = _parts(get_experiment("reaching").setting(True, efficient=True))
-    assert reaching_parts["fallback_objective"] == "reward"  # session 12's searched R_α
-    assert "fallback_objective" not in _parts(setting)
-    reaching = reaching_parts["config"]
-    assert reaching["subspace_generations"] == 60 and "hindsight" not in reaching
-    assert reaching["fallback_window"] == 80 and "fallback_own_cap" not in reaching
-    assert reaching["retry_from_home"] is True and reaching["retry_pop_size"] == 26
-    efficient = get_experiment("planar-arm").setting(True, efficient=True)
-    assert _parts(efficient)["config"]["hindsight"] is True  # older --efficient runs differ
+def test_a_run_identity_names_every_part():
+    """A checkpoint keeps the learner's parts (``workflow._parts``): a preset changed since
+    it was written is foreign."""
+    exp = get_experiment("reaching").small()
+    parts = _parts(exp)
+    assert set(parts) == {"task", "skill", "search", "plan", "config", "reference"}
+    assert parts["plan"] == [dict(s) for s in exp.plan]
+    assert parts["config"]["n_train_tasks"] == exp.config.n_train_tasks
+    assert _parts(dataclasses.replace(exp, plan=exp.plan[:-1])) != parts
+    assert _parts(exp.with_task(n_steps=20)) != parts

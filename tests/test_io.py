@@ -11,14 +11,17 @@ import numpy as np
 import pytest
 from _tiny import CONFIG, LEARNER, PARAMS, SEARCH, TASK
 
-from jaxps import io, make_learner, make_params, nearest_skill, sample_tasks, tiled_skill
+from jaxps import io, make_learner, make_params, nearest_skill, sample_tasks, stages, tiled_skill
 from jaxps.runner import make_batch, run_batch
 from jaxps.tasks.planar_arm import make_planar_arm
 
-NEAREST = make_learner(TASK, CONFIG, nearest_skill(TASK, capacity=6), SEARCH)
-# a tiled skill with the hybrid search: both go through the file and on learning
-TILED_HYBRID = make_learner(TASK, CONFIG._replace(manifold_generations=2),
-                            tiled_skill(TASK, cells=(2, 1), n_hidden=8), SEARCH)
+NEAREST = make_learner(TASK, nearest_skill(TASK, capacity=6), SEARCH, config=CONFIG)
+# a tiled skill with an efficient plan (stages with state): all go through the file and
+# on learning
+TILED_HYBRID = make_learner(TASK, tiled_skill(TASK, cells=(2, 1), n_hidden=8), SEARCH,
+                            config=CONFIG,
+                            plan=(stages.nearest_start(), stages.manifold_search(2),
+                                  stages.uncertainty_sigma0(), stages.policy_search()))
 
 
 @pytest.mark.parametrize("learner", [LEARNER, NEAREST, TILED_HYBRID],
@@ -34,11 +37,8 @@ def test_skill_round_trip_and_resume_learning(tmp_path, key, learner):
     # the task is rebuilt from the file (a registered family), the skill and search too
     learner2, loaded, meta = io.load_skill(tmp_path / "s.npz")
     assert meta["extra"]["experiment"] == "tiny" and learner2.config == learner.config
-    # options newer than the format, left unset, are not written (older jaxps reads it)
-    assert not {"hindsight", "subspace_generations", "fallback_window",
-                "fallback_after_subspace", "fallback_own_cap", "retry_from_home",
-                "retry_pop_size"} & set(
-        meta["learner_config"])
+    assert learner2.stage_names == learner.stage_names
+    assert [stages.stage_spec(s) for s in learner2.plan] == meta["plan"]
     assert learner2.skill.name == learner.skill.name and learner2.search.config == SEARCH.config
     for tau in taus:
         np.testing.assert_array_equal(learner.predict(half_state, tau),
@@ -47,8 +47,8 @@ def test_skill_round_trip_and_resume_learning(tmp_path, key, learner):
     for f in ("rollouts", "r_opt", "r_ps", "consolidated", "eval_error"):
         np.testing.assert_array_equal(np.concatenate([getattr(first, f), getattr(second, f)]),
                                       getattr(full, f), err_msg=f)
-    for a, b in zip(jax.tree.leaves(resumed_state.ps), jax.tree.leaves(full_state.ps),
-                    strict=True):
+    for a, b in zip(jax.tree.leaves(resumed_state._replace(key=None)),
+                    jax.tree.leaves(full_state._replace(key=None)), strict=True):
         np.testing.assert_array_equal(a, b)
 
 
@@ -91,17 +91,10 @@ def test_killed_run_resumes_to_the_same_history(tmp_path):
     batch = make_batch(LEARNER, 0, 2, PARAMS)
     start = io.load_checkpoint(ckpt, LEARNER, batch, {"run": "test"})
     assert start[0] == 4 and start[2].rollouts.shape == (2, 4)
-    older = tmp_path / "older.npz"  # as written before TaskRecord.subspace_rollouts (and
-    added = [f"history_{name}" for name in io.ADDED_HISTORY]  # the fallback's, the retry's)
-    with np.load(ckpt) as f:
-        np.savez(older, **{k: f[k] for k in f.files if k not in added})
-    old_start = io.load_checkpoint(older, LEARNER, batch, {"run": "test"})
-    for name in io.ADDED_HISTORY:  # a run without the option that fills them: zeros
-        np.testing.assert_array_equal(getattr(old_start[2], name), np.zeros((2, 4), np.int32))
-    retrying = make_learner(TASK, CONFIG._replace(retry_from_home=True), LEARNER.skill,
-                            LEARNER.search)  # with it, zeros would be false: refused
-    with pytest.raises(ValueError, match="predates TaskRecord.retry_rollouts"):
-        io.load_checkpoint(older, retrying, batch, {"run": "test"})
+    retrying = make_learner(TASK, LEARNER.skill, LEARNER.search, config=CONFIG,
+                            plan=(stages.nearest_start(), stages.policy_search()))
+    with pytest.raises(ValueError, match="state arrays where"):  # another plan's state
+        io.load_checkpoint(ckpt, retrying, make_batch(retrying, 0, 2, PARAMS), {"run": "test"})
     _, resumed, _ = run_batch(LEARNER, batch, 2, progress=None, start=start)
     _, uninterrupted, _ = run_batch(LEARNER, batch, 2, progress=None)
     for f in uninterrupted._fields:

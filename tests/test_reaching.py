@@ -106,9 +106,9 @@ def test_c_backend_history_is_bit_identical_whatever_the_thread_count():
     histories = []
     for threads in (1, 2):
         task = reaching.make_reaching(n_kernels=3, n_steps=60, threads=threads)
-        learner = make_learner(task, LearnerConfig(n_train_tasks=2, n_eval_tasks=2),
-                               search=es_search(task.num_params, max_generations=4,
-                                                sigma0=task.sigma0))
+        learner = make_learner(task, search=es_search(task.num_params, max_generations=4,
+                                                      sigma0=task.sigma0),
+                               config=LearnerConfig(n_train_tasks=2, n_eval_tasks=2))
         histories.append(jax.jit(learner.run)(jax.random.key(0), make_params(learner)))
         # (each learner has its own functions, so each compiles; both are C: seconds)
     for field in histories[0][1]._fields:

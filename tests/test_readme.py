@@ -15,7 +15,7 @@ def test_ci_runs_the_readme_test_command():
 
 
 def test_readme_main_job_command_names_a_registered_experiment():
-    from jaxps import EXPERIMENTS
+    from jaxps.app.presets import EXPERIMENTS
 
     readme = (ROOT / "README.md").read_text()
     line = next(ln for ln in readme.splitlines() if "jaxps run" in ln and "pip install" in ln)

@@ -24,6 +24,7 @@ from jaxps import (
     nearest_skill,
     pg_search,
     run_batch,
+    stages,
 )
 from jaxps.tasks.base import RolloutInfo, Task
 
@@ -69,10 +70,8 @@ def _entry_points():
                   lambda v: make_params(LEARNER, reward_threshold=v)))
     for field in ("n_train_tasks", "n_eval_tasks"):
         cases.append((field, BAD_INTS, lambda v, f=field: make_learner(
-            task, LearnerConfig(**{f: v}), elm_skill(task), es_search(task.num_params))))
+            task, elm_skill(task), es_search(task.num_params), config=LearnerConfig(**{f: v}))))
     cases.append(("n_hidden", BAD_INTS, lambda v: elm_skill(task, n_hidden=v)))
-    cases.append(("mode", ["never", None, 3], lambda v: make_learner(
-        task, LearnerConfig(mode=v), elm_skill(task), es_search(task.num_params))))
     cases += _part_entry_points(task)
     cases.append(("thetas", [jnp.zeros((3, 9)), jnp.zeros(10), jnp.zeros((2, 2, 10))],
                   lambda v: task.rollout_reward(v, jnp.zeros(2))))
@@ -97,14 +96,6 @@ def _part_entry_points(task):
          lambda v: es_search(3, sigma0=v)),
         ("learning_rate", [v for v in BAD_FLOATS if v is not None],
          lambda v: es_search(3, "pgpe", learning_rate=v)),
-        ("restart_after", [v for v in BAD_INTS if v is not None],
-         lambda v: es_search(3, restart_after=v)),
-        ("restart_window", [v for v in BAD_INTS if v is not None],
-         lambda v: es_search(3, restart_window=v)),
-        ("restart_progress", BAD_FLOATS, lambda v: es_search(3, restart_window=5,
-                                                             restart_progress=v)),
-        ("max_restarts", [v for v in BAD_INTS if v is not None],
-         lambda v: pg_search(4, restart_after=3, max_restarts=v)),
         ("polish_generations", [-1, 2.5, "3", 10**12], lambda v: es_search(
             3, polish_generations=v)),
         ("pop_size", [3, 5, 7], lambda v: pg_search(3, pop_size=v)),
@@ -120,24 +111,19 @@ def _part_entry_points(task):
         ("chunk_size", [0, 2.5, -3, "3", 4, 7], lambda v: run_batch(
             LEARNER, make_batch(LEARNER, 0, 1, PARAMS), v, progress=None)),
         ("tau", BAD_ARRAYS, lambda v: LEARNER.predict(state, v)),
-        ("sigma0_rule", ["fast", None, 1], lambda v: make_learner(
-            task, LearnerConfig(sigma0_rule=v), elm_skill(task), es_search(task.num_params))),
-        ("sigma0_min", [0.0, 1.5, -0.1, float("nan"), "0.1"], lambda v: make_learner(
-            task, LearnerConfig(sigma0_min=v), elm_skill(task), es_search(task.num_params))),
-        # checked also while the hybrid search is off (manifold_generations = 0)
-        ("manifold_pop_size", [1, 0, 2.5, "4", True, 10**6], lambda v: make_learner(
-            task, LearnerConfig(manifold_pop_size=v), elm_skill(task),
-            es_search(task.num_params))),
-        ("manifold_sigma", BAD_FLOATS, lambda v: make_learner(
-            task, LearnerConfig(manifold_sigma=v), elm_skill(task), es_search(task.num_params))),
-        ("manifold_generations", [-1, 2.5, "3", None, True], lambda v: make_learner(
-            task, LearnerConfig(manifold_generations=v), elm_skill(task),
-            es_search(task.num_params))),
-        ("search_shape", [1.0, 1.5] + [v for v in BAD_FLOATS if v not in (0.0, None)],
-         lambda v: make_learner(task, LearnerConfig(search_shape=v), elm_skill(task),
-                                es_search(task.num_params))),  # None: off; 0: C₀ = I
-        ("hindsight", ["solution", "", 1, 0, 1.0, "True", np.True_], lambda v: make_learner(
-            task, LearnerConfig(hindsight=v), elm_skill(task), es_search(task.num_params))),
+        ("sigma0 min_fraction", [0.0, 1.5, -0.1, float("nan"), "0.1"],
+         lambda v: stages.uncertainty_sigma0(v)),
+        ("manifold pop_size", [1, 0, 2.5, "4", True, 10**6],
+         lambda v: stages.manifold_search(pop_size=v)),
+        ("manifold sigma", BAD_FLOATS, lambda v: stages.manifold_search(sigma=v)),
+        ("manifold generations", [-1, 0, 2.5, "3", None, True],
+         lambda v: stages.manifold_search(v)),
+        ("subspace generations", [-1, 0, 2.5, "3", None, True],
+         lambda v: stages.subspace_search(v)),
+        ("give_up_window", [-1, 0, 2.5, "3", True], lambda v: stages.policy_search(v)),
+        ("retry pop_size", [-1, 1, 2.5, "3", True, 10**6], lambda v: stages.retry_from_home(v)),
+        ("fallback subspace_generations", [-1, 0, 2.5, "3", True],
+         lambda v: stages.fallback_from_home(v)),
         ("devices", [[], 0, -1, "two", 2.5], lambda v: run_batch(
             LEARNER, make_batch(LEARNER, 0, 1, PARAMS), progress=None, devices=v)),
     ]
@@ -201,7 +187,7 @@ def faulty_arm() -> Task:
 
 def test_injected_nan_and_inf_rollouts_do_not_poison_learning(key):
     task = faulty_arm()
-    learner = make_learner(task, CONFIG, SKILL, SEARCH)
+    learner = make_learner(task, SKILL, SEARCH, config=CONFIG)
     params = make_params(learner, alpha=1e-3, ridge=1e-4, sigma0=0.2)
     state, hist = jax.jit(learner.run)(key, params)
     assert np.all(np.isfinite(np.asarray(state.ps.w_out)))

@@ -1,7 +1,5 @@
 """Policy searches: thresholds, masking under vmap, bookkeeping, non-finite rewards, every
-search on a shifted sphere and a rotated ellipsoid, restarts and polishing."""
-
-import inspect
+search on a shifted sphere and a rotated ellipsoid, polishing, σ₀ resolved once."""
 
 import jax
 import jax.numpy as jnp
@@ -9,8 +7,7 @@ import numpy as np
 import pytest
 
 from jaxps import search as searches
-from jaxps.search import SearchParams, default_pop_size, es_search, pg_search
-from jaxps.search.base import RestartRule, make_search
+from jaxps.search import SearchParams, default_pop_size, es_search, pg_search, search_params
 
 F = 5
 SEARCH = es_search(F, pop_size=8, max_generations=150)
@@ -124,7 +121,7 @@ def test_every_search_solves_shifted_sphere_and_rotated_ellipsoid(name):
     def solve(key, center, objective):
         fn = objective(center)
         r0 = fn(jnp.zeros((1, 6)))[0][0]
-        return search.run(key, fn, jnp.zeros(6), search.default_params, threshold, (r0, r0))
+        return search.run(key, fn, jnp.zeros(6), search_params(search), threshold, (r0, r0))
 
     for objective in (sphere_objective, ellipsoid_objective):
         res = jax.jit(jax.vmap(lambda k, c, o=objective: solve(k, c, o)))(keys, centers)
@@ -137,137 +134,32 @@ def test_pg_search_with_adam_reaches_1e6_on_a_10d_sphere():
     centers = jax.random.uniform(jax.random.key(5), (3, 10), minval=-1, maxval=1)
     keys = jax.random.split(jax.random.key(6), 3)
     run = jax.vmap(lambda k, c: run_sphere(k, c, jnp.zeros(10), -1e-6, search=search,
-                                           params=search.default_params))
+                                           params=search_params(search)))
     res = jax.jit(run)(keys, centers)
     assert np.all(res.solved) and np.all(-res.reward <= 1e-6), res.reward
 
 
-def test_restarts_leave_a_stuck_start_and_polish_goes_on(key):
-    # A flat plateau around the start (reward 0 below the threshold everywhere there):
-    # without restarts CMA-ES from the start is stuck; restarting near the goal solves it.
-    goal = jnp.full((F,), 3.0)
-
-    def fn(thetas):
-        d2 = jnp.sum((thetas - goal) ** 2, axis=-1)
-        r = jnp.where(d2 < 1.0, -d2, -1.0)
-        return r, r
-
-    params = SearchParams(jnp.float32(0.05))
-    stuck = es_search(F, pop_size=8, max_generations=100)
-    restarting = es_search(F, pop_size=8, max_generations=100, restart_after=10)
-    restart = (goal + 0.3, SearchParams(jnp.float32(0.3)))
-    start = (jnp.float32(-1.0), jnp.float32(-1.0))
-    res0 = jax.jit(lambda k: stuck.run(k, fn, jnp.zeros(F), params, -1e-3, start))(key)
-    res1 = jax.jit(lambda k: restarting.run(k, fn, jnp.zeros(F), params, -1e-3, start,
-                                            restart=restart))(key)
-    assert not bool(res0.solved) and int(res0.n_restarts) == 0
-    assert bool(res1.solved) and int(res1.n_restarts) >= 1
-    assert int(res1.n_rollouts) == 8 * int(res1.n_generations) <= 8 * 100
-    # polishing: 5 more generations after r_th, counted, and never a worse result
+def test_polish_goes_on_after_the_threshold(key):
+    """5 more generations after r_th, counted, and never a worse result."""
     plain = es_search(F, pop_size=8, max_generations=150)
     polished = es_search(F, pop_size=8, max_generations=150, polish_generations=5)
     center = jnp.ones(F)
     a = jax.jit(lambda k: run_sphere(k, center, jnp.zeros(F), -1e-2, search=plain))(key)
     b = jax.jit(lambda k: run_sphere(k, center, jnp.zeros(F), -1e-2, search=polished))(key)
     assert int(b.n_generations) == int(a.n_generations) + 5 and float(b.reward) >= float(a.reward)
+    assert int(b.n_rollouts) == 8 * int(b.n_generations)
 
 
-def _two_basins(thetas):
-    """A local optimum of reward −0.5 at 0 and the goal, reward 0, at 3 · 1; r_th = −1e-2
-    is reached only near the goal."""
-    near = -jnp.sum(thetas**2, axis=-1) - 0.5
-    far = -jnp.sum((thetas - 3.0) ** 2, axis=-1)
-    r = jnp.maximum(near, far)
-    return r, r
+def test_sigma0_is_resolved_in_one_place():
+    """``search_params``: a σ₀ given, else the search's option, else the task's."""
+    from _tiny import TASK
 
-
-def _slow_progress_reference(gen_rewards, start_reward, window, progress, threshold,
-                             max_restarts=None):
-    """NumPy statement of the rule: the generations after which a search restarts, from
-    the highest task reward of each generation's candidates. R*_g is the run's running
-    maximum (the first run starts at the start's reward, a restarted one at −inf);
-    restart after generation g when g − 1 − W >= the run's start, the task is unsolved,
-    and R*_g − R*_{g−W} < p (r_th − R*_g)."""
-    restarts, hist, best, solved, run_start = [], [], start_reward, False, 0
-    for g, m in enumerate(gen_rewards, start=1):
-        best = max(best, m)
-        hist.append(best)
-        solved = solved or m >= threshold
-        due = (g - 1 - window >= run_start and not solved
-               and best - hist[g - 1 - window] < progress * (threshold - best))
-        if due and (max_restarts is None or len(restarts) < max_restarts):
-            restarts.append(g)
-            best, run_start = -np.inf, g
-    return restarts
-
-
-def _trace_restarts(search, key, start_theta, params, threshold, restart):
-    """Run ``search`` generation by generation (jitted): (highest reward of each
-    generation's candidates, generations after which n_restarts grew, final carry)."""
-    seen = []
-
-    def objective(thetas):
-        r, _ = _two_basins(thetas)
-        jax.debug.callback(lambda x: seen.append(float(np.max(x))), r)
-        return r, r
-
-    start = _two_basins(start_theta[None])[0][0]
-    carry = search.init(key, start_theta, params, (start, start), restart=restart)
-    step = jax.jit(lambda c: search.generation(c, objective, params, threshold))
-    restarts = []
-    while int(carry.generation) < search.max_generations and not bool(carry.done):
-        before = int(carry.n_restarts)
-        carry = jax.block_until_ready(step(carry))
-        if int(carry.n_restarts) > before:
-            restarts.append(int(carry.generation))
-    return seen, restarts, carry, float(start)
-
-
-def test_slow_progress_restarts_where_the_reference_says(key):
-    threshold, params, window = -1e-2, SearchParams(jnp.float32(0.05)), 10
-    theta0 = jnp.full((F,), 0.3)  # in the local basin: R* creeps from −0.95 toward −0.5
-    # (a) restarting near the goal: restarts at the reference's generations, then solved
-    search = es_search(F, pop_size=8, max_generations=80, restart_window=window)
-    near_goal = (jnp.full((F,), 2.5), SearchParams(jnp.float32(0.3)))
-    seen, restarts, carry, r0 = _trace_restarts(search, key, theta0, params, threshold,
-                                                near_goal)
-    assert restarts == _slow_progress_reference(seen, r0, window, 0.5, threshold)
-    assert restarts and restarts[0] > window + 1  # the first run crept for a while first
-    assert float(carry.best_reward) >= threshold
-    res = jax.jit(lambda k: search.run(k, _two_basins, theta0, params, threshold,
-                                       (r0, r0), restart=near_goal))(key)
-    assert bool(res.solved) and int(res.n_restarts) == len(restarts)
-    assert int(res.n_generations) == len(seen) and int(res.n_rollouts) == 8 * len(seen)
-    # (b) restarting in the local basin again: every run creeps; max_restarts caps them
-    capped = es_search(F, pop_size=8, max_generations=80, restart_window=window,
-                       max_restarts=2)
-    local = (jnp.full((F,), 0.2), SearchParams(jnp.float32(0.05)))
-    seen, restarts, carry, r0 = _trace_restarts(capped, key, theta0, params, threshold, local)
-    assert restarts == _slow_progress_reference(seen, r0, window, 0.5, threshold, 2)
-    assert len(restarts) == 2 and restarts[1] - restarts[0] > window  # a run waits W + 1
-    assert len(_slow_progress_reference(seen, r0, window, 0.5, threshold)) > 2  # cap bit
-    assert float(carry.best_reward) < threshold and len(seen) == 80
-    # without the rule the search stays in the local basin
-    stuck = es_search(F, pop_size=8, max_generations=80)
-    res0 = jax.jit(lambda k: stuck.run(k, _two_basins, theta0, params, threshold,
-                                       (r0, r0), restart=near_goal))(key)
-    assert not bool(res0.solved) and int(res0.n_restarts) == 0
-    # the options travel in the config, and a rebuilt search is the same search
-    assert capped.config["restart_window"] == 10 and capped.config["max_restarts"] == 2
-    assert "restart_window" not in stuck.config
-    assert searches.make("cma_es", F, **capped.config).config == capped.config
-    with pytest.raises(ValueError, match="needs a restart rule"):
-        es_search(F, max_restarts=1)
-
-
-def test_restart_defaults_agree():
-    # the signatures' defaults are the RestartRule's (a search's config leaves them out)
-    rule = RestartRule()
-    for fn in (es_search, pg_search, make_search):
-        params = inspect.signature(fn).parameters
-        assert params["restart_window"].default == rule.window
-        assert params["restart_progress"].default == rule.progress
-        assert params["max_restarts"].default == rule.maximum
+    own = es_search(F, sigma0=0.05)
+    assert float(search_params(own, TASK).sigma0) == pytest.approx(0.05)
+    assert float(search_params(own, TASK, sigma0=0.2).sigma0) == pytest.approx(0.2)
+    assert float(search_params(SEARCH, TASK).sigma0) == pytest.approx(TASK.sigma0)
+    with pytest.raises(ValueError, match="no sigma0 option"):
+        search_params(SEARCH)
 
 
 @pytest.mark.parametrize("kwargs,match", [({"num_dims": 0}, "num_dims"),
@@ -275,16 +167,10 @@ def test_restart_defaults_agree():
                                           ({"num_dims": 3, "max_generations": 0},
                                            "max_generations"),
                                           ({"num_dims": 3, "strategy": "bogus"}, "strategy"),
-                                          ({"num_dims": 3, "restart_after": 0},
-                                           "restart_after"),
-                                          ({"num_dims": 3, "restart_window": 0},
-                                           "restart_window"),
-                                          ({"num_dims": 3, "max_generations": 20,
-                                            "restart_window": 19}, "restart_window"),
-                                          ({"num_dims": 3, "restart_progress": -1.0},
-                                           "restart_progress"),
-                                          ({"num_dims": 3, "max_restarts": 0},
-                                           "max_restarts")])
+                                          ({"num_dims": 3, "solved_first": "no"},
+                                           "solved_first"),
+                                          ({"num_dims": 3, "polish_generations": -1},
+                                           "polish_generations")])
 def test_bad_sizes(kwargs, match):
     with pytest.raises((ValueError, TypeError), match=match):
         es_search(**kwargs)

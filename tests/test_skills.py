@@ -1,13 +1,14 @@
 """The tiled skill against sub-skills trained by hand on each cell's stretched tasks, and
-the hybrid search's first stage on a skill whose manifold holds the solution."""
+the manifold stage on a skill whose manifold holds the solution."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxps import elm_skill, make_task, tiled_skill
-from jaxps.manifold import make_manifold_search, search_manifold
+from jaxps import Job, TaskContext, elm_skill, es_search, make_task, stages, tiled_skill
+from jaxps.search import SearchParams
+from jaxps.stages.base import Parts
 
 LOW, HIGH = np.array([0.0, -1.0]), np.array([2.0, 1.0])
 TASK = make_task("plane", LOW, HIGH, np.zeros(3), -1e-4, 0.1,
@@ -62,21 +63,30 @@ def test_tiled_skill_rejects_bad_cells():
 
 
 def test_manifold_stage_finds_the_task_a_biased_skill_solves(key):
-    """PS(τ′) = (τ′ + shift, 0): PS(τ) misses τ by the shift, PS(τ − shift) solves it."""
+    """PS(τ′) = (τ′ + shift, 0): PS(τ) misses τ by the shift, PS(τ − shift) solves it; the
+    stage, run alone on one task, moves the job's start there and counts its rollouts."""
     shift = jnp.array([0.3, -0.2])
-    search = make_manifold_search(TASK, generations=40, sigma=0.1)
+    stage = stages.manifold_search(generations=40, sigma=0.1)
     tau = jnp.array([1.0, 0.2])
     predict = lambda t: jnp.r_[t + shift, 0.0]  # noqa: E731
     theta_ps = predict(tau)
     r_ps = TASK.rollout_reward(theta_ps[None], tau)[0][0]
-    theta, res = jax.jit(lambda k: search_manifold(TASK, search, predict, k, tau, theta_ps, r_ps,
-                                                   0.0, TASK.reward_threshold, False))(key)
-    assert bool(res.solved) and 0 < int(res.n_generations) < 40
-    assert int(res.n_rollouts) == int(res.n_generations) * search.pop_size
-    np.testing.assert_allclose(theta[:2], tau, atol=1e-2)
-    skipped, res0 = search_manifold(TASK, search, predict, key, tau, theta_ps, r_ps, 0.0,
-                                    TASK.reward_threshold, True)
-    assert int(res0.n_rollouts) == 0
-    np.testing.assert_allclose(skipped, theta_ps, atol=1e-6)
-    with pytest.raises(ValueError, match="manifold_generations"):
-        make_manifold_search(TASK, generations=0, sigma=0.1)
+
+    def run(k, known):
+        ctx = TaskContext(Parts(TASK, None, es_search(3), 1), tau, theta_ps, r_ps,
+                          jnp.bool_(known), jnp.float32(1.0), jnp.float32(TASK.reward_threshold),
+                          SearchParams(jnp.float32(0.1)), predict, 3)
+        job = Job(theta_ps, r_ps, jnp.int32(0), jnp.bool_(False), jnp.float32(0.0),
+                  jnp.float32(0.1), jnp.int32(0), jnp.bool_(False), jnp.bool_(True), tau)
+        return stage.run(k, job, ctx, None)
+
+    job, n = jax.jit(lambda k: run(k, True))(key)
+    pop = 4 + int(3 * np.log(2))
+    assert float(job.reward) >= TASK.reward_threshold and 0 < int(n) < 40 * pop
+    assert int(n) % pop == 0 and int(job.source) == 3
+    np.testing.assert_allclose(job.theta[:2], tau, atol=1e-2)
+    skipped, n0 = run(key, False)  # PS knows nothing at τ: no manifold to search
+    assert int(n0) == 0 and int(skipped.source) == 0
+    np.testing.assert_allclose(skipped.theta, theta_ps, atol=1e-6)
+    with pytest.raises(ValueError, match="manifold generations"):
+        stages.manifold_search(generations=0, sigma=0.1)

@@ -74,13 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="simulator of MuJoCo tasks: MJX (GPU), MuJoCo's C engine (CPU), "
                           "auto = C on a CPU, MJX on a GPU (default)")
     run.add_argument("--efficient", action="store_true",
-                     help="turn on what paid in the ablation: the first success becomes the "
-                          "best, no α toward an empty PS, home start, σ₀ from the skill's "
-                          "uncertainty, the hybrid search (planar arm: Nλ = 4 and hindsight "
-                          "labels; reaching: one ELM per opening, the nearest start, the "
-                          "two-stage search from home, the fallback and the last search "
-                          "from home with 2 × Nλ, 1 generation of polish); see "
-                          "benchmarks/README.md")
+                     help="run the experiment's efficient variant (planar-arm: "
+                          "planar-arm-efficient; reaching is the efficient plan already)")
     run.add_argument("--distributed", action="store_true",
                      help="one of several processes (hosts): jax.distributed from SLURM or "
                           "JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID; "

@@ -8,7 +8,8 @@ import os
 import jax
 import numpy as np
 
-from jaxps.bootstrap import part_spec
+from jaxps.learner import part_spec
+from jaxps.stages import stage_spec
 
 
 def device_description() -> str:
@@ -107,6 +108,12 @@ def _conditions(history, alphas, scratch_totals) -> dict:
     return out
 
 
+def _stage_totals(learner, history) -> dict:
+    """Median over learners of each stage's rollouts over all tasks, by stage name."""
+    totals = np.median(np.asarray(history.rollouts_by_stage).sum(axis=1), axis=0)
+    return {name: float(t) for name, t in zip(learner.stage_names, totals, strict=True)}
+
+
 def summarize(exp_name, learner, params, history, scratch, timing, n_seeds) -> dict:
     """The summary.json dictionary (fields documented in the README)."""
     rollouts = np.asarray(history.rollouts)  # (B, N)
@@ -130,6 +137,9 @@ def summarize(exp_name, learner, params, history, scratch, timing, n_seeds) -> d
         "task": {"name": learner.task.name, **learner.task.config},
         "skill": part_spec(learner.skill),
         "search": part_spec(learner.search),
+        "plan": [stage_spec(stage) for stage in learner.plan],
+        "stage_names": list(learner.stage_names),
+        "rollouts_by_stage": _stage_totals(learner, history),
         "learner_config": learner.config._asdict(),
         "pop_size": int(learner.pop_size),
         "rollouts_per_task": _median_curve(rollouts),

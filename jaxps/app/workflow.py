@@ -8,7 +8,6 @@ the experiment's own figures) are written.
 
 from __future__ import annotations
 
-import dataclasses
 import fcntl
 import json
 import time
@@ -20,16 +19,15 @@ import numpy as np
 
 from jaxps import io, plot, validation
 from jaxps.app import report
-from jaxps.bootstrap import config_data, make_params
+from jaxps.app.presets import Experiment, get_experiment
 from jaxps.distributed import is_writer as distributed_is_writer
-from jaxps.app.presets import Experiment, Setting, get_experiment
+from jaxps.learner import make_params
 from jaxps.runner import make_batch, run_batch, run_scratch, select_devices, tile_params
 
 
-def _chunk(exp: Experiment, quick: bool, checkpoint_every: int | None) -> int:
-    setting = exp.setting(quick)
-    n_tasks = setting.config.n_train_tasks
-    chunk = setting.chunk_size if checkpoint_every is None else validation.positive_int(
+def _chunk(exp: Experiment, checkpoint_every: int | None) -> int:
+    n_tasks = exp.config.n_train_tasks
+    chunk = exp.chunk_size if checkpoint_every is None else validation.positive_int(
         "checkpoint_every", checkpoint_every)
     if chunk > n_tasks or n_tasks % chunk:
         raise ValueError(f"checkpoint_every must divide the {n_tasks} training tasks, "
@@ -37,44 +35,39 @@ def _chunk(exp: Experiment, quick: bool, checkpoint_every: int | None) -> int:
     return chunk
 
 
-def _check_arguments(exp, setting, quick, n_seeds, checkpoint_every, resume, out_dir, devices):
+def _check_arguments(exp, n_seeds, checkpoint_every, resume, out_dir, devices):
     """(seeds, chunk) after checking every argument, before anything is built or printed."""
-    n_seeds = validation.positive_int("seeds", setting.seeds if n_seeds is None else n_seeds,
+    n_seeds = validation.positive_int("seeds", exp.seeds if n_seeds is None else n_seeds,
                                       maximum=validation.MAX_LEARNERS)
     if resume and out_dir is None:
         raise ValueError("resume needs out_dir (where the checkpoint is)")
     if devices is not None:
         select_devices(devices)
-    return n_seeds, _chunk(exp, quick, checkpoint_every)
+    return n_seeds, _chunk(exp, checkpoint_every)
 
 
-def _parts(setting: Setting) -> dict:
+def _parts(exp: Experiment) -> dict:
     """The learner's parts as JSON data: a checkpoint keeps them, so that a preset changed
-    since it was written is not resumed silently. A learner option whose default is None
-    is left out while unset (None, or False for a switch), so that adding such an option
-    keeps the identity of the runs (and the checkpoints) that do not set it."""
-    parts = dict(config=config_data(setting.config), skill=setting.skill,
-                 search=setting.search)
-    if setting.config.fallback_window is not None:  # since session 13 it searches R alone
-        parts["fallback_objective"] = "reward"
+    since it was written is not resumed silently."""
+    parts = dict(task=exp.task, skill=exp.skill, search=exp.search, plan=list(exp.plan),
+                 config=exp.config._asdict(), reference=exp.reference)
     return json.loads(json.dumps(parts))
 
 
 def reference_params(reference, exp: Experiment, params):
     """``params`` (the learners', from ``make_batch``: fields (S·C,), C = the experiment's
     alphas) with the search params ``reference`` gets from the experiment (``_params``),
-    tiled as ``make_batch`` tiles them: the reference searches with its own σ₀ (its
-    search's, i.e. the task's unless the base setting's search sets one), not with one an
-    ``--efficient`` preset sets for the learners."""
+    tiled as ``make_batch`` tiles them: the reference searches with its own σ₀ (the
+    reference search's, i.e. the task's), not with one the learners' search sets."""
     n_seeds = params.alpha.shape[0] // len(exp.alphas)
     return params._replace(search=tile_params(_params(reference, exp).search, n_seeds))
 
 
-def _reference(exp: Experiment, quick, backend, batch, seed, timing):
-    """The seed's search from home (no warm-start options, its own σ₀) on the batch's
+def _reference(exp: Experiment, batch, seed, timing):
+    """The thesis's search from home (the reference search, its own σ₀) on the batch's
     tasks."""
     t0 = time.perf_counter()
-    reference = _with_backend(exp.setting(quick), backend).build()
+    reference = exp.reference_learner()
     batch = batch._replace(params=reference_params(reference, exp, batch.params))
     scratch = run_scratch(reference, batch, len(exp.alphas), seed)
     timing["scratch_wall_s"] = time.perf_counter() - t0
@@ -85,20 +78,20 @@ def _params(learner, exp: Experiment):
     return make_params(learner, alpha=jnp.asarray(exp.alphas), **exp.params)
 
 
-def _with_backend(setting: Setting, backend: str | None) -> Setting:
+def _with_backend(exp: Experiment, backend: str | None) -> Experiment:
     if backend is None:
-        return setting
-    if setting.task["name"] != "reaching":
-        raise ValueError(f"--backend: the task {setting.task['name']!r} has no simulator "
+        return exp
+    if exp.task["name"] != "reaching":
+        raise ValueError(f"--backend: the task {exp.task['name']!r} has no simulator "
                          "backend (only reaching has)")
-    return dataclasses.replace(setting, task={**setting.task, "backend": backend})
+    return exp.with_task(backend=backend)
 
 
 def _write_outputs(out: Path, exp: Experiment, quick, learner, state, batch, history, scratch,
                    summary, say) -> None:
     """Every file via a unique temporary name and a rename; summary.json last."""
     io.save_history(out / "history.npz", history, batch.params, scratch.n_rollouts)
-    flags = " --quick" * quick + " --efficient" * summary["efficient"]
+    flags = " --quick" * quick
     made_by = (f"jaxps run {exp.name}{flags} (learner 0 of "
                f"{summary['n_learners']}, {summary['device']}, {summary['date']})")
     io.save_skill(out / "skill.npz", learner, jax.tree.map(lambda x: x[0], state),
@@ -140,8 +133,7 @@ def run_experiment(
             error, never a silent restart).
         devices: None, "all" or N: shard the learners over devices (``run_batch``).
         backend: simulator of a MuJoCo task ("auto", "mjx", "c"); default the preset's.
-        efficient: ``Setting.efficient()``: ``EFFICIENT`` and the setting's
-            ``efficient_skill``, ``efficient_config`` and ``efficient_search``.
+        efficient: the experiment's efficient variant (``Experiment.efficient``).
         distributed: one of several processes (after ``jaxps.distributed.initialize``):
             learners sharded over all their devices; process 0 prints and writes.
 
@@ -149,30 +141,29 @@ def run_experiment(
         The summary dictionary (also written as ``out_dir/summary.json``).
     """
     t_start = time.perf_counter()
-    exp = get_experiment(name)
+    exp = _with_backend(get_experiment(name, efficient).setting(quick), backend)
+    name = exp.name
     writer = not distributed or distributed_is_writer()
     say = print if progress and writer else (lambda *_: None)
     devices = "all" if distributed and devices is None else devices
-    setting = _with_backend(exp.setting(quick, efficient), backend)
-    n_seeds, chunk = _check_arguments(exp, setting, quick, n_seeds, checkpoint_every, resume,
-                                      out_dir, devices)
+    n_seeds, chunk = _check_arguments(exp, n_seeds, checkpoint_every, resume, out_dir,
+                                      devices)
     n_learners = n_seeds * len(exp.alphas)
-    run_id = dict(experiment=name, quick=bool(quick), efficient=bool(efficient),
-                  backend=backend, n_seeds=n_seeds, seed=int(seed), chunk=chunk,
-                  n_learners=n_learners, parts=_parts(setting))
+    run_id = dict(experiment=name, quick=bool(quick), backend=backend, n_seeds=n_seeds,
+                  seed=int(seed), chunk=chunk, n_learners=n_learners, parts=_parts(exp))
     out = None if out_dir is None else Path(out_dir)
     with OutputFolder(out, resume, writer) as folder:
         if resume:
-            complete = folder.check_resume(run_id, setting.config.n_train_tasks)
+            complete = folder.check_resume(run_id, exp.config.n_train_tasks)
             if complete is not None:
-                say(f"  the run in {out} is complete ({setting.config.n_train_tasks} tasks); "
+                say(f"  the run in {out} is complete ({exp.config.n_train_tasks} tasks); "
                     "nothing to resume")
                 return complete
-        learner = setting.build()
+        learner = exp.build()
         batch = make_batch(learner, seed, n_seeds, _params(learner, exp))
-        say(f"jaxps run {name}{' --quick' * quick}{' --efficient' * efficient}: {n_learners} "
-            f"learners ({n_seeds} seeds x {len(exp.alphas)} alphas), "
-            f"{setting.config.n_train_tasks} tasks, device {report.device_description()}")
+        say(f"jaxps run {name}{' --quick' * quick}: {n_learners} learners ({n_seeds} seeds x "
+            f"{len(exp.alphas)} alphas), {exp.config.n_train_tasks} tasks, plan "
+            f"{' > '.join(learner.stage_names[1:])}, device {report.device_description()}")
         start = None
         if resume:
             start = io.load_checkpoint(folder.checkpoint, learner, batch, run_id)
@@ -181,12 +172,12 @@ def run_experiment(
                                            progress=say if progress else None,
                                            on_chunk=folder.saver(run_id), start=start,
                                            devices=devices)
-        say("  the seed's search from home on the same tasks (reference) ...")
-        scratch = _reference(exp, quick, backend, batch, seed, timing)
+        say("  the reference, CMA-ES from home on the same tasks ...")
+        scratch = _reference(exp, batch, seed, timing)
         timing["total_wall_s"] = time.perf_counter() - t_start
         summary = report.summarize(name, learner, batch.params, history, scratch, timing,
                                    n_seeds)
-        summary.update(quick=bool(quick), efficient=bool(efficient))
+        summary.update(quick=bool(quick))
         if out is not None and writer:
             _write_outputs(out, exp, quick, learner, state, batch, history, scratch, summary, say)
     say(report.format_summary(summary))

@@ -21,6 +21,8 @@ from jaxps.search.base import (
     SearchParams,
     SearchResult,
     make_search,
+    run_search,
+    search_params,
 )
 from jaxps.search.contextual import (
     ContextualCMAES,
@@ -58,4 +60,4 @@ def make(name: str, num_dims: int, **config) -> Search:
 __all__ = ["ContextualCMAES", "ContextualCMAESParams", "ContextualCMAESState",
            "Optimizer", "STRATEGIES", "Search", "SearchCarry", "SearchParams", "SearchResult",
            "default_pop_size", "es_search", "make", "make_contextual_cmaes", "make_search",
-           "names", "pg_search", "register"]
+           "names", "pg_search", "register", "run_search", "search_params"]

@@ -107,10 +107,8 @@ def evosax_optimizer(strategy: str, pop_size: int, num_dims: int,
 
 def es_search(num_dims: int, strategy: str = "cma_es", pop_size: int | None = None,
               max_generations: int = 100, sigma0: float | None = None,
-              learning_rate: float | None = None, restart_after: int | None = None,
-              polish_generations: int = 0, solved_first: bool = False,
-              restart_window: int | None = None, restart_progress: float = 0.5,
-              max_restarts: int | None = None) -> Search:
+              learning_rate: float | None = None, polish_generations: int = 0,
+              solved_first: bool = False) -> Search:
     """An evosax evolution strategy as a Search.
 
     Args:
@@ -118,12 +116,11 @@ def es_search(num_dims: int, strategy: str = "cma_es", pop_size: int | None = No
         strategy: one of ``STRATEGIES`` (default "cma_es").
         pop_size: Nλ; default 4 + floor(3 ln F) (rounded up to even where required).
         max_generations: generation cap G.
-        sigma0: default σ₀ (``SearchParams.sigma0``); None: the task's (``make_params``).
+        sigma0: the search's σ₀ (``SearchParams.sigma0``); None: the task's
+            (``jaxps.search.search_params``).
         learning_rate: adam's step of the gradient-following strategies (open_es, pgpe);
             default ``LEARNING_RATE_PER_SIGMA`` × the σ₀ of the search's params.
-        restart_after, polish_generations, solved_first, restart_window,
-            restart_progress, max_restarts: see
-            ``jaxps.search.base.make_search``.
+        polish_generations, solved_first: see ``jaxps.search.base.make_search``.
 
     Returns:
         Search named ``strategy``.
@@ -141,9 +138,8 @@ def es_search(num_dims: int, strategy: str = "cma_es", pop_size: int | None = No
     if learning_rate is not None:
         learning_rate = validation.positive_float("learning_rate", learning_rate)
     config = dict(pop_size=pop_size, max_generations=max_generations, sigma0=sigma0,
-                  learning_rate=learning_rate, restart_after=restart_after,
+                  learning_rate=learning_rate,
                   polish_generations=polish_generations)  # make_search adds solved_first
     core = evosax_optimizer(strategy, pop_size, num_dims, learning_rate)
     return make_search(strategy, config, core, num_dims, pop_size, max_generations, sigma0,
-                       restart_after, polish_generations, solved_first,
-                       restart_window, restart_progress, max_restarts)
+                       polish_generations, solved_first)

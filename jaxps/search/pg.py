@@ -78,10 +78,7 @@ def pg_search(num_dims: int, pop_size: int = 16, max_generations: int = 100,
               optimizer: optax.GradientTransformation | None = None,
               learning_rate: float = 0.2, std_learning_rate: float = 0.3,
               sigma0: float | None = None, antithetic: bool = True,
-              restart_after: int | None = None, polish_generations: int = 0,
-              solved_first: bool = False,
-              restart_window: int | None = None, restart_progress: float = 0.5,
-              max_restarts: int | None = None) -> Search:
+              polish_generations: int = 0, solved_first: bool = False) -> Search:
     """REINFORCE / PGPE-style search with a diagonal Gaussian, updated by optax.
 
     Args:
@@ -92,10 +89,9 @@ def pg_search(num_dims: int, pop_size: int = 16, max_generations: int = 100,
             step below); default ``optax.adam(learning_rate)``.
         learning_rate: used by the default optimizer only (steps in units of σ).
         std_learning_rate: η_s of the log-σ step s ← s + η_s g_s.
-        sigma0: default initial σ (``SearchParams.sigma0``); None: the task's.
+        sigma0: the search's initial σ (``SearchParams.sigma0``); None: the task's.
         antithetic: sample mirrored pairs ±ε (lower-variance gradients).
-        restart_after, polish_generations, solved_first, restart_window,
-            restart_progress, max_restarts: see ``make_search``.
+        polish_generations, solved_first: see ``jaxps.search.base.make_search``.
 
     Returns:
         Search named ``pg``.
@@ -107,7 +103,7 @@ def pg_search(num_dims: int, pop_size: int = 16, max_generations: int = 100,
     std_learning_rate = validation.positive_float("std_learning_rate", std_learning_rate)
     config = dict(pop_size=pop_size, max_generations=max_generations, sigma0=sigma0,
                   std_learning_rate=std_learning_rate, antithetic=antithetic,
-                  restart_after=restart_after, polish_generations=polish_generations)
+                  polish_generations=polish_generations)
     if optimizer is None:
         optimizer = optax.adam(validation.positive_float("learning_rate", learning_rate))
         config["learning_rate"] = learning_rate
@@ -115,5 +111,4 @@ def pg_search(num_dims: int, pop_size: int = 16, max_generations: int = 100,
         config["optimizer"] = "custom"  # not rebuildable from the config alone
     core = pg_optimizer(num_dims, pop_size, optimizer, std_learning_rate, antithetic)
     return make_search("pg", config, core, num_dims, pop_size, max_generations, sigma0,
-                       restart_after, polish_generations, solved_first,
-                       restart_window, restart_progress, max_restarts)
+                       polish_generations, solved_first)

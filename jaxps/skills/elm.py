@@ -1,4 +1,4 @@
-"""The ELM skill (seed Eq. 3.2): PS(τ) = W_out σ(W_inp τ̂ + b), learned by regularized OS-ELM.
+"""The ELM skill (the thesis's Eq. 3.2): PS(τ) = W_out σ(W_inp τ̂ + b), by regularized OS-ELM.
 
 Uncertainty is the predictive variance factor hᵀPh of the recursive least squares it
 keeps (P = (γI + Σ h hᵀ)⁻¹ with forgetting 1): 1/γ·‖h‖² for an empty skill, falling as

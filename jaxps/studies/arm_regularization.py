@@ -1,18 +1,18 @@
-"""Planar-arm study of the regularization of reward (seed Fig. 3.6, 3.7 and Table 3.1).
+"""Planar-arm study of the regularization of reward (the thesis's Fig. 3.6, 3.7 and Table 3.1).
 
 For each α and seed, CMA-ES optimizes a static posture of the 10-DOF arm for each of
 N_tr,max training targets, started from the home posture plus a disturbance, on
 
-    R(θ; v) = −‖p(θ) − v‖² − α‖θ_home − θ‖                       seed Eq. (3.3)
+    R(θ; v) = −‖p(θ) − v‖² − α‖θ_home − θ‖                       the thesis's Eq. (3.3)
 
-(the home posture stands in for θ_PS, as in the seed) for a fixed number of generations.
+(the home posture stands in for θ_PS, as in the thesis) for a fixed number of generations.
 An ELM (N_H = 30, γ = 1e-5) is trained incrementally on the optimized pairs; after each
 of the first N_tr samples PS is evaluated on unseen targets (mean end-effector error) and
 ‖W_out‖ is recorded (Fig. 3.7). Ten repeated optimizations for one fixed target show the
 spread of the solutions per α (Fig. 3.6, Table 3.1). Everything (α × seeds, targets,
 repeats) is one jitted, vmapped call.
 
-The seed does not say in which units the two terms of Eq. (3.3) meet, and the α it finds
+The thesis does not say in which units the two terms of Eq. (3.3) meet, and the α it finds
 best depends on that. ``ArmStudyConfig.reward_scaling`` picks one of ``REWARD_SCALINGS``
 (d = ‖p(θ) − v‖ in m, r = ‖θ − θ_PS‖ in rad, d₀ = ‖p(θ_PS) − v‖ the home-to-target
 distance, r_max = √F·π the joint-space distance with every joint half a turn away):
@@ -47,9 +47,9 @@ SPREAD_TARGET = (0.6, 0.15)
 class RewardTerms(NamedTuple):
     """The pieces a reward scaling combines, for N candidate postures."""
 
-    dist_sq: jax.Array  # (N,) d² = ‖p(θ) − v‖² (m²), the task's −R (seed Eq. 3.3a)
+    dist_sq: jax.Array  # (N,) d² = ‖p(θ) − v‖² (m²), the task's −R (the thesis's Eq. 3.3a)
     dist: jax.Array  # (N,) d = ‖p(θ) − v‖ (m)
-    reg: jax.Array  # (N,) r = ‖θ − θ_PS‖ (rad), seed Eq. 3.3b without α
+    reg: jax.Array  # (N,) r = ‖θ − θ_PS‖ (rad), the thesis's Eq. 3.3b without α
     dist0: jax.Array  # () d₀ = ‖p(θ_PS) − v‖ (m), home-to-target distance
     reg_max: float  # r_max = √F·π (rad)
 
@@ -74,8 +74,8 @@ def _scaling(reward_scaling: str):
 def scaled_objective(task: Task, tau, anchor, alpha, reward_scaling: str = "squared"):
     """Objective of a search on the planar arm: thetas (N, F) -> (R_α (N,), R (N,)).
 
-    R_α combines the two terms of seed Eq. (3.3) as ``REWARD_SCALINGS[reward_scaling]``
-    says; "squared" is ``jaxps.bootstrap.regularized_objective``, R(θ) − α‖θ − anchor‖.
+    R_α combines the two terms of the thesis's Eq. (3.3) as ``REWARD_SCALINGS[reward_scaling]``
+    says; "squared" is ``jaxps.stages.regularized_objective``, R(θ) − α‖θ − anchor‖.
     R is the task's reward −‖p(θ) − v‖² whatever the scaling.
 
     Args:

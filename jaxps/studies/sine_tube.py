@@ -1,4 +1,4 @@
-"""Sine-tube study (seed Fig. 3.5): ‖W_out‖ and tube MAE over (condition, ω, γ, seed).
+"""Sine-tube study (the thesis's Fig. 3.5): ‖W_out‖ and tube MAE over (condition, ω, γ, seed).
 
 Each learner is an OS-ELM (N_H = 300) trained incrementally on N_train = 100 random τ.
 For every τ the "optimizer" returns a valid solution from the tube, either
@@ -35,7 +35,7 @@ OMEGAS = (0.4, 0.2, 0.1, 0.01)
 class SineTubeConfig(NamedTuple):
     """Static settings. ``input_scale`` 60 lets the sigmoids resolve 6.4 periods of sin(40τ).
 
-    ``tau_high``: tasks τ ∈ [0, tau_high] (the seed does not give the range; 1 covers 6.4
+    ``tau_high``: tasks τ ∈ [0, tau_high] (the thesis does not give the range; 1 covers 6.4
     periods of sin(40τ)); the ELM scales τ from this range to [-1, 1].
     """
 

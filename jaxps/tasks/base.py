@@ -43,11 +43,12 @@ class Task(NamedTuple):
         config: JSON-able keyword arguments that rebuild the task with
             ``jaxps.tasks.make(name, **config)`` (empty for a user's own task).
         outcome: optional (theta (F,)) -> τ′ (E,), the task a rollout of θ achieves (for
-            hindsight labels): the task it serves best, R(θ; τ′) ≥ R(θ; τ) for every τ
-            (planar arm: the hand's position; reaching: the hand's final (y, z)).
+            hindsight labels, ``jaxps.stages.hindsight_label``): the task it serves best,
+            R(θ; τ′) ≥ R(θ; τ) for every τ (planar arm: the hand's position; reaching:
+            the hand's final (y, z)).
         subspace: optional indices of the parameters of θ that set where a policy ends
-            up (reaching: the DMP's goal offsets), which a two-stage search tries first
-            (``LearnerConfig.subspace_generations``, ``jaxps.subspace``).
+            up (reaching: the DMP's goal offsets), which a subspace search tries first
+            (``jaxps.stages.subspace_search``).
     """
 
     name: str

@@ -1,11 +1,11 @@
-"""10-DOF planar arm: static postures reaching 2-D targets (seed Fig. 3.6/3.7, Table 3.1).
+"""10-DOF planar arm: static postures reaching 2-D targets (the thesis's Fig. 3.6/3.7, Table 3.1).
 
-As in the seed, the policy is a static posture, π_τ = θ: θ are the joint angles (rad).
+As in the thesis, the policy is a static posture, π_τ = θ: θ are the joint angles (rad).
 Forward kinematics of a serial planar chain with its base at the origin:
 
     φ_i = θ_1 + ... + θ_i,   p(θ) = Σ_i l_i (cos φ_i, sin φ_i)
 
-Reward (seed Eq. 3.3a; the learner adds the regularization −α‖θ − θ_PS‖ of Eq. 3.3b):
+Reward (the thesis's Eq. 3.3a; the learner adds the regularization −α‖θ − θ_PS‖ of Eq. 3.3b):
 
     R(θ; v) = −‖p(θ) − v‖²
 
@@ -41,6 +41,16 @@ def joint_positions(theta: jax.Array, link_lengths: jax.Array) -> jax.Array:
     return jnp.concatenate([jnp.zeros((1, 2), steps.dtype), jnp.cumsum(steps, axis=0)])
 
 
+def _lengths(n_links: int, link_lengths) -> np.ndarray:
+    """The links' lengths (n_links,), positive; default equal links of 1 m in all."""
+    if link_lengths is None:
+        link_lengths = np.full(n_links, 1.0 / n_links)
+    lengths = validation.array_shape("link_lengths", link_lengths, (n_links,))
+    if np.any(lengths <= 0):
+        raise ValueError(f"link_lengths must be positive, got {lengths}")
+    return lengths
+
+
 def make_planar_arm(
     n_links: int = 10,
     link_lengths=None,
@@ -65,11 +75,7 @@ def make_planar_arm(
         the hand position (the target θ reaches exactly; hindsight labels).
     """
     n_links = validation.positive_int("n_links", n_links)
-    if link_lengths is None:
-        link_lengths = np.full(n_links, 1.0 / n_links)
-    lengths = validation.array_shape("link_lengths", link_lengths, (n_links,))
-    if np.any(lengths <= 0):
-        raise ValueError(f"link_lengths must be positive, got {lengths}")
+    lengths = _lengths(n_links, link_lengths)
     low, high = validation.bounds("target bounds", target_low, target_high)
     if low.shape != (2,):
         raise ValueError(f"target bounds must be 2-D points, got shape {low.shape}")

@@ -1,9 +1,9 @@
-"""Humanoid upper-body reaching through a grid (seed Fig. 3.2), in MJX or MuJoCo's C engine.
+"""Humanoid upper-body reaching through a grid (the thesis's Fig. 3.2), in MJX or MuJoCo's C engine.
 
 Model: ``assets/upper_body_grid.xml``: a fixed torso with waist yaw/pitch, a rigid head
 and left arm, and a 5-DOF right arm (shoulder pitch/roll/yaw, elbow, wrist): 7 actuated
 DOF with joint limits and position servos (kp 120/120/80/80/40/40/10). In front of the
-robot, in the plane x = 0.40 m, a grid of 3 vertical and 3 horizontal bars (seed Fig.
+robot, in the plane x = 0.40 m, a grid of 3 vertical and 3 horizontal bars (the thesis's Fig.
 3.2) leaves 2 × 2 openings 0.22 m wide and 0.22 m tall. Only the right forearm and hand
 collide, and only with the bars: 12 candidate geom pairs (18 contact slots). Gravity is
 off (a gravity-compensated robot). The hand starts in front of the grid's middle
@@ -147,7 +147,8 @@ def make_reaching(config: ReachingConfig | None = None, **kwargs) -> Task:
 _CACHE: dict = {}
 
 
-def _build(config: ReachingConfig) -> Task:
+def _check(config: ReachingConfig) -> float:
+    """The config's values, validated; returns the target margin."""
     validation.positive_int("n_kernels", config.n_kernels)
     validation.positive_int("n_steps", config.n_steps)
     validation.positive_float("tolerance", config.tolerance)
@@ -160,65 +161,69 @@ def _build(config: ReachingConfig) -> Task:
                          "step in contact must cost more than r_th = -tolerance² allows "
                          f"(need 0.1 / n_steps > tolerance², i.e. tolerance < "
                          f"{(CONTACT_FRACTION_WEIGHT / config.n_steps) ** 0.5:.3f} m)")
+    return margin
+
+
+def _tracker(config: ReachingConfig, mj_model, home):
+    """q_des (T, 7) -> (hand, penetration, qpos) on the config's backend."""
+    if resolve_backend(config.backend) == "mjx":
+        import mujoco
+
+        hand = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, "hand")
+        return mujoco_sim.mjx_tracker(mj_model, home, hand)
+    xml = Path(model_path()).read_text()
+    return mujoco_sim.c_tracker(xml, HOME, "hand", validation.positive_int(
+        "threads", config.threads, minimum=0))
+
+
+def _score(config: ReachingConfig, simulate, traj, tau):
+    """(reward, hand distance, success) of one tracked DMP trajectory for target τ (2,)."""
+    sim = simulate(traj)
+    effort = jnp.mean(jnp.sum(traj.acc**2, axis=-1))
+    target = jnp.concatenate([jnp.asarray([TARGET_X], tau.dtype), tau])
+    dist = jnp.linalg.norm(sim.hand[-1] - target)
+    in_contact = sim.penetration > 0
+    reward = (-(dist**2) - CONTACT_FRACTION_WEIGHT * jnp.mean(in_contact)
+              - PENETRATION_WEIGHT * jnp.max(sim.penetration) - EFFORT_WEIGHT * effort)
+    finite = (jnp.all(jnp.isfinite(sim.qpos)) & jnp.all(jnp.isfinite(sim.hand))
+              & jnp.all(jnp.isfinite(traj.pos)))
+    reward = jnp.where(finite, reward, -jnp.inf)
+    dist = jnp.where(finite & jnp.isfinite(dist), dist, jnp.inf)
+    success = finite & (dist <= config.tolerance) & ~jnp.any(in_contact)
+    return finite_or_worst(reward), dist, success
+
+
+def _build(config: ReachingConfig) -> Task:
+    margin = _check(config)
     mj_model = load_model()
     home = jnp.asarray(HOME, jnp.float32)
     dmp = make_dmp(DMPConfig(n_dof=7, n_kernels=config.n_kernels, n_steps=config.n_steps,
                              duration=config.n_steps * float(mj_model.opt.timestep),
                              canonical="linear", learn_goal=True))
-    backend = resolve_backend(config.backend)
-    if backend == "mjx":
-        import mujoco
+    tracker = _tracker(config, mj_model, home)
 
-        hand = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, "hand")
-        tracker = mujoco_sim.mjx_tracker(mj_model, home, hand)
-    else:
-        xml = Path(model_path()).read_text()
-        tracker = mujoco_sim.c_tracker(xml, HOME, "hand", validation.positive_int(
-            "threads", config.threads, minimum=0))
-
-    def track(q_des) -> Simulation:
-        """Servo-track a joint trajectory (T, 7) from the home state; poses after each step."""
-        hand, pen, qpos = tracker(q_des)
-        return Simulation(hand, pen, qpos, q_des)
+    def track(traj) -> Simulation:
+        """Servo-track a DMP trajectory (T, 7) from the home state; poses after each step."""
+        hand, pen, qpos = tracker(traj.pos)
+        return Simulation(hand, pen, qpos, traj.pos)
 
     def simulate(theta) -> Simulation:
-        return track(dmp.rollout(theta, home, home).pos)
+        return track(dmp.rollout(theta, home, home))
 
-    def score(theta, tau):
-        traj = dmp.rollout(theta, home, home)  # integrated once: tracked and scored
-        sim = track(traj.pos)
-        effort = jnp.mean(jnp.sum(traj.acc**2, axis=-1))
-        target = jnp.concatenate([jnp.asarray([TARGET_X], tau.dtype), tau])
-        dist = jnp.linalg.norm(sim.hand[-1] - target)
-        in_contact = sim.penetration > 0
-        reward = (-(dist**2) - CONTACT_FRACTION_WEIGHT * jnp.mean(in_contact)
-                  - PENETRATION_WEIGHT * jnp.max(sim.penetration) - EFFORT_WEIGHT * effort)
-        finite = (jnp.all(jnp.isfinite(sim.qpos)) & jnp.all(jnp.isfinite(sim.hand))
-                  & jnp.all(jnp.isfinite(traj.pos)))
-        reward = jnp.where(finite, reward, -jnp.inf)
-        dist = jnp.where(finite & jnp.isfinite(dist), dist, jnp.inf)
-        success = finite & (dist <= config.tolerance) & ~jnp.any(in_contact)
-        return finite_or_worst(reward), dist, success
+    def reward(theta, tau):
+        r, dist, success = _score(config, track, dmp.rollout(theta, home, home), tau)
+        return r, (dist, success)
 
     half = OPENING_HALF - margin
     low = (min(OPENING_CENTERS_Y) - half, min(OPENING_CENTERS_Z) - half)
     high = (max(OPENING_CENTERS_Y) + half, max(OPENING_CENTERS_Z) + half)
-
-    def sampler(key, n):
-        return sample_targets(key, n, margin)
-
-    def reward(theta, tau):
-        r, dist, success = score(theta, tau)
-        return r, (dist, success)
-
-    def outcome(theta):
-        """The target θ reaches best: the hand's final (y, z) (only d depends on τ)."""
-        return simulate(theta).hand[-1, 1:]
-
     return make_task("reaching", low, high, np.zeros(dmp.num_params),  # goal = home
                      -(config.tolerance**2), config.sigma0, reward=reward,
-                     sample_train=sampler, simulate=simulate, config=config._asdict(),
-                     outcome=outcome,  # the goal offsets come after the 7K weights
+                     sample_train=lambda key, n: sample_targets(key, n, margin),
+                     simulate=simulate, config=config._asdict(),
+                     # the target θ reaches best: the hand's final (y, z)
+                     outcome=lambda theta: simulate(theta).hand[-1, 1:],
+                     # the goal offsets come after the 7K weights
                      subspace=range(dmp.num_params - dmp.config.n_dof, dmp.num_params))
 
 

@@ -1,4 +1,4 @@
-"""Figures of the reaching task: PS-alone hand paths with the grid (seed Fig. 3.2) and a
+"""Figures of the reaching task: PS-alone hand paths with the grid (the thesis's Fig. 3.2) and a
 rendered frame. Written by ``jaxps run reaching`` next to the standard outputs."""
 
 from __future__ import annotations

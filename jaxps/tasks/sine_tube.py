@@ -1,4 +1,4 @@
-"""Sine tube: the seed's 1-D toy problem for the regularization of reward (Fig. 3.4/3.5).
+"""Sine tube: the thesis's 1-D toy problem for the regularization of reward (Fig. 3.4/3.5).
 
 For a task τ in [0, 1] every θ with |θ − sin(40 τ)| ≤ ω solves it: a tube of half-width ω
 around the sine stands in for the many valid solutions of a redundant robot. The error of

@@ -1,0 +1,395 @@
+"""The bootstrapping learner (the thesis's Fig. 3.3): predict, run the plan, consolidate.
+
+For each training task τ_i (a ``lax.scan`` over tasks):
+
+    θ_PS ← θ_home + skill.predict(τ_i)          the skill predicts the offset from home
+    r_PS ← R(θ_PS; τ_i)                           1 rollout, the PS check
+    θ*, r* ← the plan's stages, in order          thesis: a search from θ_PS on R_α (line 10)
+    if r* ≥ r_th: skill ← skill.update(τ_i, θ* − θ_home)              lines 11-12
+    evaluate the skill alone on the held-out tasks (vmapped)         lines 14-18
+
+A learner is made of parts: a Task (``jaxps.tasks``), a Skill (``jaxps.skills``: ELM by
+default), a Search (``jaxps.search``: CMA-ES by default) and a plan, a tuple of stages
+(``jaxps.stages``: the thesis's is ``THESIS``, one search). ``run(key, params)`` is
+``jax.jit(jax.vmap(run))``-able, so many seeds × conditions run in one call.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxps import search as searches
+from jaxps import skills, stages, validation
+from jaxps.elm import as_task
+from jaxps.search import Search, SearchParams, SearchResult, es_search, search_params
+from jaxps.skills import Skill, elm_skill
+from jaxps.stages.base import Job, Parts, Stage, TaskContext, masked, stage_key
+from jaxps.tasks.base import Task, finite_or_worst
+
+
+class LearnerConfig(NamedTuple):
+    """Static sizes of a learner's run.
+
+    Attributes:
+        n_train_tasks: training tasks per run (scan length of ``run``).
+        n_eval_tasks: held-out tasks evaluated after every training task.
+    """
+
+    n_train_tasks: int = 30
+    n_eval_tasks: int = 32
+
+
+class LearnerParams(NamedTuple):
+    """Hyperparameters as arrays, so that a batch of them can be vmapped.
+
+    Attributes:
+        alpha: () weight α of the regularization of reward, Eq. (3.3b), in reward units
+            per unit of ‖θ − θ_PS‖.
+        reward_threshold: () r_th.
+        skill: the skill's params (e.g. ``ELMParams(ridge, forgetting)``).
+        search: the search's ``SearchParams`` (σ₀ of a search from home).
+    """
+
+    alpha: jax.Array
+    reward_threshold: jax.Array
+    skill: Any
+    search: SearchParams
+
+
+class LearnerState(NamedTuple):
+    """Carry of the task loop."""
+
+    ps: Any  # the skill's state (ELMState, ...)
+    key: jax.Array  # PRNG key for the tasks still to come
+    stages: tuple  # each stage's state across tasks (None for a stateless stage)
+    n_consolidated: jax.Array  # () int32, θ* that PS learned
+
+
+class TaskRecord(NamedTuple):
+    """What happened on one training task; ``run`` stacks these to (n_tasks, ...)."""
+
+    tau: jax.Array  # (E,) the training task
+    label: jax.Array  # (E,) the task θ* was consolidated at (τ, or a hindsight label)
+    rollouts: jax.Array  # () int32, all rollouts of the task (= rollouts_by_stage.sum())
+    rollouts_by_stage: jax.Array  # (S,) int32, per ``Learner.stage_names`` (0: the PS check)
+    generations: jax.Array  # () int32, full-space search generations
+    sigma0: jax.Array  # () σ₀ of the task's searches from PS's side
+    source: jax.Array  # () int32, the ``stage_names`` index of the start that won (0: θ_PS)
+    r_ps: jax.Array  # () task reward of θ_PS
+    r_opt: jax.Array  # () task reward of θ*
+    consolidated: jax.Array  # () bool, θ* went into the skill
+    w_out_norm: jax.Array  # () skill complexity after the task (‖W_out‖ for the ELM)
+    eval_success_rate: jax.Array  # () fraction of held-out tasks the skill alone solves
+    eval_error: jax.Array  # () mean task error of the skill alone on held-out tasks
+    theta_opt: jax.Array  # (F,) θ*
+
+
+class Learner(NamedTuple):
+    """A learner: its parts and its pure functions (see ``make_learner``)."""
+
+    task: Task
+    skill: Skill
+    search: Search
+    plan: tuple[Stage, ...]
+    config: LearnerConfig
+    init: Callable[[jax.Array, LearnerParams], LearnerState]
+    predict: Callable[[LearnerState, jax.Array], jax.Array]
+    step: Callable[..., tuple[LearnerState, TaskRecord]]
+    run_tasks: Callable[..., tuple[LearnerState, TaskRecord]]
+    run: Callable[..., tuple[LearnerState, TaskRecord]]
+
+    @property
+    def pop_size(self) -> int:
+        return self.search.pop_size
+
+    @property
+    def stage_names(self) -> tuple[str, ...]:
+        """Names of ``TaskRecord.rollouts_by_stage``'s entries: the PS check, the stages."""
+        return ("ps", *(stage.name for stage in self.plan))
+
+
+def make_params(learner: Learner, alpha=0.0, reward_threshold=None, **overrides) -> LearnerParams:
+    """LearnerParams with the parts' defaults; validated on the host.
+
+    Args:
+        learner: from ``make_learner``.
+        alpha: α of Eq. (3.3b), >= 0.
+        reward_threshold: r_th (default the task's).
+        **overrides: fields of the skill's or the search's params by name, e.g.
+            ``ridge=1e-5`` (ELM), ``forgetting=0.99`` (ELM), ``sigma0=0.1`` (search;
+            default: ``jaxps.search.search_params``, the search's option, else the task's).
+
+    Every value may be a scalar or an array of one common shape (a batch of learners).
+    """
+    if not isinstance(learner, Learner):
+        raise TypeError(f"make_params takes a Learner (from make_learner), got "
+                        f"{type(learner).__name__}")
+    skill_p = learner.skill.default_params
+    search_p = search_params(learner.search, learner.task)
+    known = set(skill_p._fields) | set(search_p._fields)
+    unknown = set(overrides) - known
+    if unknown:
+        raise ValueError(f"unknown params {sorted(unknown)}; this learner takes alpha, "
+                         f"reward_threshold, {', '.join(sorted(known))}")
+    fields = {"alpha": alpha, "reward_threshold": (learner.task.reward_threshold
+                                                   if reward_threshold is None
+                                                   else reward_threshold)}
+    values = {**fields, **skill_p._asdict(), **search_p._asdict(), **overrides}
+    arrays = {k: _param_array(k, v) for k, v in values.items()}
+    validation.check_params(arrays)
+    for name, (low, high, why) in learner.skill.param_ranges.items():
+        if name in arrays and not np.all((arrays[name] >= low) & (arrays[name] <= high)):
+            raise ValueError(f"{name} must be in [{low:g}, {high:g}] for the "
+                             f"{learner.skill.name} skill, got {values[name]!r}: {why}")
+    shapes = {a.shape for a in arrays.values()} - {()}
+    if len(shapes) > 1:
+        raise ValueError(f"params must share one batch shape, got {sorted(shapes)}")
+    shape = shapes.pop() if shapes else ()
+
+    def array(name):
+        return jnp.broadcast_to(jnp.asarray(arrays[name], jnp.float32), shape)
+
+    return LearnerParams(
+        alpha=array("alpha"), reward_threshold=array("reward_threshold"),
+        skill=type(skill_p)(*[array(f) for f in skill_p._fields]),
+        search=type(search_p)(*[array(f) for f in search_p._fields]))
+
+
+def _param_array(name: str, value) -> np.ndarray:
+    """A hyperparameter as a real NumPy array (a bool is not a number) whose nonzero
+    values stay nonzero in float32."""
+    if isinstance(value, (bool, np.bool_)) or np.asarray(value).dtype == bool:
+        raise TypeError(f"{name} must be a number, got {value!r}")
+    arr = validation.real_array(name, value)
+    if np.any((arr != 0) & (np.asarray(arr, np.float32) == 0)):
+        raise ValueError(f"{name} = {value!r} underflows float32 to 0")
+    return arr
+
+
+def search_task(task: Task, search: Search, key, tau, mean, params: LearnerParams,
+                start_reward=None, start_done=False) -> SearchResult:
+    """Search on R_α(θ) = R(θ; τ) − α‖θ − mean‖ from ``mean``.
+
+    ``start_reward`` is R(mean; τ) if the caller already paid that rollout.
+    """
+    objective_fn = stages.regularized_objective(task, tau, mean, params.alpha)
+    if start_reward is None:
+        start_reward = task.rollout_reward(mean[None], tau)[0][0]
+    return search.run(key, objective_fn, mean, params.search, params.reward_threshold,
+                      (start_reward, start_reward), start_done)
+
+
+def evaluate(task: Task, predict, state, eval_taus):
+    """The skill alone on held-out tasks (M, E): (success rate (), mean task error ())."""
+    thetas = jax.vmap(lambda t: predict(state, t))(eval_taus)
+    _, info = jax.vmap(lambda th, t: task.rollout_reward(th[None], t))(thetas, eval_taus)
+    return jnp.mean(info.success[:, 0]), jnp.mean(info.error[:, 0])
+
+
+def sample_tasks(learner: Learner, key):
+    """The task sequence of one seed: (train (N, E), eval (M, E))."""
+    return _sample(learner.task, learner.config, key)
+
+
+def _sample(task: Task, config: LearnerConfig, key):
+    k_train, k_eval = jax.random.split(key)
+    return (task.sample_train(k_train, config.n_train_tasks),
+            task.sample_eval(k_eval, config.n_eval_tasks))
+
+
+def scratch(learner: Learner, key, taus, params: LearnerParams) -> SearchResult:
+    """The reference: the learner's search from the home θ, without skill and without
+    regularization, on every task of ``taus`` (N, E). Returns a SearchResult with a
+    leading axis N (its rollouts include no PS check)."""
+    params = params._replace(alpha=jnp.zeros_like(params.alpha))
+    keys = jax.random.split(key, taus.shape[0])
+    home = learner.task.theta_home
+    return jax.vmap(lambda k, t: search_task(learner.task, learner.search, k, t, home,
+                                             params))(keys, taus)
+
+
+def _known(skill: Skill, state: LearnerState, tau):
+    """() bool, PS knows something at τ: the skill's count at τ is > 0 (a tiled skill
+    counts τ's cell); for a skill without ``count``: PS learned a θ* before."""
+    if skill.count is None:
+        return state.n_consolidated > 0
+    return skill.count(state.ps, tau) > 0
+
+
+def _run_plan(plan, key, job: Job, ctx: TaskContext, states):
+    """The stages in order: (job, rollouts per stage (S,) int32)."""
+    spent = []
+    for position, (stage, state) in enumerate(zip(plan, states, strict=True), start=1):
+        job, n = stage.run(stage_key(stage, key, position), job,
+                           ctx._replace(position=position), state)
+        spent.append(jnp.asarray(n, jnp.int32))
+    return job, jnp.stack(spent) if spent else jnp.zeros((0,), jnp.int32)
+
+
+def _learn(plan, states, job: Job, ctx: TaskContext, into_ps) -> tuple:
+    """Every stage's state after the task."""
+    return tuple(state if stage.learn is None else stage.learn(state, job, ctx, into_ps)
+                 for stage, state in zip(plan, states, strict=True))
+
+
+class _Static(NamedTuple):
+    """What a learner's functions close over (static: parts, plan, sizes)."""
+
+    parts: Parts
+    plan: tuple[Stage, ...]
+    config: LearnerConfig
+    remembers: bool  # a stage keeps solved tasks: θ* that PS does not learn go there
+
+
+def _init(s: _Static, key, params: LearnerParams) -> LearnerState:
+    k_skill, k_run = jax.random.split(key)
+    states = tuple(None if st.init is None else st.init(jax.random.fold_in(k_skill, i), s.parts)
+                   for i, st in enumerate(s.plan, start=1))
+    return LearnerState(s.parts.skill.init(k_skill, params.skill), k_run, states, jnp.int32(0))
+
+
+def _predict(s: _Static, state: LearnerState, tau):
+    """θ_PS = θ_home + PS(τ) for one task τ (E,) (an array, list or tuple)."""
+    home = s.parts.task.theta_home
+    return home + s.parts.skill.predict(state.ps, as_task(tau)).astype(home.dtype)
+
+
+def _begin(s: _Static, state: LearnerState, tau, params: LearnerParams):
+    """The PS check: (TaskContext, the Job that starts at θ_PS)."""
+    task, skill = s.parts.task, s.parts.skill
+    theta_ps = _predict(s, state, tau)
+    r_ps = finite_or_worst(task.rollout_reward(theta_ps[None], tau)[0][0])
+    known = _known(skill, state, tau)
+    ctx = TaskContext(s.parts, tau, theta_ps, r_ps, known, skill.uncertainty(state.ps, tau),
+                      params.reward_threshold, params.search,
+                      lambda t: _predict(s, state, t), 0)
+    job = Job(theta_ps, r_ps, jnp.int32(0), ~known, params.alpha, params.search.sigma0,
+              jnp.int32(0), jnp.bool_(False), jnp.bool_(True), tau)
+    return ctx, job
+
+
+def _consolidate(s: _Static, state: LearnerState, job: Job, ctx: TaskContext,
+                 params: LearnerParams):
+    """The thesis's lines 11-12: (label, θ* − θ_home) into PS where θ* reaches r_th (and
+    the plan lets PS learn it); every stage learns. Returns (state, into_ps () bool)."""
+    skill, home = s.parts.skill, s.parts.task.theta_home
+    solved = job.reward >= params.reward_threshold
+    into_ps = solved & (job.ps_learns | (not s.remembers))
+    ps = masked(into_ps, skill.update(state.ps, job.label, job.theta - home, params.skill),
+                state.ps)
+    return state._replace(ps=ps, stages=_learn(s.plan, state.stages, job, ctx, into_ps),
+                          n_consolidated=state.n_consolidated + into_ps), into_ps
+
+
+def _step(s: _Static, state: LearnerState, tau, eval_taus, params: LearnerParams):
+    key, k_task = jax.random.split(state.key)
+    ctx, job = _begin(s, state, tau, params)
+    job, spent = _run_plan(s.plan, k_task, job, ctx, state.stages)
+    state, into_ps = _consolidate(s, state._replace(key=key), job, ctx, params)
+    success, error = evaluate(s.parts.task, functools.partial(_predict, s), state, eval_taus)
+    by_stage = jnp.concatenate([jnp.ones((1,), jnp.int32), spent])
+    return state, TaskRecord(
+        tau=tau, label=job.label, rollouts=by_stage.sum(), rollouts_by_stage=by_stage,
+        generations=job.generations, sigma0=job.sigma0, source=job.source, r_ps=ctx.r_ps,
+        r_opt=job.reward, consolidated=into_ps, w_out_norm=s.parts.skill.complexity(state.ps),
+        eval_success_rate=success, eval_error=error, theta_opt=job.theta)
+
+
+def _run_tasks(s: _Static, state: LearnerState, taus, eval_taus, params: LearnerParams):
+    return jax.lax.scan(lambda carry, tau: _step(s, carry, tau, eval_taus, params), state, taus)
+
+
+def _run(s: _Static, key, params: LearnerParams, task_key=None):
+    """The learner on its own tasks (from ``task_key``, else from ``key``)."""
+    k_tasks, k_learner = jax.random.split(key)
+    taus, eval_taus = _sample(s.parts.task, s.config, k_tasks if task_key is None else task_key)
+    return _run_tasks(s, _init(s, k_learner, params), taus, eval_taus, params)
+
+
+def make_learner(task: Task, skill: Skill | None = None, search: Search | None = None, *,
+                 plan: tuple[Stage, ...] | None = None,
+                 config: LearnerConfig | None = None) -> Learner:
+    """Build the bootstrapping learner from its parts.
+
+    Args:
+        task: a Task (``jaxps.tasks``).
+        skill: a Skill for ``task``; default ``elm_skill(task)`` (N_H = 30).
+        search: a Search with F = ``task.num_params``; default CMA-ES (``es_search(F)``:
+            Nλ = 4 + floor(3 ln F), 100 generations, the task's σ₀).
+        plan: a tuple of stages (``jaxps.stages``); default ``THESIS``, the thesis's
+            search from θ_PS.
+        config: LearnerConfig (the run's sizes).
+
+    Returns:
+        Learner with ``init(key, params) -> LearnerState``, ``predict(state, tau) -> θ``,
+        ``step(state, tau (E,), eval_taus (M, E), params) -> (state, TaskRecord)``,
+        ``run_tasks(state, taus (N, E), eval_taus, params) -> (state, history)`` (a
+        ``lax.scan`` of ``step``) and ``run(key, params) -> (state, history)`` (own tasks).
+    """
+    config = LearnerConfig() if config is None else config
+    _check_types(task, skill, search, plan, config)
+    skill = elm_skill(task) if skill is None else skill
+    search = es_search(task.num_params) if search is None else search
+    plan = stages.THESIS if plan is None else tuple(plan)
+    parts = Parts(task, skill, search, config.n_train_tasks)
+    _check_parts(parts, plan, config)
+    s = _Static(parts, plan, config, any(stage.remembers for stage in plan))
+    fns = (functools.partial(f, s) for f in (_init, _predict, _step, _run_tasks, _run))
+    return Learner(task, skill, search, plan, config, *fns)
+
+
+def part_spec(part: Skill | Search) -> dict:
+    """``{"name": ..., **config}`` of a skill or search (JSON-able; rebuilds it)."""
+    return {"name": part.name, **part.config}
+
+
+def build_learner(task: Task, skill: dict, search: dict, plan: list[dict],
+                  config: LearnerConfig) -> Learner:
+    """A learner from part specs ``{"name": ..., **config}`` (the registries of skills,
+    searches and stages)."""
+    return make_learner(task, skills.make(task=task, **skill),
+                        searches.make(num_dims=task.num_params, **search),
+                        plan=stages.build_plan(plan), config=config)
+
+
+def _check_types(task, skill, search, plan, config) -> None:
+    """Each part of the type ``make_learner`` expects, else TypeError naming it."""
+    for name, value, kind, optional in (("task", task, Task, False),
+                                        ("skill", skill, Skill, True),
+                                        ("search", search, Search, True),
+                                        ("config", config, LearnerConfig, False)):
+        if not (isinstance(value, kind) or (optional and value is None)):
+            raise TypeError(f"make_learner: {name} must be a {kind.__name__}, got "
+                            f"{type(value).__name__}")
+    if plan is not None and (isinstance(plan, Stage) or not all(
+            isinstance(s, Stage) for s in plan)):
+        raise TypeError(f"make_learner: plan must be a tuple of Stage (jaxps.stages), got "
+                        f"{plan!r:.80}")
+
+
+def _check_parts(parts: Parts, plan, config: LearnerConfig) -> None:
+    validation.positive_int("n_train_tasks", config.n_train_tasks)
+    validation.positive_int("n_eval_tasks", config.n_eval_tasks, maximum=100_000)
+    names = [stage.name for stage in plan]
+    if "ps" in names or len(set(names)) != len(names):
+        raise ValueError(f"plan: stage names must be distinct and not 'ps' (the PS check), "
+                         f"got {names}; rename one with stage._replace(name=...)")
+    task, skill, search = parts.task, parts.skill, parts.search
+    if search.num_dims != task.num_params:
+        raise ValueError(f"search is for F={search.num_dims} but the task has "
+                         f"F={task.num_params} policy parameters")
+    probe = jax.eval_shape(skill.predict, jax.eval_shape(skill.init, jax.random.key(0),
+                                                         skill.default_params),
+                           jax.ShapeDtypeStruct((task.task_dim,), jnp.float32))
+    if probe.shape != (task.num_params,):
+        raise ValueError(f"skill predicts offsets of shape {probe.shape} but the task has "
+                         f"F={task.num_params}")
+    for stage in plan:
+        if stage.check is not None:
+            stage.check(parts)

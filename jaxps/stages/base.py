@@ -1,0 +1,150 @@
+"""The plan of one task: a chain of stages, each a small NamedTuple of pure functions.
+
+For each training task the learner predicts θ_PS, rolls it out once (the PS check), and
+runs its plan, a tuple of stages, in order. Every stage reads the task's ``TaskContext``
+(constant over the task) and the ``Job`` (where the task stands: the best θ so far, its
+reward, the α and σ₀ of the searches still to come, ...), and returns the Job as it leaves
+it with the rollouts it spent. A stage acts only where its condition holds (most act only
+where the task is still unsolved) and is masked elsewhere, so a plan runs under
+``jax.jit(jax.vmap(...))``: a search that is not due runs no generation and counts no
+rollout. The thesis's algorithm (Fig. 3.3) is the plan ``(policy_search(),)``.
+
+A stage may keep state across tasks (``init``, ``learn``): the memory of solved tasks of
+``nearest_start``, the statistics of ``uncertainty_sigma0``. ``learn`` runs after the
+task, with what the learner consolidated.
+
+Keys: the stage at position p (``Learner.stage_names``; 0 is the PS check) draws from
+``fold_in(task key, p)``; the plan's Search part
+(``task_key=True``) draws from the task key itself, so that a stage added before or after
+it leaves its samples unchanged wherever the new stage does not act.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxps.search import Search, SearchParams
+from jaxps.skills import Skill
+from jaxps.tasks.base import Task, finite_or_worst
+
+
+class Parts(NamedTuple):
+    """The learner's parts, static: what a stage's ``init`` and ``check`` may look at."""
+
+    task: Task
+    skill: Skill
+    search: Search
+    n_train_tasks: int
+
+
+class TaskContext(NamedTuple):
+    """What every stage may read about the task at hand (constant over the task)."""
+
+    parts: Parts
+    tau: jax.Array  # (E,) the task
+    theta_ps: jax.Array  # (F,) θ_PS = θ_home + PS(τ)
+    r_ps: jax.Array  # () its task reward
+    known: jax.Array  # () bool, PS knows something at τ (else θ_PS is home)
+    uncertainty: jax.Array  # () the skill's uncertainty u(τ)
+    threshold: jax.Array  # () r_th
+    search_params: SearchParams  # the search's params (σ₀ of a search from home)
+    predict: Callable[[jax.Array], jax.Array]  # τ′ (E,) -> θ (F,) of the current skill
+    position: int  # index of the running stage in ``Learner.stage_names``
+
+
+class Job(NamedTuple):
+    """Where one task stands between stages."""
+
+    theta: jax.Array  # (F,) the best θ so far (the start of the next search)
+    reward: jax.Array  # () its task reward R(θ; τ)
+    source: jax.Array  # () int32, the position of the start θ came from (0: θ_PS)
+    from_home: jax.Array  # () bool, the start is home (or PS knows nothing at τ)
+    alpha: jax.Array  # () α of Eq. (3.3b) for the searches still to come
+    sigma0: jax.Array  # () σ₀ of the searches still to come
+    generations: jax.Array  # () int32, full-space search generations so far
+    gave_up: jax.Array  # () bool, the last search gave up (``policy_search``)
+    ps_learns: jax.Array  # () bool, False: θ* goes into the stages' memories, not PS
+    label: jax.Array  # (E,) the task θ* is consolidated at (τ; ``hindsight_label``)
+
+
+class Stage(NamedTuple):
+    """One step of a task's plan.
+
+    Attributes:
+        name: the stage's name (``jaxps.stages.make(name, **options)`` rebuilds it).
+        run: (key, job, ctx, state) -> (job, rollouts () int32): the stage on one task.
+        options: JSON-able settings of the factory (they rebuild it).
+        init: optional (key, parts) -> state kept across tasks (None: stateless).
+        learn: optional (state, job, ctx, into_ps () bool) -> state, after the task
+            (``into_ps``: θ* = ``job.theta`` went into PS).
+        check: optional (parts) -> None, raises ValueError where the stage cannot run
+            with these parts (called by ``make_learner``).
+        remembers: the stage keeps solved tasks in a memory of its own (``learn``), so a
+            θ* that PS does not learn (``Job.ps_learns``) is still kept.
+        task_key: draw from the task's key itself (the plan's Search part).
+    """
+
+    name: str
+    run: Callable[..., tuple[Job, jax.Array]]
+    options: dict = {}
+    init: Callable | None = None
+    learn: Callable | None = None
+    check: Callable | None = None
+    remembers: bool = False
+    task_key: bool = False
+
+
+def unsolved(job: Job, ctx: TaskContext):
+    """() bool, the task's best θ so far misses r_th."""
+    return job.reward < ctx.threshold
+
+
+def masked(keep_new, new, old):
+    """``new`` where ``keep_new`` (() bool), else ``old``, leaf by leaf."""
+    return jax.tree.map(lambda a, b: jnp.where(keep_new, a, b), new, old)
+
+
+def regularized_objective(task: Task, tau, anchor, alpha):
+    """Objective of a search: thetas (N, F) -> (R_α (N,), R (N,)).
+
+    R_α(θ) = R(θ; τ) − α‖θ − anchor‖, the thesis's Eq. (3.3); the anchor is θ_PS (α = 0:
+    the task reward alone).
+    """
+
+    def objective_fn(thetas):
+        reward, _ = task.rollout_reward(thetas, tau)
+        return reward - alpha * jnp.linalg.norm(thetas - anchor, axis=-1), reward
+
+    return objective_fn
+
+
+def job_objective(job: Job, ctx: TaskContext):
+    """(objective_fn of the job's α anchored at θ_PS, (R_α, R) of the job's θ)."""
+    objective_fn = regularized_objective(ctx.parts.task, ctx.tau, ctx.theta_ps, job.alpha)
+    start = job.reward - job.alpha * jnp.linalg.norm(job.theta - ctx.theta_ps)
+    return objective_fn, (start, job.reward)
+
+
+def try_start(job: Job, ctx: TaskContext, theta, due, from_home: bool):
+    """Roll out a start candidate θ (F,) where ``due`` (() bool); it becomes the job's
+    start (``source``: this stage) where its task reward is higher. Returns (job,
+    rollouts () int32)."""
+    reward = finite_or_worst(ctx.parts.task.rollout_reward(theta[None], ctx.tau)[0][0])
+    better = due & (reward > job.reward)
+    new = job._replace(theta=theta.astype(job.theta.dtype), reward=reward,
+                       source=jnp.int32(ctx.position), from_home=jnp.bool_(from_home))
+    return masked(better, new, job), jnp.int32(due)
+
+
+def solved_first(search: Search) -> bool:
+    """Whether ``search`` ranks by (solves, objective): a stage's own search ranks like it."""
+    return bool(search.config.get("solved_first", False))
+
+
+def stage_key(stage: Stage, key, position: int):
+    """The key the stage at ``position`` draws from (the module doc)."""
+    return key if stage.task_key else jax.random.fold_in(key, position)
