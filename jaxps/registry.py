@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from jaxps import validation
+
 
 class Registry:
     """Factories by name, for one kind of part (``"task"``, ``"skill"``, ``"search"``)."""
@@ -12,12 +14,17 @@ class Registry:
         self.kind = kind
         self._factories = dict(factories)
 
-    def register(self, name: str, factory: Callable) -> None:
-        """Add (or replace) the factory called by ``make(name, ...)``."""
+    def register(self, name: str, factory: Callable, replace: bool = False) -> None:
+        """Add the factory called by ``make(name, ...)``; a name already registered (a
+        built-in included) is replaced only with ``replace=True``."""
         if not isinstance(name, str) or not name:
             raise ValueError(f"{self.kind} name must be a non-empty string, got {name!r}")
         if not callable(factory):
             raise TypeError(f"factory for {self.kind} {name!r} must be callable")
+        if not validation.switch("replace", replace, allow_none=False) and (
+                name in self._factories):
+            raise ValueError(f"{self.kind} {name!r} is already registered; pass replace=True "
+                             "to replace it")
         self._factories[name] = factory
 
     def names(self) -> list[str]:

@@ -37,9 +37,12 @@ _REGISTRY = Registry("search", {
 })
 
 
-def register(name: str, factory: Callable[..., Search]) -> None:
-    """Add a search: ``make(name, num_dims, **config)`` calls ``factory(num_dims, **config)``."""
-    _REGISTRY.register(name, factory)
+def register(name: str, factory: Callable[..., Search], replace: bool = False) -> None:
+    """Add a search: ``make(name, num_dims, **config)`` calls ``factory(num_dims, **config)``.
+
+    A name already registered (a built-in too) is replaced only with ``replace=True``.
+    """
+    _REGISTRY.register(name, factory, replace)
 
 
 def names() -> list[str]:

@@ -18,9 +18,12 @@ _REGISTRY = Registry("skill", {"elm": elm_skill, "nearest": nearest_skill,
                                 "tiled": tiled_skill})
 
 
-def register(name: str, factory: Callable[..., Skill]) -> None:
-    """Add a skill: ``make(name, task, **config)`` then calls ``factory(task, **config)``."""
-    _REGISTRY.register(name, factory)
+def register(name: str, factory: Callable[..., Skill], replace: bool = False) -> None:
+    """Add a skill: ``make(name, task, **config)`` then calls ``factory(task, **config)``.
+
+    A name already registered (a built-in too) is replaced only with ``replace=True``.
+    """
+    _REGISTRY.register(name, factory, replace)
 
 
 def names() -> list[str]:

@@ -40,9 +40,12 @@ _REGISTRY = Registry("task", {
 })
 
 
-def register(name: str, factory: Callable[..., Task]) -> None:
-    """Add a task family: ``make(name, **config)`` then calls ``factory(**config)``."""
-    _REGISTRY.register(name, factory)
+def register(name: str, factory: Callable[..., Task], replace: bool = False) -> None:
+    """Add a task family: ``make(name, **config)`` then calls ``factory(**config)``.
+
+    A name already registered (a built-in too) is replaced only with ``replace=True``.
+    """
+    _REGISTRY.register(name, factory, replace)
 
 
 def names() -> list[str]:
