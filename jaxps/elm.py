@@ -108,7 +108,8 @@ def make_elm(
     Returns:
         ELM (init, features, predict, update, fit); ValueError for bad sizes or bounds.
     """
-    low, high = validation.bounds("task bounds", task_low, task_high)
+    dtype = validation.available_dtype("ELM dtype", dtype)
+    low, high = validation.bounds("task bounds", task_low, task_high, dtype)
     validation.positive_int("ELM n_hidden", n_hidden, maximum=4096)  # P is N_H x N_H
     validation.positive_int("ELM n_out", n_out)
     validation.positive_float("ELM input_scale", input_scale)

@@ -272,6 +272,9 @@ def _config(n_params, n_context, pop_size, features, baseline, mean_shift):
         raise ValueError(f"pop_size = {lam} gives mu = {lam // 2} selected samples, fewer "
                          f"than the {n_phi} {features} context features; need pop_size >= "
                          f"{2 * n_phi}")
+    # the state (C, B, A, D, p_σ, p_c) and a generation's samples, steps and residuals
+    validation.state_size("n_params", 2 * n * n + n_phi * n + 3 * n + 3 * lam * n,
+                          f"n_params = {n:,}, pop_size = {lam:,}")
     return n, n_s, lam, n_phi
 
 
@@ -296,7 +299,8 @@ def make_contextual_cmaes(n_params: int, n_context: int, pop_size: int | None = 
     """
     n, n_s, lam, n_phi = _config(n_params, n_context, pop_size, features, baseline,
                                  mean_shift)
-    ridge = validation.positive_float("ridge", ridge, allow_zero=True)
+    ridge = validation.positive_float("ridge", ridge, allow_zero=True,
+                                      dtype=validation.default_float())
     weights = rank_weights(lam)
     defaults = default_params(n, n_s, weights, ridge)
     phi = lambda s: context_features(s, features)
@@ -324,7 +328,7 @@ def _sampling_functions(n, n_s, lam, n_phi, phi, defaults):
         else:
             a = jnp.asarray(_check("mean", mean, (n_phi, n)), dtype)
         if not isinstance(sigma0, jax.Array):
-            sigma0 = validation.positive_float("sigma0", sigma0)
+            sigma0 = validation.positive_float("sigma0", sigma0, dtype=dtype)
         eye = jnp.eye(n, dtype=dtype)
         zeros = jnp.zeros((n,), dtype)
         return ContextualCMAESState(a, jnp.asarray(sigma0, dtype), eye, eye,

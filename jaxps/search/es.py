@@ -128,6 +128,7 @@ def es_search(num_dims: int, strategy: str = "cma_es", pop_size: int | None = No
     Returns:
         Search named ``strategy``.
     """
+    validation.switch("solved_first", solved_first, allow_none=False)
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy must be one of {sorted(STRATEGIES)}, got {strategy!r}")
     num_dims = validation.positive_int("search num_dims", num_dims)

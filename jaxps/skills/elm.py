@@ -12,6 +12,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from jaxps import validation
 from jaxps.elm import ELMState, make_elm, readout_norm
 from jaxps.skills.base import Skill
 from jaxps.tasks.base import Task
@@ -44,6 +45,7 @@ def elm_skill(task: Task, n_hidden: int = 30, input_scale: float = 2.0,
     """
     if dtype not in DTYPES:
         raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
+    validation.available_dtype("dtype", DTYPES[dtype])
     elm = make_elm(task.task_low, task.task_high, n_hidden, task.num_params, input_scale,
                    bias_scale, dtype=DTYPES[dtype])
     config = dict(n_hidden=n_hidden, input_scale=input_scale, bias_scale=bias_scale,

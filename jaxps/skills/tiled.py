@@ -44,7 +44,8 @@ def tiled_skill(task: Task, cells=(2, 2), base: str = "elm", **base_config) -> S
     Returns:
         Skill ``tiled`` whose state is the base's state stacked to (C, ...).
     """
-    cells = tuple(int(validation.positive_int("cells", c)) for c in np.atleast_1d(cells))
+    cells = tuple(validation.positive_int("cells", c) for c in
+                  (cells if isinstance(cells, (list, tuple)) else np.atleast_1d(cells)))
     if len(cells) != task.task_dim:
         raise ValueError(f"cells needs one count per task dimension ({task.task_dim}), "
                          f"got {cells}")
