@@ -151,9 +151,12 @@ def real_array(name: str, value, dtype=np.float32) -> np.ndarray:
             or holds_bool(value)):
         raise TypeError(f"{name} must be real numbers, got {type(value).__name__} {value!r}")
     try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as err:
+        arr = np.asarray(value)
+    except (TypeError, ValueError) as err:  # ragged
         raise TypeError(f"{name} must be a numeric array ({err})") from None
+    if arr.dtype.kind not in "fiu":  # strings, objects, None inside a list
+        raise TypeError(f"{name} must be real numbers, got {arr.dtype} {value!r}")
+    arr = arr.astype(np.float64)
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite, got {value!r}")
     info = np.finfo(dtype)

@@ -129,6 +129,8 @@ def es_search(num_dims: int, strategy: str = "cma_es", pop_size: int | None = No
         Search named ``strategy``.
     """
     validation.switch("solved_first", solved_first, allow_none=False)
+    if sigma0 is not None:  # before evosax builds anything (make_search checks it too)
+        validation.positive_float("sigma0", sigma0)
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy must be one of {sorted(STRATEGIES)}, got {strategy!r}")
     num_dims = validation.positive_int("search num_dims", num_dims)

@@ -102,6 +102,8 @@ def pg_search(num_dims: int, pop_size: int = 16, max_generations: int = 100,
     """
     validation.switch("solved_first", solved_first, allow_none=False)
     validation.switch("antithetic", antithetic, allow_none=False)
+    if sigma0 is not None:  # make_search checks it too, after the optimizer is built
+        validation.positive_float("sigma0", sigma0)
     num_dims = validation.positive_int("search num_dims", num_dims)
     pop_size = validation.positive_int("search pop_size", pop_size, minimum=2, maximum=100_000)
     if antithetic and pop_size % 2:
