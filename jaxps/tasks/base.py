@@ -6,6 +6,14 @@ A user writes the reward of one θ for one τ; ``make_task`` vmaps it over the b
 NaN/±inf rewards to −inf (the worst) and checks shapes at the boundary. Simulators that
 want the whole batch at once (MJX, MuJoCo's C engine, a Python callback) pass
 ``batch_reward`` instead.
+
+``make_task`` probes the user's functions once before it returns: the reward is traced
+with ``jax.eval_shape`` on a batch of two θ (nothing runs) and what it returns must have
+the documented shapes and dtypes (a real reward and error, a bool success); each sampler
+is called once for 2 tasks, which must be (2, E) and finite. A wrong return is a
+TypeError or ValueError naming the function and saying what it must return. The probe
+cannot see values that only occur at run time: a sampler that returns NaN for some keys
+only, or a reward that is NaN for some θ (those rollouts count as failed, reward −inf).
 """
 
 from __future__ import annotations
@@ -15,8 +23,16 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxps import validation
+
+RETURNS = {
+    "reward": "a real scalar reward () or a tuple (reward (), (error (), success ())) of a "
+              "real reward and error and a bool success",
+    "batch_reward": "a tuple (reward (N,), RolloutInfo(error (N,), success (N,))) of a real "
+                    "reward and error and a bool success",
+}
 
 
 class RolloutInfo(NamedTuple):
@@ -89,16 +105,66 @@ def finite_or_worst(reward: jax.Array) -> jax.Array:
     return jnp.where(jnp.isfinite(reward), reward, -jnp.inf)
 
 
+def returned_array(arg: str, field: str, value, shape: tuple[int, ...], boolean: bool,
+                   returns: str, xp=jnp):
+    """``value`` (the ``field`` of what the user's function ``arg`` returned) as an ``xp``
+    array (``jnp``, or ``np`` on the host) of ``shape``, bool if ``boolean`` else real
+    (floating or integer); else a TypeError/ValueError naming ``arg`` and ``returns``."""
+    got = (f"a {type(value).__name__} of {len(value)}" if isinstance(value, (list, tuple))
+           else f"{type(value).__name__} {value!r:.80}")
+    if value is None or isinstance(value, (str, bytes, list, tuple, dict)):
+        raise TypeError(f"{arg} must return {returns}; its {field} is {got}")
+    try:
+        value = value if isinstance(value, jax.ShapeDtypeStruct) else xp.asarray(value)
+    except (TypeError, ValueError):
+        raise TypeError(f"{arg} must return {returns}; its {field} is {got}") from None
+    dtype = np.dtype(value.dtype)
+    real = dtype.kind in "fiu"
+    if (dtype.kind != "b") if boolean else not real:
+        raise TypeError(f"{arg} must return {returns}; its {field} is of dtype {dtype}")
+    if value.shape != shape:
+        raise ValueError(f"{arg} must return {returns}; its {field} has shape {value.shape}, "
+                         f"not {shape}")
+    return value
+
+
+def _one_rollout(out, reward_threshold) -> tuple[jax.Array, RolloutInfo]:
+    """(reward (), RolloutInfo of () fields) from what a reward of one θ returned."""
+    if isinstance(out, tuple):
+        if len(out) != 2 or not isinstance(out[1], tuple) or len(out[1]) != 2:
+            parts = ", ".join(type(x).__name__ for x in out)
+            raise TypeError(f"reward must return {RETURNS['reward']}; it returned a tuple "
+                            f"({parts})")
+        reward, (error, success) = out
+    else:
+        reward, error, success = out, None, None
+    reward = returned_array("reward", "reward", reward, (), False, RETURNS["reward"])
+    if error is None:
+        return reward, RolloutInfo(error=-reward, success=reward >= reward_threshold)
+    error = returned_array("reward", "error", error, (), False, RETURNS["reward"])
+    success = returned_array("reward", "success", success, (), True, RETURNS["reward"])
+    return reward, RolloutInfo(error, success)
+
+
+def _batch_rollouts(out, n: int) -> tuple[jax.Array, RolloutInfo]:
+    """What a batch reward of N rollouts returned, checked: (reward (N,), RolloutInfo)."""
+    returns = RETURNS["batch_reward"]
+    if not (isinstance(out, tuple) and len(out) == 2 and isinstance(out[1], RolloutInfo)):
+        parts = (f" ({', '.join(type(x).__name__ for x in out)})"
+                 if isinstance(out, tuple) else "")
+        raise TypeError(f"batch_reward must return {returns}; it returned a "
+                        f"{type(out).__name__}{parts}")
+    reward = returned_array("batch_reward", "reward", out[0], (n,), False, returns)
+    error = returned_array("batch_reward", "error", out[1].error, (n,), False, returns)
+    success = returned_array("batch_reward", "success", out[1].success, (n,), True, returns)
+    return reward, RolloutInfo(error, success)
+
+
 def _per_theta(reward_fn, reward_threshold):
-    """Batch a reward of one θ: (θ (F,), τ) -> reward () or (reward (), RolloutInfo)."""
+    """Batch a reward of one θ: (θ (F,), τ) -> reward () or (reward (), (error, success))."""
 
     def one(theta, tau):
-        out = reward_fn(theta, tau)
-        if isinstance(out, tuple):
-            reward, info = out
-            return reward, RolloutInfo(*info)
-        reward = jnp.asarray(out)
-        return reward, RolloutInfo(error=-reward, success=reward >= reward_threshold)
+        return _one_rollout(reward_fn(theta, tau), reward_threshold)
 
     def batch(thetas, tau):
         return jax.vmap(one, in_axes=(0, None))(thetas, tau)
@@ -115,12 +181,45 @@ def checked_batch_reward(batch_reward, num_params: int, task_dim: int):
             raise ValueError(f"thetas must have shape (N, {num_params}), got {thetas.shape}")
         if tau.shape != (task_dim,):
             raise ValueError(f"tau must have shape ({task_dim},), got {tau.shape}")
-        reward, info = batch_reward(thetas, tau)
+        reward, info = _batch_rollouts(batch_reward(thetas, tau), thetas.shape[0])
         reward = finite_or_worst(reward)
         error = jnp.where(jnp.isfinite(info.error), info.error, jnp.inf)
         return reward, RolloutInfo(error, info.success & jnp.isfinite(reward))
 
     return rollout_reward
+
+
+def check_sampler(name: str, sampler, task_dim: int) -> None:
+    """Call ``sampler(key, 2)`` once: it must return (2, E) real, finite tasks (tasks
+    outside the declared bounds are allowed: skills extrapolate there)."""
+    if not callable(sampler):
+        raise TypeError(f"{name} must be callable (key, n) -> (n, E), got "
+                        f"{type(sampler).__name__}")
+    out = sampler(jax.random.key(0), 2)
+    arr = returned_array(name, "output", out, (2, task_dim), False,
+                         f"(n, E) = (n, {task_dim}) real tasks for (key, n)", xp=np)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must return finite tasks; for (key(0), 2) it returned {arr}")
+
+
+def probe(task: Task) -> Task:
+    """Check once, on the host, what the task's functions return (module docstring): the
+    rollout reward and the outcome by ``jax.eval_shape`` on two home θ, the samplers by a
+    call for two tasks. Returns ``task``; raises TypeError/ValueError naming the function."""
+    f, e = task.num_params, task.task_dim
+    thetas = jax.ShapeDtypeStruct((2, f), task.theta_home.dtype)
+    tau = jax.ShapeDtypeStruct((e,), task.task_low.dtype)
+    jax.eval_shape(task.rollout_reward, thetas, tau)
+    check_sampler("sample_train", task.sample_train, e)
+    if task.sample_eval is not task.sample_train:
+        check_sampler("sample_eval", task.sample_eval, e)
+    if task.outcome is not None:
+        if not callable(task.outcome):
+            raise TypeError(f"outcome must be callable, got {type(task.outcome).__name__}")
+        theta = jax.ShapeDtypeStruct((f,), task.theta_home.dtype)
+        returned_array("outcome", "output", jax.eval_shape(task.outcome, theta), (e,), False,
+                       f"the task τ′ (E,) = ({e},) that θ (F,) achieves")
+    return task
 
 
 def make_task(
@@ -159,6 +258,10 @@ def make_task(
 
     Returns:
         Task whose ``rollout_reward`` checks shapes and maps non-finite rewards to −inf.
+
+    Raises:
+        TypeError, ValueError: a bad argument, or a function whose probe (``probe``: one
+            trace of the reward, one call of each sampler) returns the wrong shape or type.
     """
     low, high = validation.bounds(f"{name} task bounds", task_low, task_high)
     home = validation.real_array("theta_home", theta_home)
@@ -172,7 +275,7 @@ def make_task(
         raise ValueError("give exactly one of reward (one θ) and batch_reward (a batch)")
     batched = batch_reward if reward is None else _per_theta(reward, threshold)
     sampler = uniform_box_sampler(low, high)
-    return Task(
+    return probe(Task(
         name=name,
         task_low=jnp.asarray(low, jnp.float32),
         task_high=jnp.asarray(high, jnp.float32),
@@ -187,4 +290,4 @@ def make_task(
         outcome=outcome,
         subspace=None if subspace is None else validation.indices(
             "subspace", subspace, home.size),
-    )
+    ))

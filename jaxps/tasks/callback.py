@@ -18,7 +18,27 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxps import validation
-from jaxps.tasks.base import RolloutInfo, Task, make_task
+from jaxps.tasks.base import RolloutInfo, Task, make_task, returned_array
+
+RETURNS = ("rewards (R,) or a tuple (rewards (R,), errors (R,), successes (R,)) of NumPy "
+           "arrays: real rewards and errors, bool successes")
+
+
+def host_rollouts(out, n: int, reward_threshold: float):
+    """What a host ``fn`` returned for R = ``n`` rows, checked: (rewards, errors, successes)
+    as NumPy (float32, float32, bool), each (R,); TypeError/ValueError naming ``fn``."""
+    if isinstance(out, tuple):
+        if len(out) != 3:
+            raise TypeError(f"fn must return {RETURNS}; it returned a tuple of {len(out)}")
+        reward, error, success = out
+    else:
+        reward, error, success = out, None, None
+    reward = returned_array("fn", "rewards", reward, (n,), False, RETURNS, xp=np)
+    if error is None:
+        error, success = -reward, reward >= reward_threshold
+    error = returned_array("fn", "errors", error, (n,), False, RETURNS, xp=np)
+    success = returned_array("fn", "successes", success, (n,), True, RETURNS, xp=np)
+    return reward.astype(np.float32), error.astype(np.float32), success
 
 
 def host_map(fn: Callable, out_shapes, args, core_ndims):
@@ -60,25 +80,28 @@ def from_callback(name: str, fn: Callable, task_low, task_high, theta_home,
     Args:
         name: identifier.
         fn: ``fn(thetas (R, F), taus (R, E)) -> rewards (R,)`` or ``(rewards, errors,
-            successes)``, NumPy in and out; row r is θ_r on task τ_r. One call receives
-            every rollout of a generation, for every learner of a vmapped batch.
+            successes)``, NumPy in and out (real rewards and errors, bool successes; with
+            bare rewards, errors = −rewards and successes = rewards >= r_th); row r is θ_r on
+            task τ_r. One call receives every rollout of a generation, for every learner of
+            a vmapped batch. ``from_callback`` calls it once itself, on two rows (home θ at
+            the middle of the task box), and checks what it returns; at run time a wrong
+            return raises inside the callback (a ``JaxRuntimeError`` quoting the message).
         task_low, task_high, theta_home, reward_threshold, sigma0, **kwargs: as for
             ``make_task`` (samplers, simulate, config, outcome; these are JAX functions,
             traced with the learner: a NumPy ``outcome`` needs ``host_map`` like ``fn``).
 
     Returns:
         Task; its ``rollout_reward`` works under ``jit`` and ``vmap`` like any other.
+
+    Raises:
+        TypeError, ValueError: bad arguments, or ``fn`` returns the wrong shape or type.
     """
     threshold = validation.finite_float("reward_threshold", reward_threshold)
     if not callable(fn):
         raise TypeError(f"fn of task {name!r} must be callable, got {type(fn).__name__}")
 
     def rows(thetas, taus):
-        out = fn(thetas, taus)
-        reward, error, success = out if isinstance(out, tuple) else (out, -np.asarray(out),
-                                                                     np.asarray(out) >= threshold)
-        return (np.asarray(reward, np.float32), np.asarray(error, np.float32),
-                np.asarray(success, bool))
+        return host_rollouts(fn(thetas, taus), thetas.shape[0], threshold)
 
     def batch_reward(thetas, tau):
         n = thetas.shape[0]
@@ -88,5 +111,9 @@ def from_callback(name: str, fn: Callable, task_low, task_high, theta_home,
         reward, error, success = host_map(rows, shapes, (thetas, taus), (1, 1))
         return reward, RolloutInfo(error, success)
 
-    return make_task(name, task_low, task_high, theta_home, threshold, sigma0,
+    task = make_task(name, task_low, task_high, theta_home, threshold, sigma0,
                      batch_reward=batch_reward, **kwargs)
+    home = np.asarray(task.theta_home)  # the probe: one call of fn on 2 rows, on the host
+    mid = np.asarray((task.task_low + task.task_high) / 2)
+    rows(np.stack([home, home]), np.stack([mid, mid]))
+    return task
