@@ -33,6 +33,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxps import validation
 
@@ -53,7 +54,8 @@ class ELM(NamedTuple):
     Attributes:
         init: (key, gamma) -> ELMState with W_out = 0 and P = I / gamma.
         features: (state, tau (E,)) -> (N_H,) hidden activations h(tau).
-        predict: (state, tau (E,)) -> (F,) PS(tau), Eq. (3.2).
+        predict: (state, tau (E,)) -> (F,) PS(tau), Eq. (3.2). A concrete tau must be
+            finite (ValueError); a traced one is not checked, and NaN in it gives NaN.
         update: (state, tau (E,), y (F,), forgetting, gamma=None) -> state, one RLS step
             (with gamma and forgetting < 1: trace(P) capped at N_H / gamma).
         fit: (state, taus (N, E), ys (N, F), gamma) -> state, batch ridge regression.
@@ -74,9 +76,16 @@ def _check_gamma(gamma):
 
 
 def as_task(tau) -> jax.Array:
-    """A task as an array: JAX arrays (and tracers) pass; anything else is checked first
-    (a list or tuple of numbers is fine; None, strings, NaN raise naming ``tau``)."""
+    """A task as an array, checked where that costs nothing on the hot path.
+
+    A traced τ (inside ``jit``, ``vmap``, ``scan``) passes unchecked: a NaN or ±inf in it
+    gives a NaN prediction. A concrete τ (a JAX array outside a trace, NumPy, a list or
+    tuple of numbers) must be real and finite (None, strings, bools, NaN, ±inf raise
+    naming ``tau``); a JAX array keeps its dtype."""
+    if isinstance(tau, jax.core.Tracer):
+        return tau
     if isinstance(tau, jax.Array):
+        validation.real_array("tau", np.asarray(tau), validation.default_float())
         return tau
     return jnp.asarray(validation.real_array("tau", tau), jnp.float32)
 

@@ -23,7 +23,9 @@ class Skill(NamedTuple):
         config: JSON-able settings of the factory (saved with a skill file).
         default_params: hyperparameters (a NamedTuple of () arrays), e.g. ridge γ.
         init: (key, params) -> state, the empty skill (predicts offset 0: home).
-        predict: (state, tau (E,)) -> (F,) offset PS(τ) from home.
+        predict: (state, tau (E,)) -> (F,) offset PS(τ) from home. The built-in skills
+            check a concrete τ (finite, real: ValueError/TypeError naming ``tau``); a
+            traced τ (under ``jit``/``vmap``) is not checked, and NaN in it gives NaN.
         update: (state, tau (E,), offset (F,), params) -> state, consolidate one pair.
         uncertainty: (state, tau (E,)) -> () how little the skill knows about τ
             (larger = less known; e.g. the ELM's predictive variance factor hᵀPh).

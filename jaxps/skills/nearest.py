@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxps import validation
+from jaxps.elm import as_task
 from jaxps.skills.base import Skill
 from jaxps.tasks.base import Task
 
@@ -39,7 +40,7 @@ def nearest_skill(task: Task, capacity: int = 100) -> Skill:
         return NearestState(jnp.zeros((capacity, e)), jnp.zeros((capacity, f)), jnp.int32(0))
 
     def distances(state: NearestState, tau):
-        dist = jnp.linalg.norm(state.taus - tau, axis=-1)
+        dist = jnp.linalg.norm(state.taus - as_task(tau), axis=-1)
         return jnp.where(jnp.arange(capacity) < state.count, dist, jnp.inf)
 
     def predict(state: NearestState, tau):

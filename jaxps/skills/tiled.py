@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxps import validation
+from jaxps.elm import as_task
 from jaxps.skills.base import Skill
 from jaxps.skills.elm import elm_skill
 from jaxps.skills.nearest import nearest_skill
@@ -59,7 +60,7 @@ def tiled_skill(task: Task, cells=(2, 2), base: str = "elm", **base_config) -> S
 
     def locate(tau):
         """(cell index (), τ̃ (E,)): the cell of τ and τ in the cell stretched to the box."""
-        u = (jnp.asarray(tau, low.dtype) - low) / (high - low)
+        u = (jnp.asarray(as_task(tau), low.dtype) - low) / (high - low)
         idx = jnp.clip(jnp.floor(u * counts), 0, counts - 1).astype(jnp.int32)
         flat = jnp.ravel_multi_index(tuple(idx), cells, mode="clip")
         return flat, low + (u * counts - idx) * (high - low)
