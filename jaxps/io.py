@@ -4,15 +4,25 @@ A skill file holds the skill's state (any skill: its pytree leaves), the learner
 key, and the specs that rebuild the same learner (task, skill and search by registry name
 and config, the learner config), so that a loaded skill predicts bit for bit the same
 PS(τ) and can go on learning. Loading never unpickles: arrays are checked against the
-shapes and dtypes the rebuilt learner expects.
+shapes and dtypes the rebuilt learner expects, and their values (``check_finite``).
+
+Only regular files are read or written over: a FIFO, device, directory or socket is
+refused before it is opened (``regular_file``), and a symlink or special file at the
+destination of a write is refused rather than replaced (``writable``). Writes go through
+a locked temporary file beside the destination; temporaries a killed writer left behind
+are removed by the next write into the folder (``remove_stale_temporaries``).
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
 import math
 import os
+import re
+import stat
 import tempfile
+import time
 import zipfile
 import zlib
 from pathlib import Path
@@ -35,6 +45,9 @@ from jaxps.bootstrap import (
 
 SKILL_FORMAT = "jaxps-skill-v2"
 CHECKPOINT_FORMAT = "jaxps-checkpoint-v2"
+HISTORY_FORMAT = "jaxps-history-v1"
+STALE_SECONDS = 60.0  # a temporary untouched this long, and not locked, is a dead writer's
+TEMPORARY = re.compile(r"\..+\.[a-z0-9_]{8}\.tmp")  # what write_atomically's mkstemp makes
 MAX_ARRAY_BYTES = 1 << 29  # 512 MiB: far above any skill or checkpoint of this project
 MAX_HEADER_CHARS = 1 << 16
 # Whatever a damaged or crafted archive makes numpy, zipfile or json raise.
@@ -43,72 +56,218 @@ _READ_ERRORS = (OSError, KeyError, ValueError, TypeError, EOFError, zipfile.BadZ
                 OverflowError)
 
 
+def file_kind(mode: int) -> str:
+    """What an ``st_mode`` is, in words ("regular file", "symlink", "FIFO", ...)."""
+    kinds = ((stat.S_ISREG, "regular file"), (stat.S_ISLNK, "symlink"),
+             (stat.S_ISDIR, "directory"), (stat.S_ISFIFO, "FIFO"), (stat.S_ISSOCK, "socket"),
+             (stat.S_ISCHR, "character device"), (stat.S_ISBLK, "block device"))
+    return next((name for test, name in kinds if test(mode)), "special file")
+
+
+def writable(path: Path) -> Path:
+    """``path`` if it is absent or a regular file (not a symlink): what ``write_atomically``
+    may replace; else ValueError naming it and what it is."""
+    try:
+        mode = os.lstat(path).st_mode
+    except FileNotFoundError:
+        return path
+    if not stat.S_ISREG(mode):
+        raise ValueError(f"{path}: refusing to write over a {file_kind(mode)}: only a regular "
+                         "file (or a new name) is replaced")
+    return path
+
+
+def remove_stale_temporaries(folder: Path, now: float | None = None) -> list[Path]:
+    """Remove the temporaries of ``write_atomically`` in ``folder`` that no writer holds:
+    regular files named like its temporaries, unchanged for ``STALE_SECONDS`` and not
+    locked (a live writer holds an ``flock`` on its own). Returns the paths removed."""
+    now = time.time() if now is None else now
+    removed = []
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return removed  # a folder that cannot be listed: the write itself will tell
+    for entry in entries:
+        try:
+            info = entry.stat(follow_symlinks=False)
+            if (not TEMPORARY.fullmatch(entry.name) or not stat.S_ISREG(info.st_mode)
+                    or now - info.st_mtime < STALE_SECONDS):
+                continue
+            fd = os.open(entry.path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+        except OSError:
+            continue  # gone, or not ours to open
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            same = os.fstat(fd).st_ino == os.lstat(entry.path).st_ino
+            if same:
+                os.unlink(entry.path)
+                removed.append(Path(entry.path))
+        except OSError:
+            pass  # locked by a live writer, or removed meanwhile
+        finally:
+            os.close(fd)
+    return removed
+
+
 def write_atomically(path, write) -> None:
     """``write(file object)`` into a unique temporary file beside ``path``, then rename it:
     a reader sees the old file or the new one, never a part; concurrent writers never share
-    a temporary file."""
-    path = Path(path)
+    a temporary file. ``path`` must be absent or a regular file (``writable``); the
+    temporary is locked while it is written, and stale ones are removed first
+    (``remove_stale_temporaries``)."""
+    path = writable(Path(path))
+    remove_stale_temporaries(path.parent)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
+            fcntl.flock(fd, fcntl.LOCK_EX)  # held until closed, after the rename
             write(f)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a result file is for everyone
-        os.replace(tmp, path)
+            f.flush()
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a result file is for everyone
+            os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
 
 
+def regular_file(path: Path, kind: str):
+    """``path`` opened for reading (binary) if it is a regular file (a symlink to one is
+    fine); a FIFO, device, directory or socket is refused before it is opened, so that
+    nothing blocks or reads without end. ValueError naming the file and ``kind``."""
+    try:
+        before = os.stat(path)
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read {kind} ({type(err).__name__}: {err})") from None
+    if not stat.S_ISREG(before.st_mode):
+        raise ValueError(f"{path}: not a {kind}: a {file_kind(before.st_mode)} is not read")
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)  # never waits, should it change
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read {kind} ({type(err).__name__}: {err})") from None
+    now = os.fstat(fd)
+    if not stat.S_ISREG(now.st_mode) or now.st_ino != before.st_ino:
+        os.close(fd)
+        raise ValueError(f"{path}: not a {kind}: it changed while it was opened")
+    return os.fdopen(fd, "rb")
+
+
+def check_finite(path, what: str, arrays, allow_nan: bool = False) -> None:
+    """Refuse NaN and ±inf (only ±inf with ``allow_nan``) in the float arrays of a file.
+
+    Args:
+        path: the file (named in the error).
+        what: what the arrays are, e.g. "learner state".
+        arrays: a dict of arrays by name, or a sequence (named by index).
+        allow_nan: NaN is a legitimate value of these arrays.
+
+    Raises:
+        ValueError: naming the file, the array and how many NaN, +inf and -inf it holds.
+    """
+    items = arrays.items() if isinstance(arrays, dict) else enumerate(arrays)
+    for name, arr in items:
+        arr = np.asarray(arr)
+        if not np.issubdtype(arr.dtype, np.inexact):
+            continue
+        counts = {"NaN": 0 if allow_nan else int(np.sum(np.isnan(arr))),
+                  "+inf": int(np.sum(np.isposinf(arr))), "-inf": int(np.sum(np.isneginf(arr)))}
+        if any(counts.values()):
+            held = ", ".join(f"{n} {k}" for k, n in counts.items() if n)
+            raise ValueError(f"{path}: {what} array {name} holds {held} (of {arr.size} values)")
+
+
+def check_skill_arrays(path, arrays: dict) -> None:
+    """The value checks of a skill file's arrays (``check_finite``): those of the skill, the
+    solved memory and the search shape finite; the warm-start stats without ±inf (their
+    uncertainty is NaN after a first task whose skill knew nothing, e.g. an empty memory)."""
+    for name, arr in arrays.items():
+        part = name.split("_")[0]
+        if part in ("skill", "memory", "shape", "stats"):
+            check_finite(path, "skill file", {name: arr}, allow_nan=part == "stats")
+
+
 def read_archive(path, header_key: str | None, kind: str) -> tuple[dict, dict[str, np.ndarray]]:
     """Read an ``.npz`` written by this module: (its JSON header, its arrays).
 
-    Never unpickles; every array's declared size is checked (``MAX_ARRAY_BYTES``) before
-    anything is allocated, and the JSON header's length (``MAX_HEADER_CHARS``). Any damage
-    is one ValueError naming the file and the ``kind`` of file expected.
+    Never unpickles; only a regular file is opened (``regular_file``); every array's
+    declared size is checked (``MAX_ARRAY_BYTES``) before anything is allocated, and the
+    JSON header's length (``MAX_HEADER_CHARS``). Any damage is one ValueError naming the
+    file and the ``kind`` of file expected.
     """
     path = Path(path)
-    try:
-        with zipfile.ZipFile(path) as zf:
-            damaged = zf.testzip()  # reads every member once: its CRC must match
-            if damaged is not None:
-                raise ValueError(f"member {damaged} is damaged (CRC)")
-            for info in zf.infolist():
-                with zf.open(info) as fp:
-                    version = np.lib.format.read_magic(fp)
-                    read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
-                            else np.lib.format.read_array_header_2_0)
-                    shape, _, dtype = read(fp)
-                if dtype.hasobject or math.prod(shape) * dtype.itemsize > MAX_ARRAY_BYTES:
-                    raise ValueError(f"array {info.filename} declares {shape} {dtype}")
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-        text = "{}" if header_key is None else str(arrays.pop(header_key))
-        if len(text) > MAX_HEADER_CHARS:
-            raise ValueError(f"header of {len(text)} characters")
-        header = json.loads(text)
-    except _READ_ERRORS as err:
-        raise ValueError(f"{path}: cannot read {kind} ({type(err).__name__}: {err})") from None
+    with regular_file(path, kind) as f:
+        try:
+            _check_members(f)
+            f.seek(0)
+            with np.load(f, allow_pickle=False) as data:
+                arrays = {k: data[k] for k in data.files}
+            text = "{}" if header_key is None else str(arrays.pop(header_key))
+            if len(text) > MAX_HEADER_CHARS:
+                raise ValueError(f"header of {len(text)} characters")
+            header = json.loads(text)
+        except _READ_ERRORS as err:
+            raise ValueError(f"{path}: cannot read {kind} ({type(err).__name__}: {err})"
+                             ) from None
     if not isinstance(header, dict):
         raise ValueError(f"{path}: not a {kind} (header is {type(header).__name__})")
     return header, arrays
 
 
+def _check_members(f) -> None:
+    """Every member of the zip ``f`` has a matching CRC and declares a plain array of at
+    most ``MAX_ARRAY_BYTES`` (read from its header, before anything is allocated)."""
+    with zipfile.ZipFile(f) as zf:
+        damaged = zf.testzip()  # reads every member once: its CRC must match
+        if damaged is not None:
+            raise ValueError(f"member {damaged} is damaged (CRC)")
+        for info in zf.infolist():
+            with zf.open(info) as fp:
+                version = np.lib.format.read_magic(fp)
+                read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                        else np.lib.format.read_array_header_2_0)
+                shape, _, dtype = read(fp)
+            if dtype.hasobject or math.prod(shape) * dtype.itemsize > MAX_ARRAY_BYTES:
+                raise ValueError(f"array {info.filename} declares {shape} {dtype}")
+
+
 def save_history(path, history: TaskRecord, params, scratch_rollouts=None) -> None:
-    """Write a batch history (fields (B, N, ...)) and the learner params to ``path``."""
+    """Write a batch history (fields (B, N, ...)) and the learner params to ``path``, with
+    the format tag ``HISTORY_FORMAT`` (array ``format``)."""
     arrays = {f: np.asarray(v) for f, v in history._asdict().items()}
     flat, _ = jax.tree_util.tree_flatten_with_path(params)
     arrays.update({"param_" + jax.tree_util.keystr(k, simple=True, separator="_"): np.asarray(v)
                    for k, v in flat})
     if scratch_rollouts is not None:
         arrays["scratch_rollouts"] = np.asarray(scratch_rollouts)
+    arrays["format"] = np.asarray(HISTORY_FORMAT)
     write_atomically(path, lambda f: np.savez_compressed(f, **arrays))
 
 
 def load_history(path) -> dict[str, np.ndarray]:
-    """Read what ``save_history`` wrote, as a dict of arrays (checked like every archive)."""
-    return read_archive(path, None, "history file")[1]
+    """Read what ``save_history`` wrote, as a dict of arrays (checked like every archive;
+    the ``format`` tag is checked and left out).
+
+    A file without the tag is read only if every array in it is one ``save_history``
+    writes (TaskRecord fields, ``param_*``, ``scratch_rollouts``) and ``rollouts`` is
+    among them; anything else (a skill file, a checkpoint) is a ValueError naming it.
+    """
+    arrays = read_archive(path, None, "history file")[1]
+    tag = arrays.pop("format", None)
+    if tag is not None:
+        if tag.shape != () or tag.dtype.kind != "U" or str(tag) != HISTORY_FORMAT:
+            raise ValueError(f"{path}: not a {HISTORY_FORMAT} file (format {tag!r:.80})")
+        return arrays
+    for key, kind, reader in (("meta", "skill file", "load_skill"),
+                              ("header", "checkpoint", "load_checkpoint")):
+        if key in arrays:
+            raise ValueError(f"{path}: not a history file but a {kind} (read it with {reader})")
+    known = set(TaskRecord._fields) | {"scratch_rollouts"}
+    foreign = sorted(k for k in arrays if k not in known and not k.startswith("param_"))
+    if foreign or "rollouts" not in arrays:
+        raise ValueError(f"{path}: not a history file (no format tag, and arrays "
+                         f"{foreign or sorted(arrays)} that save_history does not write)")
+    return arrays
 
 
 def _leaves_matching(path, template, leaves) -> list:
@@ -174,6 +333,7 @@ def load_skill(path, task=None) -> tuple[Learner, LearnerState, dict]:
     """
     path = Path(path)
     meta, arrays = _read_skill_file(path)
+    check_skill_arrays(path, arrays)  # values: no NaN/±inf
     try:
         for field in ("num_params", "task_dim"):
             if isinstance(meta.get(field), bool) or not isinstance(meta.get(field), int):
@@ -223,7 +383,7 @@ def save_checkpoint(path, tasks_done: int, state: LearnerState, history: TaskRec
 def read_checkpoint_header(path) -> dict:
     """The header of a checkpoint (format, tasks_done, meta), read before anything is built."""
     path = Path(path)
-    if not path.is_file():
+    if not os.path.lexists(path):  # anything else there is refused by read_archive
         raise ValueError(f"no checkpoint to resume from at {path}")
     header, _ = read_archive(path, "header", "checkpoint")
     if header.get("format") != CHECKPOINT_FORMAT or not isinstance(header.get("meta"), dict):
@@ -286,6 +446,7 @@ def load_checkpoint(path, learner: Learner, batch, meta: dict):
     if any(x is None for x in leaves):
         raise ValueError(f"{path}: incompatible checkpoint (state arrays missing)")
     leaves = _leaves_matching(path, key_template, leaves)
+    check_finite(path, "learner state", {f"state_{i}": x for i, x in enumerate(leaves)})
     if any(jnp.issubdtype(x.dtype, jnp.floating) and bool(jnp.any(jnp.isnan(x))) for x in leaves):
         raise ValueError(f"{path}: the learner state holds NaN")
     state = jax.tree.unflatten(jax.tree.structure(key_template), leaves)
