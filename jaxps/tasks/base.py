@@ -110,17 +110,19 @@ def returned_array(arg: str, field: str, value, shape: tuple[int, ...], boolean:
     """``value`` (the ``field`` of what the user's function ``arg`` returned) as an ``xp``
     array (``jnp``, or ``np`` on the host) of ``shape``, bool if ``boolean`` else real
     (floating or integer); else a TypeError/ValueError naming ``arg`` and ``returns``."""
-    got = (f"a {type(value).__name__} of {len(value)}" if isinstance(value, (list, tuple))
-           else f"{type(value).__name__} {value!r:.80}")
+    def wrong_type():
+        got = (f"a {type(value).__name__} of {len(value)}" if isinstance(value, (list, tuple))
+               else f"{type(value).__name__} {value!r:.80}")
+        return TypeError(f"{arg} must return {returns}; its {field} is {got}")
+
     if value is None or isinstance(value, (str, bytes, list, tuple, dict)):
-        raise TypeError(f"{arg} must return {returns}; its {field} is {got}")
+        raise wrong_type()
     try:
         value = value if isinstance(value, jax.ShapeDtypeStruct) else xp.asarray(value)
     except (TypeError, ValueError):
-        raise TypeError(f"{arg} must return {returns}; its {field} is {got}") from None
+        raise wrong_type() from None
     dtype = np.dtype(value.dtype)
-    real = dtype.kind in "fiu"
-    if (dtype.kind != "b") if boolean else not real:
+    if not (dtype.kind == "b" if boolean else dtype.kind in "fiu"):
         raise TypeError(f"{arg} must return {returns}; its {field} is of dtype {dtype}")
     if value.shape != shape:
         raise ValueError(f"{arg} must return {returns}; its {field} has shape {value.shape}, "
