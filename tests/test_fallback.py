@@ -181,11 +181,13 @@ def test_bad_fallback_options_are_refused():
                        ({"fallback_after_subspace": True}, "need fallback_window"),
                        ({"fallback_window": 3, "fallback_after_subspace": True},
                         "needs subspace_generations"),
-                       ({"fallback_window": 3, "fallback_own_cap": 1}, "fallback_own_cap"),
-                       ({"retry_from_home": "yes"}, "retry_from_home"),
                        ({"retry_pop_size": 12}, "retry_pop_size needs retry_from_home"),
                        ({"retry_from_home": True, "retry_pop_size": 1}, "retry_pop_size")):
         with pytest.raises(ValueError, match=match):
+            make_learner(TASK, CONFIG._replace(**bad), SKILL, SEARCH)
+    for bad, match in (({"fallback_window": 3, "fallback_own_cap": 1}, "fallback_own_cap"),
+                       ({"retry_from_home": "yes"}, "retry_from_home")):  # not a bool
+        with pytest.raises(TypeError, match=match):
             make_learner(TASK, CONFIG._replace(**bad), SKILL, SEARCH)
     retry = CONFIG._replace(retry_from_home=True, retry_pop_size=7)
     no_population = SEARCH._replace(config={"max_generations": SEARCH.max_generations})
