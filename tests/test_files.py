@@ -170,12 +170,14 @@ def skill_cases(root):
              ("task config", meta(setter("task", "n_links", -3))),
              ("format", meta(setter("format", "jaxps-skill-v1"))),
              ("meta list", lambda dst: with_header(src, dst, "meta", lambda t: "[1]")),
-             ("bad key", lambda dst: rewrite(src, dst, lambda k, a: a[:1] if k == "key_data"
-                                            else a)),
-             ("no skill_0", lambda dst: rewrite(src, dst, lambda k, a: None if k == "skill_0"
+             ("bad key", lambda dst: rewrite(src, dst, lambda k, a: a[:1] if k == "state_5"
+                                            else a)),  # the key's data (after ELMState's 5)
+             ("no state_0", lambda dst: rewrite(src, dst, lambda k, a: None if k == "state_0"
                                                else a)),
-             ("skill_2 shape", lambda dst: rewrite(src, dst, lambda k, a: a.T[:3]
-                                                  if k == "skill_2" else a))]
+             ("state_2 shape", lambda dst: rewrite(src, dst, lambda k, a: a.T[:3]
+                                                  if k == "state_2" else a)),
+             ("plan", meta(setter("plan", [{"name": "nope"}]))),
+             ("another plan", meta(setter("plan", [{"name": "nearest"}, {"name": "search"}])))]
     return cases
 
 

@@ -172,7 +172,7 @@ def _sigma_reference(history, sigma_search, min_fraction, rate=0.3):
 def test_sigma0_from_the_uncertainty_matches_a_numpy_reference(rng):
     history = [(rng.normal(size=4), rng.normal(size=4), float(rng.uniform(0.1, 2)),
                 bool(rng.uniform() < 0.7)) for _ in range(8)]
-    stats = Corrections(jnp.float32(0.0), jnp.float32(0.0), jnp.int32(0))
+    stats = Corrections(jnp.float32(0.0), jnp.float32(0.0), jnp.int32(0), jnp.int32(0))
     got = []
     for theta, theta_ps, u, learned in history:
         got.append(float(sigma_from(stats, jnp.float32(u), jnp.float32(0.1), 0.05)))

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxps import validation
+from jaxps.elm import as_task
 from jaxps.skills.base import Skill
 from jaxps.skills.elm import elm_skill
 from jaxps.skills.nearest import nearest_skill
@@ -44,7 +45,8 @@ def tiled_skill(task: Task, cells=(2, 2), base: str = "elm", **base_config) -> S
     Returns:
         Skill ``tiled`` whose state is the base's state stacked to (C, ...).
     """
-    cells = tuple(int(validation.positive_int("cells", c)) for c in np.atleast_1d(cells))
+    cells = tuple(validation.positive_int("cells", c) for c in
+                  (cells if isinstance(cells, (list, tuple)) else np.atleast_1d(cells)))
     if len(cells) != task.task_dim:
         raise ValueError(f"cells needs one count per task dimension ({task.task_dim}), "
                          f"got {cells}")
@@ -58,7 +60,7 @@ def tiled_skill(task: Task, cells=(2, 2), base: str = "elm", **base_config) -> S
 
     def locate(tau):
         """(cell index (), τ̃ (E,)): the cell of τ and τ in the cell stretched to the box."""
-        u = (jnp.asarray(tau, low.dtype) - low) / (high - low)
+        u = (jnp.asarray(as_task(tau), low.dtype) - low) / (high - low)
         idx = jnp.clip(jnp.floor(u * counts), 0, counts - 1).astype(jnp.int32)
         flat = jnp.ravel_multi_index(tuple(idx), cells, mode="clip")
         return flat, low + (u * counts - idx) * (high - low)

@@ -25,33 +25,37 @@ SCALE = 2.0  # σ₀ = SCALE · s · sqrt(u / ū)
 
 
 class Corrections(NamedTuple):
-    """Moving averages over the tasks whose search result PS learned."""
+    """Moving averages over the tasks whose search result PS learned (all finite)."""
 
     residual2: jax.Array  # () EMA of ‖θ* − θ_PS‖² / F
-    uncertainty: jax.Array  # () EMA of the skill's uncertainty u(τ) at those tasks
+    uncertainty: jax.Array  # () EMA of the skill's finite uncertainties u(τ) at those tasks
     count: jax.Array  # () int32, searches averaged so far
+    uncertainty_count: jax.Array  # () int32, of those with a finite u(τ)
 
 
 def sigma_from(stats: Corrections, u_tau, sigma_search, min_fraction: float):
-    """() σ₀ of the module doc."""
+    """() σ₀ of the module doc (u(τ)/ū taken as 1 where either is not known)."""
     ratio = u_tau / jnp.maximum(stats.uncertainty, jnp.finfo(jnp.float32).tiny)
-    sigma = SCALE * jnp.sqrt(stats.residual2) * jnp.sqrt(
-        jnp.where(jnp.isfinite(ratio), ratio, 1.0))
+    known = (stats.uncertainty_count > 0) & jnp.isfinite(ratio)
+    sigma = SCALE * jnp.sqrt(stats.residual2) * jnp.sqrt(jnp.where(known, ratio, 1.0))
     sigma = jnp.clip(sigma, min_fraction * sigma_search, sigma_search)
     return jnp.where((stats.count > 0) & jnp.isfinite(sigma), sigma, sigma_search)
 
 
+def _ema(old, new, first):
+    return jnp.where(first, new, (1 - RATE) * old + RATE * new)
+
+
 def averaged_in(stats: Corrections, theta_opt, theta_ps, u_tau) -> Corrections:
-    """The averages with one more consolidated search (θ* (F,), θ_PS (F,), u(τ) ())."""
+    """The averages with one more consolidated search (θ* (F,), θ_PS (F,), u(τ) ()); an
+    infinite u(τ) (an empty nearest-neighbour memory) says nothing about scale."""
     r2 = jnp.mean((theta_opt - theta_ps) ** 2).astype(stats.residual2.dtype)
     u = jnp.asarray(u_tau, stats.uncertainty.dtype)
-    first = stats.count == 0
-    # an infinite uncertainty (an empty nearest-neighbour memory) says nothing about scale
-    u = jnp.where(jnp.isfinite(u), u, jnp.where(first, jnp.nan, stats.uncertainty))
-    return Corrections(jnp.where(first, r2, (1 - RATE) * stats.residual2 + RATE * r2),
-                       jnp.where(first | jnp.isnan(stats.uncertainty), u,
-                                 (1 - RATE) * stats.uncertainty + RATE * u),
-                       stats.count + 1)
+    finite = jnp.isfinite(u)
+    uncertainty = jnp.where(finite, _ema(stats.uncertainty, jnp.where(finite, u, 0.0),
+                                         stats.uncertainty_count == 0), stats.uncertainty)
+    return Corrections(_ema(stats.residual2, r2, stats.count == 0), uncertainty,
+                       stats.count + 1, stats.uncertainty_count + finite)
 
 
 def uncertainty_sigma0(min_fraction: float = 0.05) -> Stage:
@@ -65,7 +69,7 @@ def uncertainty_sigma0(min_fraction: float = 0.05) -> Stage:
 
     def init(key, parts):
         del key, parts
-        return Corrections(jnp.float32(0.0), jnp.float32(0.0), jnp.int32(0))
+        return Corrections(jnp.float32(0.0), jnp.float32(0.0), jnp.int32(0), jnp.int32(0))
 
     def run(key, job: Job, ctx: TaskContext, state: Corrections):
         del key
