@@ -34,6 +34,25 @@ BASES = {"elm": elm_skill, "nearest": nearest_skill}
 MAX_CELLS = 4096
 
 
+def _checked_cells(task: Task, cells, base: str) -> tuple[int, ...]:
+    """``cells`` (one positive count per task dimension, at most ``MAX_CELLS`` in all) and
+    ``base``, validated."""
+    cells = tuple(validation.positive_int("cells", c) for c in
+                  (cells if isinstance(cells, (list, tuple)) else np.atleast_1d(cells)))
+    if len(cells) != task.task_dim:
+        raise ValueError(f"cells needs one count per task dimension ({task.task_dim}), "
+                         f"got {cells}")
+    validation.positive_int("number of cells", math.prod(cells), maximum=MAX_CELLS)
+    if base not in BASES:
+        raise ValueError(f"base must be one of {sorted(BASES)}, got {base!r}")
+    return cells
+
+
+def _cell(state, c):
+    """Cell ``c``'s sub-skill state of the stacked states."""
+    return jax.tree.map(lambda x: x[c], state)
+
+
 def tiled_skill(task: Task, cells=(2, 2), base: str = "elm", **base_config) -> Skill:
     """One ``base`` skill per cell of a ``cells`` grid over ``task``'s box.
 
@@ -42,18 +61,10 @@ def tiled_skill(task: Task, cells=(2, 2), base: str = "elm", **base_config) -> S
         cells: (E,) cells per task dimension, e.g. (2, 2) for a 2-D task.
         base: "elm" or "nearest"; ``base_config`` goes to its factory.
 
-    Returns:
-        Skill ``tiled`` whose state is the base's state stacked to (C, ...).
+    Returns: Skill ``tiled`` whose state is the base's state stacked to (C, ...).
     """
-    cells = tuple(validation.positive_int("cells", c) for c in
-                  (cells if isinstance(cells, (list, tuple)) else np.atleast_1d(cells)))
-    if len(cells) != task.task_dim:
-        raise ValueError(f"cells needs one count per task dimension ({task.task_dim}), "
-                         f"got {cells}")
+    cells = _checked_cells(task, cells, base)
     n_cells = math.prod(cells)
-    validation.positive_int("number of cells", n_cells, maximum=MAX_CELLS)
-    if base not in BASES:
-        raise ValueError(f"base must be one of {sorted(BASES)}, got {base!r}")
     sub = BASES[base](task, **base_config)
     low, high = jnp.asarray(task.task_low), jnp.asarray(task.task_high)
     counts = jnp.asarray(cells)
@@ -65,31 +76,28 @@ def tiled_skill(task: Task, cells=(2, 2), base: str = "elm", **base_config) -> S
         flat = jnp.ravel_multi_index(tuple(idx), cells, mode="clip")
         return flat, low + (u * counts - idx) * (high - low)
 
-    def cell_state(state, c):
-        return jax.tree.map(lambda x: x[c], state)
-
     def init(key, params):
         return jax.vmap(sub.init, in_axes=(0, None))(jax.random.split(key, n_cells), params)
 
     def predict(state, tau):
         c, local = locate(tau)
-        return sub.predict(cell_state(state, c), local)
+        return sub.predict(_cell(state, c), local)
 
     def update(state, tau, offset, params):
         c, local = locate(tau)
-        new = sub.update(cell_state(state, c), local, offset, params)
+        new = sub.update(_cell(state, c), local, offset, params)
         return jax.tree.map(lambda all_, one: all_.at[c].set(one), state, new)
 
     def uncertainty(state, tau):
         c, local = locate(tau)
-        return sub.uncertainty(cell_state(state, c), local)
+        return sub.uncertainty(_cell(state, c), local)
 
     def complexity(state):
         return jnp.sqrt(jnp.sum(jax.vmap(sub.complexity)(state) ** 2))
 
     def count(state, tau):
         c, local = locate(tau)
-        return sub.count(cell_state(state, c), local)
+        return sub.count(_cell(state, c), local)
 
     config = dict(cells=list(cells), base=base, **sub.config)
     return Skill("tiled", config, sub.default_params, init, predict, update, uncertainty,

@@ -225,22 +225,12 @@ def probe(task: Task) -> Task:
     return task
 
 
-def make_task(
-    name: str,
-    task_low,
-    task_high,
-    theta_home,
-    reward_threshold: float,
-    sigma0: float,
-    reward: Callable | None = None,
-    batch_reward: Callable | None = None,
-    sample_train: Callable | None = None,
-    sample_eval: Callable | None = None,
-    simulate: Callable | None = None,
-    config: dict[str, Any] | None = None,
-    outcome: Callable | None = None,
-    subspace=None,
-) -> Task:
+def make_task(name: str, task_low, task_high, theta_home, reward_threshold: float,
+              sigma0: float, reward: Callable | None = None,
+              batch_reward: Callable | None = None, sample_train: Callable | None = None,
+              sample_eval: Callable | None = None, simulate: Callable | None = None,
+              config: dict[str, Any] | None = None, outcome: Callable | None = None,
+              subspace=None) -> Task:
     """Build a Task from the reward of one θ (or a batched reward).
 
     Args:
@@ -260,37 +250,28 @@ def make_task(
         subspace: optional distinct indices into θ (``Task.subspace``).
 
     Returns:
-        Task whose ``rollout_reward`` checks shapes and maps non-finite rewards to −inf.
-
-    Raises:
-        TypeError, ValueError: a bad argument, or a function whose probe (``probe``: one
-            trace of the reward, one call of each sampler) returns the wrong shape or type.
+        Task whose ``rollout_reward`` checks shapes and maps non-finite rewards to −inf;
+        TypeError/ValueError for a bad argument or a function whose ``probe`` (one trace
+        of the reward, one call of each sampler) returns the wrong shape or type.
     """
+    if not isinstance(name, str) or not name:
+        raise TypeError(f"task name must be a non-empty string, got {name!r}")
     low, high = validation.bounds(f"{name} task bounds", task_low, task_high)
     home = validation.real_array("theta_home", theta_home)
     if home.ndim != 1 or home.size == 0:
         raise ValueError(f"theta_home must be a non-empty 1-D array, got shape {home.shape}")
     threshold = validation.finite_float("reward_threshold", reward_threshold)
     sigma0 = validation.positive_float("sigma0", sigma0)
-    if not isinstance(name, str) or not name:
-        raise TypeError(f"task name must be a non-empty string, got {name!r}")
     if (reward is None) == (batch_reward is None):
         raise ValueError("give exactly one of reward (one θ) and batch_reward (a batch)")
     batched = batch_reward if reward is None else _per_theta(reward, threshold)
     sampler = uniform_box_sampler(low, high)
     return probe(Task(
-        name=name,
-        task_low=jnp.asarray(low, jnp.float32),
-        task_high=jnp.asarray(high, jnp.float32),
-        theta_home=jnp.asarray(home, jnp.float32),
-        sigma0=sigma0,
-        reward_threshold=threshold,
+        name=name, task_low=jnp.asarray(low, jnp.float32),
+        task_high=jnp.asarray(high, jnp.float32), theta_home=jnp.asarray(home, jnp.float32),
+        sigma0=sigma0, reward_threshold=threshold,
         rollout_reward=checked_batch_reward(batched, home.size, low.size),
-        sample_train=sample_train or sampler,
-        sample_eval=sample_eval or sample_train or sampler,
-        simulate=simulate,
-        config=dict(config or {}),
-        outcome=outcome,
+        sample_train=sample_train or sampler, sample_eval=sample_eval or sample_train or sampler,
+        simulate=simulate, config=dict(config or {}), outcome=outcome,
         subspace=None if subspace is None else validation.indices(
-            "subspace", subspace, home.size),
-    ))
+            "subspace", subspace, home.size)))
