@@ -30,7 +30,9 @@ def readme_code(section: str) -> str:
 
 def test_readme_library_example_runs():
     namespace: dict = {}
-    exec(compile(readme_code("As a library"), "README.md", "exec"), namespace)  # noqa: S102
+    code = readme_code("The library in 10 lines")
+    assert len(code.strip().splitlines()) <= 10
+    exec(compile(code, "README.md", "exec"), namespace)  # noqa: S102
     assert namespace["history"].rollouts.shape == (3, 60)
     assert namespace["theta"].shape == (10,)
 
@@ -52,3 +54,16 @@ def test_readme_callback_example_runs_and_learns():
     rollouts = namespace["history"].rollouts
     assert rollouts.shape == (30,)
     assert np.median(rollouts[-10:]) <= 0.1 * np.median(rollouts[:10])
+
+
+def test_readme_own_stage_example_runs_in_a_learner():
+    """The README's stage, written outside jaxps/, runs in a learner and counts its own
+    rollouts (one where PS failed after a solved task)."""
+    namespace: dict = {}
+    exec(compile(readme_code("Your own stage"), "README.md", "exec"), namespace)  # noqa: S102
+    assert namespace["learner"].stage_names == ("ps", "previous", "search")
+    history = namespace["history"]
+    by_stage = np.asarray(history.rollouts_by_stage)
+    np.testing.assert_array_equal(history.rollouts, by_stage.sum(axis=1))
+    assert set(np.unique(by_stage[:, 1])) == {0, 1}
+    np.testing.assert_array_equal(by_stage[:, 2], np.asarray(history.generations) * 10)
