@@ -96,7 +96,7 @@ def save_figures(out: Path, res, summary, alphas, n_tr, shown, n_seeds, scaling)
     for i, (ax, a) in enumerate(zip(axes, alphas, strict=True)):
         xy = np.stack([np.asarray(joint_positions(jnp.asarray(th), lengths))
                        for th in res.repeat_solutions[i, 0]])
-        plot.plot_arm_postures(ax, xy, target=study.SPREAD_TARGET, alpha=0.5)
+        plot.plot_arm_postures(ax, xy, target=study.SPREAD_TARGET, alpha=0.5, legend=i == 0)
         ax.set_title(f"α = {a:g}")
     fig.suptitle(f"Ten optimized postures for one target (seed Fig. 3.6){suffix}")
     fig.tight_layout()

@@ -103,30 +103,50 @@ def plot_heatmap(ax, values, row_labels, col_labels, row_title, col_title, log=F
     return ax
 
 
-def plot_arm_postures(ax, joint_xy, target=None, color="C0", alpha=0.6, label=None):
-    """Planar arm postures: joint_xy (P, n + 1, 2) or (n + 1, 2)."""
+def plot_arm_postures(ax, joint_xy, target=None, color="C0", alpha=0.6, label="posture",
+                      legend=True):
+    """Planar arm postures: joint_xy (P, n + 1, 2) or (n + 1, 2); the target (2,) as a red
+    cross; a legend naming both unless ``legend`` is False."""
     joint_xy = np.asarray(joint_xy)
     if joint_xy.ndim == 2:
         joint_xy = joint_xy[None]
     for i, xy in enumerate(joint_xy):
         ax.plot(xy[:, 0], xy[:, 1], "-o", ms=2, color=color, alpha=alpha,
-                label=label if i == 0 else None)
+                label=(label if len(joint_xy) == 1 else f"{label}s") if i == 0 else None)
     if target is not None:
-        ax.plot(*np.asarray(target), "rx", ms=8, mew=2)
+        ax.plot(*np.asarray(target), "rx", ms=8, mew=2, label="target")
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
+    if legend:
+        ax.legend(fontsize=7)
     return ax
 
 
-def plot_reaching_paths(ax_front, ax_side, paths, targets, bars, success=None):
+def reaching_legend_handles() -> list:
+    """Legend entries of ``plot_reaching_paths``: solved and failed paths, their targets,
+    the grid."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    return [Line2D([], [], color="k", ls="-", lw=1, label="hand path, solved"),
+            Line2D([], [], color="k", ls="--", lw=1, label="hand path, failed"),
+            Line2D([], [], color="C3", marker="o", ls="", ms=4, label="target, solved"),
+            Line2D([], [], color="C1", marker="o", ls="", ms=4, label="target, missed"),
+            Patch(color="saddlebrown", alpha=0.8, label="grid bars")]
+
+
+def plot_reaching_paths(ax_front, ax_side, paths, targets, bars, success=None, legend=True,
+                        title="PS alone, held-out targets (front)"):
     """End-effector paths with the grid (seed Fig. 3.2), in two views.
 
     Args:
         ax_front: Axes for the y-z view (looking at the grid from the robot).
         ax_side: Axes for the x-z view (from the side), or None.
         paths: (P, T, 3) hand positions; targets: (P, 3); bars: (n, 2, 3) box corners.
-        success: optional (P,) bool; failures are drawn dashed.
+        success: optional (P,) bool; failures are drawn dashed, their targets orange.
+        legend: add the legend (``reaching_legend_handles``) right of the last view.
+        title: title of the front view.
     """
     paths, targets, bars = (np.asarray(a) for a in (paths, targets, bars))
     success = np.ones(len(paths), bool) if success is None else np.asarray(success)
@@ -144,7 +164,33 @@ def plot_reaching_paths(ax_front, ax_side, paths, targets, bars, success=None):
         ax.set_ylabel("z [m]")
         ax.set_aspect("equal")
     ax_front.invert_xaxis()  # seen from the robot: +y (left) is on the left
-    ax_front.set_title("PS alone, held-out targets (front)")
+    ax_front.set_title(title)
     if ax_side:
         ax_side.set_title("side")
+    if legend:
+        views[-1][0].legend(handles=reaching_legend_handles(), fontsize=8, loc="upper left",
+                            bbox_to_anchor=(1.04, 1.0), borderaxespad=0.0)
     return ax_front
+
+
+def save_reaching_paths(path, paths, targets, bars, success=None,
+                        title="PS alone, held-out targets (front)"):
+    """Both views of ``plot_reaching_paths`` side by side, each as wide as its data (equal
+    aspect, no blank space), the legend on the right; written to ``path`` (a file name or
+    a binary file object) as PNG.
+
+    Args:
+        path: output file or binary file object.
+        paths: (P, T, 3) hand positions; targets: (P, 3); bars: (n, 2, 3) box corners.
+        success: optional (P,) bool.
+        title: title of the front view.
+    """
+    points = np.concatenate([np.asarray(paths).reshape(-1, 3), np.asarray(targets),
+                             np.asarray(bars).reshape(-1, 3)])
+    span = np.ptp(points, axis=0)  # x, y, z extents
+    fig, (ax1, ax2) = plt.subplots(1, 2, width_ratios=[span[1], span[0]],
+                                   figsize=(4.2 * (span[1] + span[0]) / span[2] + 2.2, 4.6),
+                                   layout="constrained")
+    plot_reaching_paths(ax1, ax2, paths, targets, bars, success, title=title)
+    fig.savefig(path, dpi=120, format="png")
+    plt.close(fig)

@@ -124,6 +124,24 @@ def sample_targets(key, n: int, margin: float) -> jax.Array:
     return centers[which] + jax.random.uniform(k_yz, (n, 2), minval=-half, maxval=half)
 
 
+def policy_dmp(config: ReachingConfig, mj_model=None):
+    """The policy's joint-space DMP: 7 DOF, ``config.n_kernels`` kernels per DOF, linear
+    canonical system, learned goal offsets, ``config.n_steps`` steps of the model's
+    timestep (10 ms). θ (7K + 7,) rolls out from home to home + offsets.
+
+    Args:
+        config: the task's ReachingConfig.
+        mj_model: the loaded model (default: ``load_model()``), for its timestep.
+
+    Returns:
+        A ``jaxps.dmp.DMP``.
+    """
+    mj_model = load_model() if mj_model is None else mj_model
+    return make_dmp(DMPConfig(n_dof=7, n_kernels=config.n_kernels, n_steps=config.n_steps,
+                              duration=config.n_steps * float(mj_model.opt.timestep),
+                              canonical="linear", learn_goal=True))
+
+
 def make_reaching(config: ReachingConfig | None = None, **kwargs) -> Task:
     """Build the reaching task (backend "auto": MuJoCo's C engine on a CPU, MJX on a GPU).
 
@@ -162,9 +180,7 @@ def _build(config: ReachingConfig) -> Task:
                          f"{(CONTACT_FRACTION_WEIGHT / config.n_steps) ** 0.5:.3f} m)")
     mj_model = load_model()
     home = jnp.asarray(HOME, jnp.float32)
-    dmp = make_dmp(DMPConfig(n_dof=7, n_kernels=config.n_kernels, n_steps=config.n_steps,
-                             duration=config.n_steps * float(mj_model.opt.timestep),
-                             canonical="linear", learn_goal=True))
+    dmp = policy_dmp(config, mj_model)
     backend = resolve_backend(config.backend)
     if backend == "mjx":
         import mujoco
@@ -222,11 +238,34 @@ def _build(config: ReachingConfig) -> Task:
                      subspace=range(dmp.num_params - dmp.config.n_dof, dmp.num_params))
 
 
-def render_frame(qpos, target, path=None, width=640, height=480):
-    """Offscreen render of the robot at ``qpos`` (7,) with the target (and hand path).
+def joint_names(mj_model=None) -> list[str]:
+    """Names of the 7 actuated joints, in the order of qpos and of the DMP's DOF."""
+    import mujoco
+
+    mj_model = load_model() if mj_model is None else mj_model
+    return [mujoco.mj_id2name(mj_model, mujoco.mjtObj.mjOBJ_JOINT, j)
+            for j in range(mj_model.njnt)]
+
+
+def _add_path(scene, path) -> None:
+    """Grey spheres along a hand path (T, 3), about 40 of them, into a renderer's scene."""
+    import mujoco
+
+    for p in np.asarray(path)[:: max(1, len(path) // 40)]:
+        if scene.ngeom >= scene.maxgeom:
+            break
+        mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_SPHERE,
+                            np.array([0.008, 0, 0]), p, np.eye(3).ravel(),
+                            np.array([0.1, 0.1, 0.1, 1.0], np.float32))
+        scene.ngeom += 1
+
+
+def render_frames(qpos, target, path=None, width=640, height=480):
+    """Offscreen renders of the robot at each pose of ``qpos`` (N, 7), with the target
+    (3,) and, if given, the hand path (T, 3); one renderer for all N frames.
 
     Returns:
-        (height, width, 3) uint8 image, or None with a printed reason when no OpenGL
+        (N, height, width, 3) uint8 images, or None with a printed reason when no OpenGL
         backend is available (set MUJOCO_GL=egl or osmesa where one is).
     """
     try:
@@ -234,25 +273,32 @@ def render_frame(qpos, target, path=None, width=640, height=480):
 
         mj_model = load_model()
         data = mujoco.MjData(mj_model)
-        data.qpos[:] = np.asarray(qpos)
         mj_model.site_pos[mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_SITE, "target")] = (
             np.asarray(target))
-        mujoco.mj_forward(mj_model, data)
+        frames = []
         with mujoco.Renderer(mj_model, height, width) as renderer:
             cam = mujoco.MjvCamera()
             cam.lookat[:] = (0.3, -0.15, 0.45)  # from the front right, through the grid
             cam.distance, cam.azimuth, cam.elevation = 1.6, 125.0, -20.0
-            renderer.update_scene(data, cam)
-            if path is not None:
-                scene = renderer.scene
-                for p in np.asarray(path)[:: max(1, len(path) // 40)]:
-                    if scene.ngeom >= scene.maxgeom:
-                        break
-                    mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_SPHERE,
-                                        np.array([0.008, 0, 0]), p, np.eye(3).ravel(),
-                                        np.array([0.1, 0.1, 0.1, 1.0], np.float32))
-                    scene.ngeom += 1
-            return renderer.render()
+            for q in np.asarray(qpos):
+                data.qpos[:] = q
+                mujoco.mj_forward(mj_model, data)
+                renderer.update_scene(data, cam)
+                if path is not None:
+                    _add_path(renderer.scene, path)
+                frames.append(renderer.render())
+        return np.stack(frames)
     except Exception as err:  # no GL context on this machine
         print(f"render skipped: no OpenGL backend ({type(err).__name__}: {err})")
         return None
+
+
+def render_frame(qpos, target, path=None, width=640, height=480):
+    """Offscreen render of the robot at ``qpos`` (7,) with the target (and hand path).
+
+    Returns:
+        (height, width, 3) uint8 image, or None with a printed reason when no OpenGL
+        backend is available (set MUJOCO_GL=egl or osmesa where one is).
+    """
+    frames = render_frames(np.asarray(qpos)[None], target, path, width, height)
+    return None if frames is None else frames[0]

@@ -8,7 +8,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jaxps import plot
+from jaxps import io, plot
 from jaxps.tasks import reaching
 
 
@@ -26,11 +26,9 @@ def save_reaching_figures(out: Path, learner, state, batch) -> None:
         thetas, taus)
     targets = np.concatenate([np.full((len(taus), 1), reaching.TARGET_X), np.asarray(taus)], 1)
     bars = reaching.grid_bars(reaching.load_model())
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.5))
-    plot.plot_reaching_paths(ax1, ax2, sims.hand, targets, bars, info.success[:, 0])
-    fig.tight_layout()
-    fig.savefig(Path(out) / "reaching_paths.png", dpi=120)
-    plt.close(fig)
+    io.write_atomically(Path(out) / "reaching_paths.png", lambda f: plot.save_reaching_paths(
+        f, sims.hand, targets, bars, info.success[:, 0]))
     img = reaching.render_frame(sims.qpos[0, -1], targets[0], sims.hand[0])
     if img is not None:
-        plt.imsave(Path(out) / "reaching_frame.png", img)
+        io.write_atomically(Path(out) / "reaching_frame.png",
+                            lambda f: plt.imsave(f, img, format="png"))
