@@ -171,20 +171,31 @@ def basis_matrix(cfg: DMPConfig, with_start: bool = False) -> np.ndarray:
     return basis_at(cfg, np.arange(0 if with_start else 1, cfg.n_steps + 1))
 
 
-def step_matrices(cfg: DMPConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Exact one-step maps (E_ss (2, 2), E_su (2,), E_sd (2,)) for a first-order-hold input.
+def step_matrices(cfg: DMPConfig, fraction: float = 1.0
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact maps over a step (E_ss (2, 2), E_su (2,), E_sd (2,)) for a first-order-hold input.
 
-    s_{k+1} = E_ss s_k + E_su u_k + E_sd (u_{k+1} - u_k) for s = (y, z), u = g + f.
+    s_{k+φ} = E_ss s_k + E_su u_k + E_sd (u_{k+1} - u_k) for s = (y, z), u = g + f linear
+    between steps k and k + 1, and φ = ``fraction`` in [0, 1] of the step (1: the whole
+    step, the map the rollout uses; less: the state between two steps).
     """
-    h, tau = cfg.duration / cfg.n_steps, cfg.duration
+    h, tau = fraction * cfg.duration / cfg.n_steps, cfg.duration
     a, b = cfg.alpha_z, cfg.beta_z
     m = np.array([[0.0, 1.0 / tau], [-a * b / tau, -a / tau]])
     aug = np.zeros((4, 4))
     aug[:2, :2] = m * h
     aug[:2, 2] = np.array([0.0, a * b / tau]) * h
-    aug[2, 3] = 1.0
+    aug[2, 3] = fraction  # the ramp u_{k+1} - u_k over the whole step
     e = scipy.linalg.expm(aug)
     return e[:2, :2], e[:2, 2], e[:2, 3]
+
+
+def split_theta(cfg: DMPConfig, theta):
+    """The parts of θ (F,), NumPy or JAX: weights (K, D) (θ holds the K weights of DOF 0,
+    then those of DOF 1, ...) and the D goal offsets after them (None without
+    ``learn_goal``)."""
+    k, d = cfg.n_kernels, cfg.n_dof
+    return theta[: k * d].reshape(d, k).T, (theta[k * d :] if cfg.learn_goal else None)
 
 
 class TrajectoryMaps(NamedTuple):
@@ -245,9 +256,8 @@ def make_dmp(config: DMPConfig) -> DMP:
         return jnp.asarray(phi_np)
 
     def _split(theta: jax.Array) -> tuple[jax.Array, jax.Array]:
-        weights = theta[: k * d].reshape(d, k).T  # (K, D): DOF-major layout of theta
-        offset = theta[k * d :] if cfg.learn_goal else jnp.zeros((d,), theta.dtype)
-        return weights, offset
+        weights, offset = split_theta(cfg, theta)
+        return weights, jnp.zeros((d,), theta.dtype) if offset is None else offset
 
     def forcing(theta: jax.Array) -> jax.Array:
         weights, _ = _split(theta)

@@ -26,8 +26,9 @@ def numpy_forcing(cfg: DMPConfig, w, t):
     return gate[:, None] * (psi / psi.sum(axis=1, keepdims=True)) @ w.reshape(d, k).T
 
 
-def ode_dmp(cfg: DMPConfig, theta, y0, goal, forcing_fn):
-    """The transformation system solved by solve_ivp (rtol 1e-10) at steps 1..T."""
+def ode_dmp(cfg: DMPConfig, theta, y0, goal, forcing_fn, t_eval=None):
+    """The transformation system solved by solve_ivp (rtol 1e-10) at steps 1..T (or at
+    the times ``t_eval`` [s])."""
     d, k, n = cfg.n_dof, cfg.n_kernels, cfg.n_steps
     theta = np.asarray(theta, np.float64)
     g = np.asarray(goal, np.float64) + (theta[k * d:] if cfg.learn_goal else 0.0)
@@ -39,7 +40,7 @@ def ode_dmp(cfg: DMPConfig, theta, y0, goal, forcing_fn):
         f = forcing_fn(w, t)[0]
         return np.concatenate([z / tau, (a * (b * (g - y) - z) + a * b * f) / tau])
 
-    t_eval = np.arange(1, n + 1) * cfg.duration / n
+    t_eval = np.arange(1, n + 1) * cfg.duration / n if t_eval is None else t_eval
     t_move = max(1, int(round(cfg.move_fraction * n))) * cfg.duration / n
     sol = scipy.integrate.solve_ivp(rhs, (0.0, cfg.duration), np.r_[y0, np.zeros(d)],
                                     t_eval=t_eval, rtol=1e-10, atol=1e-12, method="DOP853",

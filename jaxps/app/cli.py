@@ -85,6 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="one of several processes (hosts): jax.distributed from SLURM or "
                           "JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID; "
                           "process 0 writes")
+    _export_parser(sub)
     return parser
 
 
@@ -121,6 +122,41 @@ def _run(args) -> int:
     return 0
 
 
+# `jaxps export` (jaxps.app.export) ---------------------------------------------------
+
+
+def _real(flag: str, low: float = -1e9, high: float = 1e9, open_low: bool = False):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = float("nan")
+        if not (low < value if open_low else low <= value) or not value <= high:
+            raise argparse.ArgumentTypeError(
+                f"{flag} must be a number in {'(' if open_low else '['}{low:g}, {high:g}], "
+                f"got {text!r}")
+        return value
+
+    return parse
+
+
+def _export_parser(sub) -> None:
+    export = sub.add_parser("export", help="write the joint trajectory of PS(tau)")
+    export.add_argument("skill", help="a skill file (skill.npz)")
+    export.add_argument("--tau", type=_real("--tau"), nargs="+", required=True, metavar="X",
+                        help="the task, E numbers (E = 2: --tau X Y)")
+    export.add_argument("--rate", type=_real("--rate", 0.0, 1e5, open_low=True),
+                        required=True, metavar="HZ", help="samples per second")
+    export.add_argument("--out", type=_out, default=None, metavar="FILE",
+                        help="FILE.csv or FILE.json (default: CSV on stdout)")
+
+
+def _export(args) -> int:
+    from jaxps.app import export
+
+    return export.main(args)
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -134,6 +170,8 @@ def main(argv=None) -> int:
             print(f"{name:16s} {exp.description}")
         return 0
     try:
+        if args.command == "export":
+            return _export(args)
         return _run(args)
     except (ValueError, TypeError) as err:
         if os.environ.get("JAXPS_DEBUG"):

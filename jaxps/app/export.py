@@ -1,0 +1,199 @@
+"""``jaxps export``: the joint trajectory of PS(τ) for a robot controller, as CSV or JSON.
+
+For a DMP task (reaching) the trajectory is the DMP rollout of θ = PS(τ), the desired
+joint positions that the task's servos track, sampled at a fixed rate from t = 0 (home, at
+rest) to the DMP's duration: the exact solution of the system ``jaxps.dmp`` integrates,
+so that at the DMP's own step times it is the rollout. For the planar arm the policy is a
+static posture (no DMP): the export is that one posture at t = 0 with zero velocities.
+
+Units: seconds, radians, radians per second. CSV columns: ``time``, ``pos_<joint>`` for
+every joint, then ``vel_<joint>``; JSON: an object with ``time`` (S,), ``position`` and
+``velocity`` (S, D) and what they belong to (task, τ, rate, joint names).
+"""
+
+from __future__ import annotations
+
+import csv
+import io as _io
+import json
+import sys
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+FORMAT = "jaxps-trajectory-v1"
+SUFFIXES = (".csv", ".json")
+
+
+class JointTrajectory(NamedTuple):
+    """A joint trajectory to hand to a controller.
+
+    Attributes:
+        kind: "dmp" (a movement) or "posture" (one static posture).
+        task: the task family's name.
+        tau: (E,) the task τ.
+        rate: samples per second (None for a posture).
+        joints: (D,) joint names.
+        time: (S,) sample times [s], from 0.
+        position: (S, D) joint positions [rad].
+        velocity: (S, D) joint velocities [rad/s].
+    """
+
+    kind: str
+    task: str
+    tau: tuple[float, ...]
+    rate: float | None
+    joints: tuple[str, ...]
+    time: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+
+
+def sample_times(duration: float, rate: float) -> np.ndarray:
+    """Times k / rate for k = 0, 1, ... up to ``duration`` (included when on the grid), (S,)."""
+    count = int(np.floor(duration * rate * (1 + 1e-12))) + 1
+    return np.arange(count) / rate
+
+
+def sample_rollout(dmp, theta, y0, goal, times) -> tuple[np.ndarray, np.ndarray]:
+    """The DMP rollout of θ at any times: its state after the step before each time,
+    carried the rest of the way by the exact map of the same system (forcing linear
+    between steps, ``jaxps.dmp.step_matrices`` over the fraction of a step).
+
+    Args:
+        dmp: a ``jaxps.dmp.DMP``.
+        theta: (F,) its parameters; y0, goal: (D,) start and goal.
+        times: (S,) sample times [s] in [0, duration].
+
+    Returns:
+        positions (S, D) and velocities (S, D); at a step's end time, the rollout's.
+    """
+    from jaxps import dmp as dmp_lib
+
+    cfg, traj = dmp.config, dmp.rollout(theta, y0, goal)
+    n, tau = cfg.n_steps, cfg.duration
+    weights, offsets = dmp_lib.split_theta(cfg, np.asarray(theta, np.float64))
+    g = np.asarray(goal, np.float64) + (0.0 if offsets is None else offsets)
+    u = g + dmp_lib.basis_matrix(cfg, with_start=True) @ weights  # (T + 1, D) at steps 0..T
+    y = np.concatenate([np.asarray(y0, np.float64)[None], np.asarray(traj.pos, np.float64)])
+    z = np.concatenate([np.zeros((1, cfg.n_dof)), tau * np.asarray(traj.vel, np.float64)])
+    steps = np.clip(np.asarray(times, np.float64) * n / tau, 0.0, n)
+    pos, vel = [], []
+    for t in steps:
+        k = min(int(np.floor(t)), n - 1)
+        e_ss, e_su, e_sd = dmp_lib.step_matrices(cfg, t - k)
+        state = (e_ss @ np.stack([y[k], z[k]]) + np.outer(e_su, u[k])
+                 + np.outer(e_sd, u[k + 1] - u[k]))
+        pos.append(state[0])
+        vel.append(state[1] / tau)
+    return np.asarray(pos), np.asarray(vel)
+
+
+def _check_tau(task, tau) -> np.ndarray:
+    tau = np.asarray(tau, np.float64)
+    if tau.shape != (task.task_dim,) or not np.all(np.isfinite(tau)):
+        raise ValueError(f"--tau needs {task.task_dim} finite numbers for task {task.name}, "
+                         f"got {tau.tolist()}")
+    low, high = np.asarray(task.task_low), np.asarray(task.task_high)
+    if np.any(tau < low) or np.any(tau > high):
+        print(f"jaxps: warning: τ = {tau.tolist()} lies outside the task box "
+              f"[{low.tolist()}, {high.tolist()}]: PS extrapolates", file=sys.stderr)
+    return tau
+
+
+def joint_trajectory(learner, state, tau, rate: float) -> JointTrajectory:
+    """The trajectory of θ = PS(τ): the DMP rollout at ``rate`` Hz, or the posture.
+
+    Args:
+        learner, state: a loaded skill (``jaxps.load_skill``).
+        tau: (E,) task.
+        rate: samples per second (> 0), for a DMP task.
+
+    Returns:
+        JointTrajectory.
+
+    Raises:
+        ValueError: τ of the wrong shape, or a task without joints (e.g. the sine tube).
+    """
+    import jax.numpy as jnp
+
+    task = learner.task
+    tau = _check_tau(task, tau)
+    theta = learner.predict(state, jnp.asarray(tau, jnp.float32))
+    if task.name == "planar-arm":
+        n = task.num_params
+        return JointTrajectory("posture", task.name, tuple(tau.tolist()), None,
+                               tuple(f"joint_{i + 1}" for i in range(n)), np.zeros(1),
+                               np.asarray(theta, np.float64)[None], np.zeros((1, n)))
+    if task.name != "reaching":
+        raise ValueError(f"task {task.name} has no joint trajectory to export (planar-arm "
+                         "and reaching have)")
+    from jaxps.tasks import reaching
+
+    model = reaching.load_model()
+    dmp = reaching.policy_dmp(reaching.ReachingConfig(**task.config), model)
+    home = jnp.asarray(reaching.HOME, jnp.float32)
+    times = sample_times(dmp.config.duration, rate)
+    pos, vel = sample_rollout(dmp, theta, home, home, times)
+    return JointTrajectory("dmp", task.name, tuple(tau.tolist()), float(rate),
+                           tuple(reaching.joint_names(model)), times, pos, vel)
+
+
+def to_csv(traj: JointTrajectory) -> str:
+    """CSV text: a header (time, pos_<joint>..., vel_<joint>...) and one row per sample."""
+    buf = _io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(["time", *(f"pos_{j}" for j in traj.joints),
+                     *(f"vel_{j}" for j in traj.joints)])
+    for row in np.concatenate([traj.time[:, None], traj.position, traj.velocity], axis=1):
+        writer.writerow([f"{x:.9g}" for x in row])
+    return buf.getvalue()
+
+
+def to_json(traj: JointTrajectory) -> str:
+    """JSON text of the trajectory and what it belongs to (format ``FORMAT``)."""
+    note = ("static posture: the policy has no DMP, the posture is the whole trajectory"
+            if traj.kind == "posture" else "DMP rollout of PS(tau), resampled")
+    return json.dumps({
+        "format": FORMAT, "kind": traj.kind, "task": traj.task, "tau": list(traj.tau),
+        "rate_hz": traj.rate, "note": note, "joints": list(traj.joints),
+        "units": {"time": "s", "position": "rad", "velocity": "rad/s"},
+        "time": traj.time.tolist(), "position": traj.position.tolist(),
+        "velocity": traj.velocity.tolist()}, indent=1) + "\n"
+
+
+def write_trajectory(traj: JointTrajectory, out=None) -> Path | None:
+    """Write CSV or JSON by the suffix of ``out``; CSV on stdout without ``out``.
+
+    Returns:
+        The file written, or None for stdout.
+    """
+    from jaxps import io
+
+    if out is None:
+        sys.stdout.write(to_csv(traj))
+        return None
+    out = Path(out)
+    if out.suffix.lower() not in SUFFIXES:
+        raise ValueError(f"--out must end in .csv or .json, got {out.name!r}")
+    text = to_json(traj) if out.suffix.lower() == ".json" else to_csv(traj)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    io.write_atomically(out, lambda f: f.write(text.encode()))
+    return out
+
+
+def main(args) -> int:
+    """``jaxps export SKILL --tau X Y --rate HZ [--out FILE]`` (args from the CLI parser)."""
+    from jaxps import load_skill
+
+    learner, state, _ = load_skill(args.skill)
+    traj = joint_trajectory(learner, state, args.tau, args.rate)
+    out = write_trajectory(traj, args.out)
+    if traj.kind == "posture":
+        print(f"jaxps: {traj.task} holds a static posture (no DMP): exported the one posture "
+              "PS(τ) at t = 0", file=sys.stderr)
+    where = "stdout" if out is None else f"{out} ({out.stat().st_size:,} bytes)"
+    print(f"jaxps: wrote {len(traj.time)} samples of {len(traj.joints)} joints to {where}",
+          file=sys.stderr)
+    return 0
