@@ -85,6 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="one of several processes (hosts): jax.distributed from SLURM or "
                           "JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID; "
                           "process 0 writes")
+    _show_parser(sub)
     _export_parser(sub)
     return parser
 
@@ -122,7 +123,7 @@ def _run(args) -> int:
     return 0
 
 
-# `jaxps export` (jaxps.app.export) ---------------------------------------------------
+# `jaxps show` and `jaxps export` (jaxps.app.show, jaxps.app.export) -------------------
 
 
 def _real(flag: str, low: float = -1e9, high: float = 1e9, open_low: bool = False):
@@ -140,6 +141,17 @@ def _real(flag: str, low: float = -1e9, high: float = 1e9, open_low: bool = Fals
     return parse
 
 
+def _show_parser(sub) -> None:
+    show = sub.add_parser("show", help="animate and plot what a learned skill does")
+    show.add_argument("out", help="folder of a run: reads OUT/skill.npz, writes into OUT")
+    show.add_argument("--tau", type=_real("--tau"), nargs="+", action="extend", default=None,
+                      metavar="X", help="targets, E numbers each (E = 2: --tau X Y [X Y ...])")
+    show.add_argument("--n", type=_positive("--n", 16), default=4,
+                      help="targets spread over the task's held-out targets without --tau")
+    show.add_argument("--format", choices=["gif", "mp4"], default="gif",
+                      help="animation file (mp4 needs ffmpeg)")
+
+
 def _export_parser(sub) -> None:
     export = sub.add_parser("export", help="write the joint trajectory of PS(tau)")
     export.add_argument("skill", help="a skill file (skill.npz)")
@@ -149,6 +161,12 @@ def _export_parser(sub) -> None:
                         required=True, metavar="HZ", help="samples per second")
     export.add_argument("--out", type=_out, default=None, metavar="FILE",
                         help="FILE.csv or FILE.json (default: CSV on stdout)")
+
+
+def _show(args) -> int:
+    from jaxps.app import show
+
+    return show.main(args)
 
 
 def _export(args) -> int:
@@ -170,6 +188,8 @@ def main(argv=None) -> int:
             print(f"{name:16s} {exp.description}")
         return 0
     try:
+        if args.command == "show":
+            return _show(args)
         if args.command == "export":
             return _export(args)
         return _run(args)

@@ -90,15 +90,21 @@ def sample_rollout(dmp, theta, y0, goal, times) -> tuple[np.ndarray, np.ndarray]
     return np.asarray(pos), np.asarray(vel)
 
 
-def _check_tau(task, tau) -> np.ndarray:
+def check_tau(task, tau) -> np.ndarray:
+    """τ as (E,) float64; a warning on stderr where it lies outside the task box.
+
+    Raises:
+        ValueError: not E finite numbers.
+    """
     tau = np.asarray(tau, np.float64)
     if tau.shape != (task.task_dim,) or not np.all(np.isfinite(tau)):
         raise ValueError(f"--tau needs {task.task_dim} finite numbers for task {task.name}, "
                          f"got {tau.tolist()}")
-    low, high = np.asarray(task.task_low), np.asarray(task.task_high)
-    if np.any(tau < low) or np.any(tau > high):
-        print(f"jaxps: warning: τ = {tau.tolist()} lies outside the task box "
-              f"[{low.tolist()}, {high.tolist()}]: PS extrapolates", file=sys.stderr)
+    low, high = np.asarray(task.task_low), np.asarray(task.task_high)  # float32
+    if np.any(tau.astype(low.dtype) < low) or np.any(tau.astype(high.dtype) > high):
+        box = " × ".join(f"[{a:.4g}, {b:.4g}]" for a, b in zip(low, high, strict=True))
+        print(f"jaxps: warning: τ = {tau.tolist()} lies outside the task box {box}: PS "
+              "extrapolates", file=sys.stderr)
     return tau
 
 
@@ -119,7 +125,7 @@ def joint_trajectory(learner, state, tau, rate: float) -> JointTrajectory:
     import jax.numpy as jnp
 
     task = learner.task
-    tau = _check_tau(task, tau)
+    tau = check_tau(task, tau)
     theta = learner.predict(state, jnp.asarray(tau, jnp.float32))
     if task.name == "planar-arm":
         n = task.num_params

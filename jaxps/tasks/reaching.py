@@ -260,9 +260,10 @@ def _add_path(scene, path) -> None:
         scene.ngeom += 1
 
 
-def render_frames(qpos, target, path=None, width=640, height=480):
+def render_frames(qpos, target, path=None, width=640, height=480, distance=1.6):
     """Offscreen renders of the robot at each pose of ``qpos`` (N, 7), with the target
-    (3,) and, if given, the hand path (T, 3); one renderer for all N frames.
+    (3,) and, if given, the hand path (T, 3); one renderer for all N frames, the camera
+    ``distance`` metres from the point it looks at (front right, through the grid).
 
     Returns:
         (N, height, width, 3) uint8 images, or None with a printed reason when no OpenGL
@@ -279,7 +280,7 @@ def render_frames(qpos, target, path=None, width=640, height=480):
         with mujoco.Renderer(mj_model, height, width) as renderer:
             cam = mujoco.MjvCamera()
             cam.lookat[:] = (0.3, -0.15, 0.45)  # from the front right, through the grid
-            cam.distance, cam.azimuth, cam.elevation = 1.6, 125.0, -20.0
+            cam.distance, cam.azimuth, cam.elevation = distance, 125.0, -20.0
             for q in np.asarray(qpos):
                 data.qpos[:] = q
                 mujoco.mj_forward(mj_model, data)

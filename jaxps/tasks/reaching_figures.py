@@ -6,10 +6,31 @@ from __future__ import annotations
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jaxps import io, plot
 from jaxps.tasks import reaching
+
+
+def ps_rollouts(learner, state, taus):
+    """PS alone on targets: θ = PS(τ), the rollouts' traces and their scores.
+
+    Args:
+        learner, state: a reaching learner and one (unbatched) state.
+        taus: (P, 2) targets (y, z).
+
+    Returns:
+        (thetas (P, F), Simulation with fields (P, T, ...), RolloutInfo with fields (P, 1),
+        targets (P, 3) in the plane x = ``reaching.TARGET_X``).
+    """
+    taus = jnp.asarray(taus, jnp.float32)
+    thetas = jax.vmap(lambda t: learner.predict(state, t))(taus)
+    sims = jax.jit(jax.vmap(learner.task.simulate))(thetas)
+    _, info = jax.jit(jax.vmap(lambda th, t: learner.task.rollout_reward(th[None], t)))(
+        thetas, taus)
+    targets = np.concatenate([np.full((len(taus), 1), reaching.TARGET_X), np.asarray(taus)], 1)
+    return thetas, sims, info, targets
 
 
 def save_reaching_figures(out: Path, learner, state, batch) -> None:
@@ -19,12 +40,7 @@ def save_reaching_figures(out: Path, learner, state, batch) -> None:
     import matplotlib.pyplot as plt
 
     first = jax.tree.map(lambda x: x[0], state)
-    taus = batch.eval_taus[0]
-    thetas = jax.vmap(lambda t: learner.predict(first, t))(taus)
-    sims = jax.jit(jax.vmap(learner.task.simulate))(thetas)
-    _, info = jax.jit(jax.vmap(lambda th, t: learner.task.rollout_reward(th[None], t)))(
-        thetas, taus)
-    targets = np.concatenate([np.full((len(taus), 1), reaching.TARGET_X), np.asarray(taus)], 1)
+    _, sims, info, targets = ps_rollouts(learner, first, batch.eval_taus[0])
     bars = reaching.grid_bars(reaching.load_model())
     io.write_atomically(Path(out) / "reaching_paths.png", lambda f: plot.save_reaching_paths(
         f, sims.hand, targets, bars, info.success[:, 0]))
