@@ -49,11 +49,11 @@ def test_targets_from_flags_and_frames(capsys):
 
 def test_show_animates_a_planar_arm_skill(tmp_path, capsys):
     write_skill(tmp_path / "skill.npz", ARM)
-    assert cli.main(["show", str(tmp_path), "--tau", "0.5", "0.2", "0.45", "0.15"]) == 0
+    assert cli.main(["show", str(tmp_path), "--tau", "0.5", "0.2"]) == 0
     printed = capsys.readouterr().out
     assert f"wrote {tmp_path / 'motion.gif'}" in printed and "postures.png" in printed
-    fmt, n_frames, size = _gif(tmp_path / "motion.gif")
-    assert fmt == "GIF" and n_frames > 2 * (show.FRAMES_PER_TARGET - show.HOLD) - 2
+    fmt, n_frames, size = _gif(tmp_path / "motion.gif")  # the held end frames merge into one
+    assert fmt == "GIF" and n_frames == show.FRAMES_PER_TARGET - show.HOLD + 1
     assert size == tuple(round(x * show.DPI) for x in show.ARM_FIGSIZE)
     assert (tmp_path / "motion.gif").stat().st_size < 2e6
     assert Image.open(tmp_path / "postures.png").size[0] > 400
@@ -65,8 +65,8 @@ def test_show_renders_a_reaching_skill(tmp_path, capsys):
     assert paths == [tmp_path / "motion.gif", tmp_path / "paths.png"]
     fmt, n_frames, size = _gif(tmp_path / "motion.gif")
     width, height = show.RENDER_SIZE
-    assert fmt == "GIF" and n_frames > 2 * (show.FRAMES_PER_TARGET - show.HOLD) - 2
-    assert size[0] == width and height < size[1] < height + 40  # frames and a title line
+    assert fmt == "GIF" and n_frames > 2 * (show.FRAMES_PER_TARGET - show.HOLD)
+    assert size == (width, height + show.TITLE_PX)  # a frame and a title line
     assert (tmp_path / "motion.gif").stat().st_size < 2e6
     assert "render skipped" not in capsys.readouterr().out
 

@@ -28,6 +28,7 @@ FPS = 6
 ARM_FIGSIZE = (3.6, 3.6)  # inches at DPI: 288 x 288 pixels
 DPI = 80
 RENDER_SIZE = (320, 240)  # reaching frames, pixels (width, height)
+TITLE_PX = 24  # a line of text above each reaching frame
 CAMERA_DISTANCE = 1.15  # metres: the robot and the grid fill a reaching frame
 CANDIDATES = 64  # held-out targets drawn per target shown, to spread them
 
@@ -95,6 +96,21 @@ def posture_frames(home, thetas, n_frames: int = FRAMES_PER_TARGET, hold: int = 
     return home + weight[None, :, None] * (thetas - home)[:, None, :]
 
 
+def animation_writer(fmt: str):
+    """matplotlib's PillowWriter for "gif", its FFMpegWriter for "mp4", at ``FPS``.
+
+    Raises:
+        ValueError: mp4 without ffmpeg on the PATH, or another format.
+    """
+    from matplotlib import animation
+
+    if fmt not in ("gif", "mp4"):
+        raise ValueError(f"format must be gif or mp4, got {fmt!r}")
+    if fmt == "mp4" and not animation.writers.is_available("ffmpeg"):
+        raise ValueError("--format mp4 needs ffmpeg on the PATH; use --format gif")
+    return animation.PillowWriter(fps=FPS) if fmt == "gif" else animation.FFMpegWriter(fps=FPS)
+
+
 def save_animation(path, fig, draw, n_frames: int, fmt: str = "gif") -> Path:
     """Write the frames ``draw(i)`` of ``fig``, i = 0..n_frames - 1, as a GIF (matplotlib's
     PillowWriter) or an MP4 (ffmpeg), atomically; the figure is laid out once and closed.
@@ -103,17 +119,14 @@ def save_animation(path, fig, draw, n_frames: int, fmt: str = "gif") -> Path:
         ValueError: ``fmt`` is mp4 and ffmpeg is not installed, or an unknown ``fmt``.
     """
     import matplotlib.pyplot as plt
-    from matplotlib import animation
 
     from jaxps import io
 
-    if fmt not in ("gif", "mp4"):
-        raise ValueError(f"format must be gif or mp4, got {fmt!r}")
-    if fmt == "mp4" and not animation.writers.is_available("ffmpeg"):
+    try:
+        writer = animation_writer(fmt)
+    except ValueError:
         plt.close(fig)
-        raise ValueError("--format mp4 needs ffmpeg on the PATH; use --format gif")
-    writer = (animation.PillowWriter(fps=FPS) if fmt == "gif"
-              else animation.FFMpegWriter(fps=FPS))
+        raise
     draw(0)
     fig.canvas.draw()  # lay the figure out once, for all frames
     fig.set_layout_engine("none")
@@ -245,8 +258,8 @@ def show_reaching(out, learner, state, taus, fmt: str = "gif") -> list[Path]:
             return [still]
         frames.append(images)
     width, height = RENDER_SIZE
-    fig = plt.figure(figsize=(width / DPI, height / DPI + 0.3))
-    ax = fig.add_axes((0.0, 0.0, 1.0, height / (height + 0.3 * DPI)))
+    fig = plt.figure(figsize=(width / DPI, (height + TITLE_PX) / DPI))
+    ax = fig.add_axes((0.0, 0.0, 1.0, height / (height + TITLE_PX)))
     ax.set_axis_off()
     image = ax.imshow(frames[0][0])
     title = fig.suptitle("", fontsize=7, y=0.99)
@@ -285,6 +298,7 @@ def show(out, taus=None, n: int = 4, fmt: str = "gif") -> list[Path]:
     if not (out / "skill.npz").is_file():
         raise ValueError(f"no skill file at {out / 'skill.npz'} (jaxps run NAME --out {out} "
                          "writes one)")
+    animation_writer(fmt)  # refuse a format before any work
     learner, state, _ = load_skill(out / "skill.npz")
     shows = {"planar-arm": show_planar_arm, "reaching": show_reaching}
     if learner.task.name not in shows:
