@@ -200,6 +200,7 @@ def main(args) -> int:
         print(f"jaxps: {traj.task} holds a static posture (no DMP): exported the one posture "
               "PS(τ) at t = 0", file=sys.stderr)
     where = "stdout" if out is None else f"{out} ({out.stat().st_size:,} bytes)"
-    print(f"jaxps: wrote {len(traj.time)} samples of {len(traj.joints)} joints to {where}",
-          file=sys.stderr)
+    count = len(traj.time)
+    print(f"jaxps: wrote {count} sample{'s' * (count != 1)} of {len(traj.joints)} joints to "
+          f"{where}", file=sys.stderr)
     return 0
