@@ -1,4 +1,4 @@
-"""Seed Fig. 3.6, 3.7 and Table 3.1: regularization of reward on the 10-DOF planar arm.
+"""The thesis's Fig. 3.6, 3.7 and Table 3.1: regularization of reward on the 10-DOF planar arm.
 
     python benchmarks/planar_arm_regularization.py [--quick] --out results/arm_reg.json \
         [--reward-scaling NAME | --all-scalings]
@@ -13,7 +13,7 @@ prints Table 3.1. All α × seeds cells are one jitted, vmapped call.
 ``--all-scalings`` runs every scaling: the top-level keys and the PNGs are those of
 ``--reward-scaling``; ``scalings[name]`` holds every scaling's tables and statements, and
 a ranking table (the α with the lowest generalization error at N_tr = 8, and which of the
-seed's statements hold) is printed and stored under ``ranking``.
+thesis's statements hold) is printed and stored under ``ranking``.
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def summarize(res, alphas, n_tr, shown) -> dict:
     }
     best = int(np.argmin(gen[:, -1]))
     i3 = int(np.flatnonzero(n_tr == 3)[0]) if np.any(n_tr == 3) else 0
-    statements = {  # the seed's statements, each on the medians; alphas[0] is α = 0
+    statements = {  # the thesis's statements, each on the medians; alphas[0] is α = 0
         "spread_falls": bool(np.all(np.diff(var) < 0)),
         "moderate_helps": bool(gen[best, -1] < gen[0, -1] and wout[best, -1] < wout[0, -1]),
         "strong_biases": bool(opt[-1] > TOLERANCE),
@@ -146,7 +146,7 @@ def run_scaling(args, name: str, n_seeds: int):
     res = study.run_grid(args.seed, n_seeds, study.ALPHAS, config)
     wall = time.perf_counter() - t0
     n_tr = np.arange(1, config.n_train_max + 1)
-    summary = summarize(res, study.ALPHAS, n_tr, n_tr >= 3)  # seed's Fig. 3.7: N_tr = 3..8
+    summary = summarize(res, study.ALPHAS, n_tr, n_tr >= 3)  # the thesis's Fig. 3.7: N_tr = 3..8
     print_table(summary["table"], name)
     print(f"({wall:.1f} s)\n")
     return config, res, summary, wall

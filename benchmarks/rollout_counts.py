@@ -133,7 +133,7 @@ def main(argv=None):
         "task": args.task,
         "n_seeds": n_seeds,
         "n_train_tasks": int(config.n_train_tasks),
-        "pop_size": pops["scratch"],  # the seed's Nλ; per run (ps: both α) below
+        "pop_size": pops["scratch"],  # the thesis's Nλ; per run (ps: both α) below
         "pop_size_by_run": pops,
         "max_generations": int(learner.search.max_generations),
         "wall_s": walls,

@@ -1,4 +1,4 @@
-"""Seed Fig. 3.5: ‖W_out‖ and tube MAE of an OS-ELM trained with random vs closest solutions.
+"""The thesis's Fig. 3.5: ‖W_out‖ and tube MAE of an OS-ELM fed random or closest solutions.
 
     python benchmarks/sine_tube.py [--quick] --out results/sine_tube.json
 

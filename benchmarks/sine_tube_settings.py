@@ -1,11 +1,11 @@
-"""Search the sine tube's open settings for one that meets all of the seed's statements.
+"""Search the sine tube's open settings for one that meets all of the thesis's statements.
 
     python benchmarks/sine_tube_settings.py [--quick] --out X.json
 
-The seed (Sec. 3.3, Fig. 3.5) gives N_H = 300, N_train = 100 and sin(40τ), but not the
+The thesis (Sec. 3.3, Fig. 3.5) gives N_H = 300, N_train = 100 and sin(40τ), but not the
 range of τ nor the scale of the ELM's random projection (W_inp, b ~ U(−s, s) on τ scaled
 to [−1, 1]). For every (τ range, s) of the grid this runs the whole study (2 conditions ×
-4 ω × 4 γ × seeds, one jitted call, float64) and checks the seed's statements on the
+4 ω × 4 γ × seeds, one jitted call, float64) and checks the thesis's statements on the
 medians over seeds:
 
 * S1 ``mae_below_1e-3``: MAE < 1e-3 for γ = 1e-5 … 1e-7, both conditions, every ω;
