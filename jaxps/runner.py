@@ -137,14 +137,27 @@ def to_host(tree):
     return jax.tree.map(one, tree)
 
 
+def learners_per_device(n_real: int, n_devices: int) -> int:
+    """The learners each device holds when ``n_real`` are sharded over ``n_devices``.
+
+    XLA compiles a vmapped loop into float code that depends on the batch size (a batch
+    of 1 drops the vmapped axis altogether), so a device holds the whole batch's shape
+    while the learners are no more than the devices (device 0 runs the single-device
+    program; the others run copies): the results are the single-device run's bit for
+    bit. With more learners than devices each device holds ⌈B / D⌉ ≥ 2.
+    """
+    return n_real if n_real <= n_devices else -(-n_real // n_devices)
+
+
 def shard_batch(batch: Batch, devices) -> tuple[Batch, int]:
-    """Pad the learner axis to a multiple of the device count and shard it over devices.
+    """Pad the learner axis to ``learners_per_device`` × the device count and shard it
+    over devices.
 
     Padding learners are copies of learner 0 (valid inputs, results dropped later).
     Returns (sharded batch, number of real learners).
     """
     n_real = batch.keys.shape[0]
-    n_total = n_real + (-n_real) % len(devices)
+    n_total = learners_per_device(n_real, len(devices)) * len(devices)
     return to_global(pad_learners(batch, n_total), learner_sharding(devices)), n_real
 
 
