@@ -113,3 +113,34 @@ def test_cli_distributed_two_processes_one_writer(tmp_path):
     assert "process 1 of 2 joined" in outs[1][0] and "tasks" not in outs[1][0]
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["n_learners"] == 2 and summary["n_train_tasks"] == 60
+
+
+def test_a_job_that_cannot_start_exits_2_with_one_line(tmp_path):
+    """Process 0 of 2 whose peer never starts, and a malformed coordinator address: each
+    process exits 2 with one line naming the coordinator, within the timeout, and writes
+    nothing."""
+    port = free_port()
+    cases = [(f"127.0.0.1:{port}", f"the coordinator 127.0.0.1:{port}"),
+             ("bogus", "JAX_COORDINATOR_ADDRESS must be host:port, got 'bogus'")]
+    procs = []
+    for address, _ in cases:
+        env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COORDINATOR_ADDRESS": address,
+               "JAX_NUM_PROCESSES": "2", "JAX_PROCESS_ID": "0"}
+        procs.append(subprocess.Popen(
+            [sys.executable, "-m", "jaxps", "run", "planar-arm", "--quick", "--distributed",
+             "--distributed-timeout", "3", "--out", str(tmp_path / "run")], env=env,
+            text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE))
+    errs = []
+    try:
+        for p, (_, needle) in zip(procs, cases, strict=True):
+            _, err = p.communicate(timeout=120)
+            assert p.returncode == 2, err[-3000:]
+            assert err.count("\n") == 1 and needle in err and "Traceback" not in err, err
+            errs.append(err)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.communicate()
+    assert "did not start within 3 s" in errs[0]
+    assert not (tmp_path / "run").exists()

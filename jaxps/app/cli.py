@@ -85,6 +85,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="one of several processes (hosts): jax.distributed from SLURM or "
                           "JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID; "
                           "process 0 writes")
+    run.add_argument("--distributed-timeout", type=_positive("--distributed-timeout", 86_400),
+                     default=60, metavar="SECONDS",
+                     help="with --distributed: exit (status 2) when the job has not started "
+                          "within SECONDS (default 60)")
     return parser
 
 
@@ -103,7 +107,7 @@ def _run(args) -> int:
     if args.distributed:
         from jaxps import distributed
 
-        index, count = distributed.initialize()
+        index, count = distributed.initialize(args.distributed_timeout)
         if index:
             print(f"jaxps: process {index} of {count} joined; process 0 reports", flush=True)
     from jaxps.app import presets as experiments
