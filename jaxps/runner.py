@@ -141,10 +141,10 @@ def learners_per_device(n_real: int, n_devices: int) -> int:
     """The learners each device holds when ``n_real`` are sharded over ``n_devices``.
 
     XLA compiles a vmapped loop into float code that depends on the batch size (a batch
-    of 1 drops the vmapped axis altogether), so a device holds the whole batch's shape
-    while the learners are no more than the devices (device 0 runs the single-device
-    program; the others run copies): the results are the single-device run's bit for
-    bit. With more learners than devices each device holds ⌈B / D⌉ ≥ 2.
+    of 1 drops the vmapped axis altogether), so while the learners are no more than the
+    devices each device holds the whole batch's shape: device 0 runs the real learners
+    in the single-device run's shape, the others run copies of learner 0. With more
+    learners than devices each device holds ⌈B / D⌉ ≥ 2 (README, "Many devices").
     """
     return n_real if n_real <= n_devices else -(-n_real // n_devices)
 
