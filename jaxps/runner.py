@@ -183,7 +183,8 @@ def _batched(fn: Callable, sharding: NamedSharding | None):
     return jax.jit(jax.vmap(fn), out_shardings=sharding)
 
 
-def _concat_history(parts: list[TaskRecord]) -> TaskRecord:
+def concat_tasks(parts: list):
+    """Chunks of per-task results (fields (B, n_i, ...)) joined along the task axis."""
     return jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *parts)
 
 
@@ -245,13 +246,15 @@ def run_batch(
     run_chunk = _batched(learner.run_tasks, sharding)
     t0 = time.perf_counter()
     done, state, parts = _starting_point(learner, batch, start, sharding)
-    first_chunk_s = None
-    t_compile = time.perf_counter()
-    compiled = run_chunk.lower(state, batch.taus[:, :chunk], batch.eval_taus,
-                               batch.params).compile()
-    compile_s = time.perf_counter() - t_compile
-    if progress is not None:
-        progress(f"  compiled a chunk of {chunk} tasks for {n_real} learners in {compile_s:.1f} s")
+    first_chunk_s, compile_s = None, 0.0
+    if done < n_tasks:  # (a resumed run whose tasks are all done compiles nothing)
+        t_compile = time.perf_counter()
+        compiled = run_chunk.lower(state, batch.taus[:, :chunk], batch.eval_taus,
+                                   batch.params).compile()
+        compile_s = time.perf_counter() - t_compile
+        if progress is not None:
+            progress(f"  compiled a chunk of {chunk} tasks for {n_real} learners in "
+                     f"{compile_s:.1f} s")
     while done < n_tasks:
         taus = batch.taus[:, done:done + chunk]
         t_chunk = time.perf_counter()
@@ -269,8 +272,8 @@ def run_batch(
                 f"{time.perf_counter() - t_chunk:6.1f} s | total {time.perf_counter() - t0:6.1f} s"
             )
         if on_chunk is not None:
-            on_chunk(done, _real(state, n_real), _concat_history(parts))
-    history = _concat_history(parts)
+            on_chunk(done, _real(state, n_real), concat_tasks(parts))
+    history = concat_tasks(parts)
     state = _real(state, n_real)
     timing = {"wall_s": time.perf_counter() - t0, "first_chunk_s": first_chunk_s,
               "compile_s": compile_s}
@@ -284,11 +287,37 @@ def run_scratch(learner: Learner, batch: Batch, n_conditions: int, seed: int) ->
     seed's tasks, so each seed's sequence is run once). The keys come from ``seed + 10000``,
     apart from the learners' keys. Returns a SearchResult as NumPy with fields (S, N, ...).
     """
+    taus, params = _seed_rows(batch, n_conditions)
+    result = _batched(_scratch_fn(learner), None)(_reference_keys(seed, taus.shape[0]), taus,
+                                                  params)
+    return jax.tree.map(np.asarray, result)
+
+
+def run_scratch_tasks(learner: Learner, batch: Batch, n_conditions: int, seed: int,
+                      start: int, stop: int) -> SearchResult:
+    """``run_scratch`` on the tasks [start, stop) of every seed: the reference in chunks.
+
+    A chunk's searches draw their keys from ``fold_in(seed's reference key, start)``, so
+    that the chunks of a seed are independent and a chunk is the same whether the run was
+    interrupted or not; every chunk of one size compiles once. Returns a SearchResult as
+    NumPy with fields (S, stop - start, ...).
+    """
+    taus, params = _seed_rows(batch, n_conditions)
+    keys = jax.vmap(lambda k: jax.random.fold_in(k, start))(
+        _reference_keys(seed, taus.shape[0]))
+    result = _batched(_scratch_fn(learner), None)(keys, taus[:, start:stop], params)
+    return jax.tree.map(np.asarray, result)
+
+
+def _seed_rows(batch: Batch, n_conditions: int):
+    """(taus (S, N, E), params (S,)) of each seed's first learner: the conditions of a seed
+    share its tasks, so the reference runs each seed's sequence once."""
     def per_seed(x):
         return x[::n_conditions]
 
-    n_seeds = batch.keys.shape[0] // n_conditions
-    keys = jax.random.split(jax.random.key(seed + 10_000), n_seeds)
-    result = _batched(_scratch_fn(learner), None)(keys, per_seed(batch.taus),
-                                             jax.tree.map(per_seed, batch.params))
-    return jax.tree.map(np.asarray, result)
+    return per_seed(batch.taus), jax.tree.map(per_seed, batch.params)
+
+
+def _reference_keys(seed: int, n_seeds: int) -> jax.Array:
+    """The reference's key of every seed, from ``seed + 10000`` (apart from the learners')."""
+    return jax.random.split(jax.random.key(seed + 10_000), n_seeds)
