@@ -293,3 +293,38 @@ def load_checkpoint(path, learner: Learner, batch, meta: dict):
     record = jax.eval_shape(jax.vmap(learner.step), state, batch.taus[:, 0], batch.eval_taus,
                             batch.params)[1]
     return done, state, _check_history(path, arrays, record, done, learner.config)
+
+
+REFERENCE_FORMAT = "jaxps-reference-v1"
+
+
+def save_reference(path, tasks_done: int, result, identity: dict) -> None:
+    """Atomically write the reference's progress: tasks done and its results so far (a
+    NamedTuple of arrays with fields (S, tasks done, ...)), under its ``identity``."""
+    arrays = {f"result_{f}": np.asarray(v) for f, v in result._asdict().items()}
+    header = {"format": REFERENCE_FORMAT, "tasks_done": int(tasks_done), "identity": identity}
+    write_atomically(path, lambda f: np.savez(f, header=np.asarray(json.dumps(header)), **arrays))
+
+
+def load_reference(path, identity: dict, n_tasks: int) -> tuple[int, dict] | None:
+    """(tasks done, the results' arrays by field) of a reference file written by
+    ``save_reference`` under the same ``identity``; None where there is none, or one of
+    another identity (a cache: the caller runs the reference afresh).
+
+    Raises:
+        ValueError: a damaged file, or arrays that do not fit their header.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return None
+    header, arrays = read_archive(path, "header", "reference file")
+    if header.get("format") != REFERENCE_FORMAT or header.get("identity") != identity:
+        return None
+    done = header.get("tasks_done")
+    fields = {k[len("result_"):]: v for k, v in arrays.items() if k.startswith("result_")}
+    if (isinstance(done, bool) or not isinstance(done, int) or not 0 < done <= n_tasks
+            or not fields or any(v.ndim < 2 or v.shape[1] != done for v in fields.values())
+            or len({v.shape[0] for v in fields.values()}) != 1):
+        raise ValueError(f"{path}: reference file whose arrays do not fit its "
+                         f"{done!r} tasks done")
+    return done, fields
