@@ -100,8 +100,8 @@ def test_quick_main_job_bootstraps(tmp_path):
     for condition in summary["conditions"].values():  # scratch/PS and its interval
         low, high = condition["scratch_over_ps_ci90"]
         assert 1.0 < low <= high  # (the point lies inside here; percentile intervals may not)
-        assert condition["scratch_over_ps"] == pytest.approx(
-            summary["scratch_total_rollouts"] / condition["total_rollouts"])
+        assert condition["scratch_over_ps"] == pytest.approx(  # 4 significant digits
+            summary["scratch_total_rollouts"] / condition["total_rollouts"], rel=1e-3)
     assert "scratch/PS, α = 0.001 (90 % CI)" in proc.stdout
     for name in ("history.npz", "skill.npz", "rollouts.png"):
         assert (out / name).stat().st_size > 0

@@ -66,8 +66,14 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--checkpoint-every", type=_positive("--checkpoint-every", 10**6),
                      default=None, metavar="N",
                      help="tasks per chunk, checkpointed to OUT/checkpoint.npz after each")
-    run.add_argument("--resume", action="store_true",
-                     help="continue from OUT/checkpoint.npz (error if it is missing)")
+    again = run.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true",
+                       help="continue from OUT/checkpoint.npz (error if it is missing)")
+    again.add_argument("--overwrite", action="store_true",
+                       help="replace the run OUT holds (without it a used OUT is refused)")
+    run.add_argument("--no-reference", action="store_true",
+                     help="skip the reference (the search from home on the same tasks); "
+                          "scratch/PS is then unknown")
     run.add_argument("--devices", type=_devices, default=None, metavar="all|N",
                      help="shard the learners over all (or the first N) devices")
     run.add_argument("--backend", default=None, choices=["auto", "mjx", "c"],
@@ -104,6 +110,10 @@ def _flags(message: str) -> str:
 
 
 def _run(args) -> int:
+    from jaxps.app import environment
+
+    environment.check_mujoco_gl()
+    environment.start_jax()
     if args.distributed:
         from jaxps import distributed
 
@@ -121,8 +131,34 @@ def _run(args) -> int:
                             seed=args.seed, progress=not args.quiet,
                             checkpoint_every=args.checkpoint_every, resume=args.resume,
                             devices=args.devices, backend=args.backend,
-                            efficient=args.efficient, distributed=args.distributed)
+                            efficient=args.efficient, distributed=args.distributed,
+                            reference=not args.no_reference, overwrite=args.overwrite)
     return 0
+
+
+def _resume_command(argv) -> str:
+    """The command line that continues this run: its flags, ``--resume`` for
+    ``--overwrite``."""
+    import shlex
+
+    kept = [a for a in argv if a not in ("--resume", "--overwrite")]
+    return "jaxps " + shlex.join([*kept, "--resume"])
+
+
+def _stopped(err, argv, prefix: str, verb: str) -> None:
+    """One line on stderr: why the run stopped, what was kept, how to go on."""
+    hint = f"; {verb} with: {_resume_command(argv)}" if err.resumable else ""
+    print(f"jaxps: {prefix}{err}{hint}", file=sys.stderr)
+
+
+def _release_stdout() -> None:
+    """A stdout that cannot take what is left in its buffer (a closed pipe, a full disk)
+    goes to /dev/null, so that the interpreter's last flush does not fail again."""
+    try:
+        sys.stdout.flush()
+    except (OSError, ValueError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
 
 
 def main(argv=None) -> int:
@@ -138,7 +174,28 @@ def main(argv=None) -> int:
             print(f"{name:16s} {exp.description}")
         return 0
     try:
+        return _guarded(args, sys.argv[1:] if argv is None else list(argv))
+    finally:
+        _release_stdout()
+
+
+def _guarded(args, argv) -> int:
+    """``_run``, every way it can fail turned into one line on stderr and its status."""
+    from jaxps.app.errors import Interrupted, OutputError
+
+    try:
         return _run(args)
+    except Interrupted as err:
+        _stopped(err, argv, "", "continue")
+        return 130
+    except KeyboardInterrupt:  # before the run took the signals over: nothing written
+        print("jaxps: interrupted before the first chunk; nothing written", file=sys.stderr)
+        return 130
+    except OutputError as err:
+        _stopped(err, argv, "error: ", "resume")
+    except OSError as err:  # stdout or stderr outside a run (e.g. `jaxps list > /dev/full`)
+        print(f"jaxps: error: cannot write {err.filename or 'stdout'}: "
+              f"{err.strerror or err}", file=sys.stderr)
     except (ValueError, TypeError) as err:
         if os.environ.get("JAXPS_DEBUG"):
             raise

@@ -26,8 +26,16 @@ def f32(x) -> float:
     return float(str(np.float32(x)))
 
 
-def _median_curve(x: np.ndarray) -> list[float]:
-    return [f32(v) for v in np.median(x, axis=0)]
+def rounded(x, digits: int = 4) -> float | None:
+    """``x`` to ``digits`` significant digits (0.4167, not float32's 0.41666668), for a
+    measured value in JSON; None stays None."""
+    return None if x is None else float(f"{float(x):.{digits}g}")
+
+
+def _median_curve(x: np.ndarray, digits: int | None = None) -> list[float]:
+    """Median over learners per task: exact (counts), or ``rounded`` to ``digits``."""
+    medians = np.median(x, axis=0)
+    return [f32(v) if digits is None else rounded(v, digits) for v in medians]
 
 
 def tail_comparison(rollouts, scratch, n_tail=20) -> dict:
@@ -89,38 +97,59 @@ def ratio_with_interval(numerator, denominator) -> tuple[float, list[float] | No
 
 
 def _conditions(history, alphas, scratch_totals) -> dict:
+    """Per condition (α): totals, scratch/PS with its interval (None without a reference:
+    ``scratch_totals`` None), held-out success and error."""
     rollouts = np.asarray(history.rollouts)
     out = {}
     for a in np.unique(alphas):
         sel = alphas == a  # learner b = seed * C + condition: the rows in seed order
         totals = rollouts[sel].sum(axis=1)
-        ratio, ci = ratio_with_interval(scratch_totals, totals)
+        ratio, ci = (None, None) if scratch_totals is None else ratio_with_interval(
+            scratch_totals, totals)
         out[f"{f32(a):g}"] = {
             "alpha": f32(a),
             "n_learners": int(sel.sum()),
             "total_rollouts": float(np.median(totals)),
-            "scratch_over_ps": ratio,
-            "scratch_over_ps_ci90": ci,
-            "final_eval_success_rate": f32(np.median(history.eval_success_rate[sel, -1])),
-            "final_eval_error": f32(np.median(history.eval_error[sel, -1])),
+            "scratch_over_ps": rounded(ratio),
+            "scratch_over_ps_ci90": None if ci is None else [rounded(c) for c in ci],
+            "final_eval_success_rate": rounded(np.median(history.eval_success_rate[sel, -1])),
+            "final_eval_error": rounded(np.median(history.eval_error[sel, -1])),
         }
     return out
 
 
+def _scratch_fields(scratch, rollouts) -> dict:
+    """The reference's fields of a summary and the tail comparison (None where the run
+    has no reference: ``scratch`` None)."""
+    if scratch is None:
+        n = min(20, rollouts.shape[1])
+        return {"scratch_rollouts_per_task": None, "scratch_success_rate": None,
+                "scratch_total_rollouts": None, "tail_tasks": n,
+                "tail_median_rollouts": float(np.median(rollouts[:, -n:])),
+                "scratch_tail_median_rollouts": None, "tail_ratio_ps_over_scratch": None}
+    n_rollouts = np.asarray(scratch.n_rollouts)
+    tail = tail_comparison(rollouts, n_rollouts)
+    tail["tail_ratio_ps_over_scratch"] = rounded(tail["tail_ratio_ps_over_scratch"])
+    return {"scratch_rollouts_per_task": _median_curve(n_rollouts),
+            "scratch_success_rate": rounded(np.mean(scratch.solved)),
+            "scratch_total_rollouts": float(np.median(n_rollouts.sum(axis=1))), **tail}
+
+
 def summarize(exp_name, learner, params, history, scratch, timing, n_seeds) -> dict:
-    """The summary.json dictionary (fields documented in the README)."""
+    """The summary.json dictionary (fields documented in the README); ``scratch`` None: a
+    run without the reference (its fields and the ratios None). Measured values are
+    ``rounded``: rates, errors and ratios to 4 significant digits, times to 1 ms."""
     rollouts = np.asarray(history.rollouts)  # (B, N)
     alphas = np.asarray(params.alpha)
+    seconds = {k: None if timing.get(k) is None else round(float(timing[k]), 3)
+               for k in ("wall_s", "first_chunk_s", "compile_s", "scratch_wall_s",
+                         "total_wall_s")}
     return {
         "experiment": exp_name,
         "device": device_description(),
         "date": datetime.date.today().isoformat(),
         "jax_version": jax.__version__,
-        "wall_s": timing["wall_s"],
-        "first_chunk_s": timing["first_chunk_s"],
-        "compile_s": timing["compile_s"],
-        "scratch_wall_s": timing.get("scratch_wall_s"),
-        "total_wall_s": timing.get("total_wall_s"),
+        **seconds,
         "n_learners": int(rollouts.shape[0]),
         "n_seeds": int(n_seeds),
         "n_train_tasks": int(rollouts.shape[1]),
@@ -133,15 +162,12 @@ def summarize(exp_name, learner, params, history, scratch, timing, n_seeds) -> d
         "learner_config": learner.config._asdict(),
         "pop_size": int(learner.pop_size),
         "rollouts_per_task": _median_curve(rollouts),
-        "eval_success_rate": _median_curve(history.eval_success_rate),
-        "eval_error": _median_curve(history.eval_error),
-        "final_eval_success_rate": f32(np.median(history.eval_success_rate[:, -1])),
+        "eval_success_rate": _median_curve(history.eval_success_rate, 4),
+        "eval_error": _median_curve(history.eval_error, 4),
+        "final_eval_success_rate": rounded(np.median(history.eval_success_rate[:, -1])),
         "total_rollouts": float(np.median(rollouts.sum(axis=1))),
-        "scratch_rollouts_per_task": _median_curve(np.asarray(scratch.n_rollouts)),
-        "scratch_success_rate": float(np.mean(scratch.solved)),
-        "scratch_total_rollouts": float(np.median(np.asarray(scratch.n_rollouts).sum(axis=1))),
-        **tail_comparison(rollouts, np.asarray(scratch.n_rollouts)),
-        "conditions": _conditions(history, alphas,
+        **_scratch_fields(scratch, rollouts),
+        "conditions": _conditions(history, alphas, None if scratch is None else
                                   np.asarray(scratch.n_rollouts).sum(axis=1)),
     }
 
@@ -151,32 +177,40 @@ def _ratio_rows(summary: dict) -> list[tuple[str, str]]:
     seeds."""
     rows = []
     for name, c in summary["conditions"].items():
-        ci = c["scratch_over_ps_ci90"]
+        ci, ratio = c["scratch_over_ps_ci90"], c["scratch_over_ps"]
         label = f"scratch/PS, α = {name}" + ("" if ci is None else " (90 % CI)")
-        rows.append((label, f"{c['scratch_over_ps']:.1f}" + (
+        rows.append((label, UNKNOWN if ratio is None else f"{ratio:.1f}" + (
             "" if ci is None else f" [{ci[0]:.1f}, {ci[1]:.1f}]")))
     return rows
+
+
+UNKNOWN = "unknown (no reference)"
+
+
+def _number(value, spec: str) -> str:
+    """``value`` in ``spec``, or ``UNKNOWN`` where the run has no reference (None)."""
+    return UNKNOWN if value is None else format(value, spec)
 
 
 def format_summary(summary: dict) -> str:
     """A short table of the headline numbers."""
     r = np.asarray(summary["rollouts_per_task"])
-    s = np.asarray(summary["scratch_rollouts_per_task"])
+    s = summary["scratch_rollouts_per_task"]
     n3 = max(1, len(r) // 3)
     tail = summary["tail_tasks"]
     rows = [
         ("rollouts/task, first third", f"{np.median(r[:n3]):.1f}"),
         ("rollouts/task, last third", f"{np.median(r[-n3:]):.1f}"),
-        ("rollouts/task, scratch", f"{np.median(s):.1f}"),
+        ("rollouts/task, scratch", _number(None if s is None else np.median(s), ".1f")),
         ("total rollouts (median)", f"{summary['total_rollouts']:.0f}"),
-        ("total from home, no PS (median)", f"{summary['scratch_total_rollouts']:.0f}"),
+        ("total from home, no PS (median)", _number(summary["scratch_total_rollouts"], ".0f")),
         (f"last {tail} tasks: median rollouts", f"{summary['tail_median_rollouts']:g} with PS"),
-        ("   against, from home, no PS", f"{summary['scratch_tail_median_rollouts']:g}"),
+        ("   against, from home, no PS", _number(summary["scratch_tail_median_rollouts"], "g")),
         *_ratio_rows(summary),
         ("final held-out success", f"{summary['final_eval_success_rate']:.2f}"),
         ("learners' wall time [s]", f"{summary['wall_s']:.1f}"),
         ("  of which compile [s]", f"{summary['compile_s']:.1f}"),
-        ("reference (no PS) [s]", f"{summary['scratch_wall_s'] or 0:.1f}"),
+        ("reference (no PS) [s]", _number(summary["scratch_wall_s"], ".1f")),
         ("whole command [s]", f"{summary['total_wall_s'] or 0:.1f}"),
     ]
     return "\n".join([f"{'':32s}{'value':>18s}"] + [f"{k:32s}{v:>18s}" for k, v in rows])

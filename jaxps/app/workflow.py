@@ -8,11 +8,17 @@ the experiment's own figures) are written.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import fcntl
+import hashlib
 import json
+import signal
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -20,10 +26,21 @@ import numpy as np
 
 from jaxps import io, plot, validation
 from jaxps.app import report
-from jaxps.bootstrap import config_data, make_params
-from jaxps.distributed import is_writer as distributed_is_writer
+from jaxps.app.errors import Interrupted, OutputError
 from jaxps.app.presets import Experiment, Setting, get_experiment
-from jaxps.runner import make_batch, run_batch, run_scratch, select_devices, tile_params
+from jaxps.app.progress import Progress
+from jaxps.bootstrap import config_data, make_params, part_spec
+from jaxps.distributed import is_writer as distributed_is_writer
+from jaxps.runner import (
+    concat_tasks,
+    make_batch,
+    run_batch,
+    run_scratch,
+    run_scratch_tasks,
+    select_devices,
+    tile_params,
+)
+from jaxps.search import SearchResult
 
 
 def _chunk(exp: Experiment, quick: bool, checkpoint_every: int | None) -> int:
@@ -74,11 +91,62 @@ def _reference(exp: Experiment, quick, backend, batch, seed, timing):
     """The seed's search from home (no warm-start options, its own σ₀) on the batch's
     tasks."""
     t0 = time.perf_counter()
-    reference = _with_backend(exp.setting(quick), backend).build()
-    batch = batch._replace(params=reference_params(reference, exp, batch.params))
+    reference, batch = _reference_parts(exp, quick, backend, batch)
     scratch = run_scratch(reference, batch, len(exp.alphas), seed)
     timing["scratch_wall_s"] = time.perf_counter() - t0
     return scratch
+
+
+def _reference_parts(exp: Experiment, quick, backend, batch):
+    """(the reference's learner, ``batch`` with its params): the seed's search from home
+    (no warm-start options, its own σ₀)."""
+    reference = _with_backend(exp.setting(quick), backend).build()
+    return reference, batch._replace(params=reference_params(reference, exp, batch.params))
+
+
+class Reference(NamedTuple):
+    """How ``jaxps run`` gets its reference, in chunks of tasks.
+
+    Attributes:
+        run: ``run(start, stop)``: the reference on the tasks [start, stop) of every seed,
+            a NamedTuple of NumPy arrays with fields (S, stop - start, ...), among them
+            ``n_rollouts`` and ``solved`` (per task).
+        identity: JSON data, equal for equal results: a run reuses ``OUT/reference.npz``
+            where its identity is this one.
+        result_type: the NamedTuple ``run`` returns (to rebuild a cached result).
+    """
+
+    run: Callable[[int, int], Any]
+    identity: dict
+    result_type: type
+
+
+def make_reference(exp: Experiment, quick, backend, batch, seed: int, chunk: int) -> Reference:
+    """The seed's search from home on the batch's tasks (``_reference_parts``), in chunks
+    of ``chunk`` tasks (``run_scratch_tasks``); its identity hashes the tasks and the
+    search's params and names the task, the search, the seed and the chunk."""
+    reference, ref_batch = _reference_parts(exp, quick, backend, batch)
+    n_conditions = len(exp.alphas)
+
+    def run(start: int, stop: int):
+        return run_scratch_tasks(reference, ref_batch, n_conditions, seed, start, stop)
+
+    per_seed = jax.tree.map(lambda x: np.asarray(x)[::n_conditions],
+                            (ref_batch.taus, ref_batch.params))
+    identity = {"task": {"name": reference.task.name, **reference.task.config},
+                "search": part_spec(reference.search), "seed": int(seed), "chunk": int(chunk),
+                "inputs_sha256": _digest(per_seed)}
+    return Reference(run, json.loads(json.dumps(identity)), SearchResult)
+
+
+def _digest(tree) -> str:
+    """SHA-256 over the shapes, dtypes and bytes of a pytree's arrays."""
+    digest = hashlib.sha256()
+    for leaf in jax.tree.leaves(tree):
+        leaf = np.ascontiguousarray(leaf)
+        digest.update(f"{leaf.shape}{leaf.dtype}".encode())
+        digest.update(leaf.tobytes())
+    return digest.hexdigest()
 
 
 def _params(learner, exp: Experiment):
@@ -94,37 +162,21 @@ def _with_backend(setting: Setting, backend: str | None) -> Setting:
     return dataclasses.replace(setting, task={**setting.task, "backend": backend})
 
 
-def _write_outputs(out: Path, exp: Experiment, quick, learner, state, batch, history, scratch,
-                   summary, say) -> None:
-    """Every file via a unique temporary name and a rename; summary.json last."""
-    io.save_history(out / "history.npz", history, batch.params, scratch.n_rollouts)
-    flags = " --quick" * quick + " --efficient" * summary["efficient"]
-    made_by = (f"jaxps run {exp.name}{flags} (learner 0 of "
-               f"{summary['n_learners']}, {summary['device']}, {summary['date']})")
-    io.save_skill(out / "skill.npz", learner, jax.tree.map(lambda x: x[0], state),
-                  extra={"experiment": exp.name, "quick": bool(quick), "made_by": made_by})
-    io.write_atomically(out / "rollouts.png", lambda f: plot.save_summary_figure(
-        f, history, scratch.n_rollouts, batch.params.alpha, title=exp.name))
-    if exp.figures is not None:
-        exp.figures(out, learner, state, batch)
-    text = json.dumps(summary, indent=2).encode()
-    io.write_atomically(out / "summary.json", lambda f: f.write(text))
-    say(f"  wrote {out}/summary.json, history.npz, skill.npz, rollouts.png")
-
-
 def run_experiment(
     name: str,
     quick: bool = False,
     n_seeds: int | None = None,
     out_dir: str | Path | None = None,
     seed: int = 0,
-    progress: bool = True,
+    progress: bool | Progress = True,
     checkpoint_every: int | None = None,
     resume: bool = False,
     devices=None,
     backend: str | None = None,
     efficient: bool = False,
     distributed: bool = False,
+    reference: bool = True,
+    overwrite: bool = False,
 ) -> dict:
     """Run a named experiment and (if ``out_dir``) write its outputs.
 
@@ -132,9 +184,11 @@ def run_experiment(
         name: a registered experiment (``jaxps list``).
         quick: the small setting.
         n_seeds: seeds (learners = seeds × α); default the experiment's.
-        out_dir: where to write summary.json, history.npz, skill.npz, rollouts.png.
+        out_dir: where to write summary.json, history.npz, skill.npz, rollouts.png and the
+            checkpoints (``checkpoint.npz``, the reference's ``reference.npz``).
         seed: root random seed.
-        progress: print a line per chunk of tasks.
+        progress: True: a progress bar on a terminal, a line per chunk of tasks otherwise;
+            False: silent; or a ``Progress``.
         checkpoint_every: tasks per chunk (a checkpoint in ``out_dir`` after each).
         resume: continue from ``out_dir/checkpoint.npz`` (missing, corrupt or foreign: an
             error, never a silent restart).
@@ -144,53 +198,268 @@ def run_experiment(
             ``efficient_skill``, ``efficient_config`` and ``efficient_search``.
         distributed: one of several processes (after ``jaxps.distributed.initialize``):
             learners sharded over all their devices; process 0 prints and writes.
+        reference: run the reference (the search from home on the same tasks; False: the
+            summary's ratios are None).
+        overwrite: replace a run ``out_dir`` holds (without it, and without ``resume``,
+            such a folder is refused).
 
     Returns:
         The summary dictionary (also written as ``out_dir/summary.json``).
+
+    Raises:
+        Interrupted: SIGINT or SIGTERM; the last finished chunk is on disk.
+        OutputError: an output could not be written; the last checkpoint is intact.
     """
     t_start = time.perf_counter()
     exp = get_experiment(name)
     writer = not distributed or distributed_is_writer()
-    say = print if progress and writer else (lambda *_: None)
     devices = "all" if distributed and devices is None else devices
     setting = _with_backend(exp.setting(quick, efficient), backend)
     n_seeds, chunk = _check_arguments(exp, setting, quick, n_seeds, checkpoint_every, resume,
                                       out_dir, devices)
-    n_learners = n_seeds * len(exp.alphas)
+    if resume and overwrite:
+        raise ValueError("resume and overwrite exclude each other")
     run_id = dict(experiment=name, quick=bool(quick), efficient=bool(efficient),
                   backend=backend, n_seeds=n_seeds, seed=int(seed), chunk=chunk,
-                  n_learners=n_learners, parts=_parts(setting))
+                  n_learners=n_seeds * len(exp.alphas), parts=_parts(setting))
     out = None if out_dir is None else Path(out_dir)
-    with OutputFolder(out, resume, writer) as folder:
+    run = _Run(exp, setting, run_id, devices, _progress_of(progress, writer),
+               _Kept(out, setting.config.n_train_tasks, reference), _StopSignals(), writer)
+    with OutputFolder(out, resume, writer, overwrite) as folder, run.stops:
+        try:
+            return run.execute(folder, resume, reference, t_start)
+        except KeyboardInterrupt:
+            raise run.kept.interrupted() from None
+
+
+def _progress_of(progress, writer: bool) -> Progress:
+    if not writer:
+        return Progress("quiet")
+    return progress if isinstance(progress, Progress) else Progress.for_stream(not progress)
+
+
+def _chunk_postfix(history, chunk: int) -> str:
+    return (f"rollouts/task {np.median(history.rollouts[:, -chunk:]):.1f}, held-out "
+            f"success {np.median(history.eval_success_rate[:, -1]):.2f}")
+
+
+@dataclasses.dataclass
+class _Run:
+    """One ``jaxps run``: its setting and identity, where it reports, what it has kept on
+    disk, its stop signals; ``writer``: this process writes."""
+
+    exp: Experiment
+    setting: Setting
+    run_id: dict
+    devices: Any
+    progress: Progress
+    kept: _Kept
+    stops: _StopSignals
+    writer: bool
+
+    def say(self, text: str) -> None:
+        with _writing("stdout", self.kept):
+            self.progress.say(text)
+
+    def execute(self, folder: OutputFolder, resume: bool, with_reference: bool,
+                t_start: float) -> dict:
+        """The learners (from the checkpoint with ``resume``), the reference, the outputs."""
+        rid, n_tasks = self.run_id, self.setting.config.n_train_tasks
         if resume:
-            complete = folder.check_resume(run_id, setting.config.n_train_tasks)
+            complete = folder.check_resume(rid, n_tasks)
             if complete is not None:
-                say(f"  the run in {out} is complete ({setting.config.n_train_tasks} tasks); "
-                    "nothing to resume")
+                self.say(f"  the run in {folder.out} is complete ({n_tasks} tasks); "
+                         "nothing to resume")
                 return complete
-        learner = setting.build()
-        batch = make_batch(learner, seed, n_seeds, _params(learner, exp))
-        say(f"jaxps run {name}{' --quick' * quick}{' --efficient' * efficient}: {n_learners} "
-            f"learners ({n_seeds} seeds x {len(exp.alphas)} alphas), "
-            f"{setting.config.n_train_tasks} tasks, device {report.device_description()}")
+        learner = self.setting.build()
+        batch = make_batch(learner, rid["seed"], rid["n_seeds"], _params(learner, self.exp))
+        self.say(f"jaxps run {rid['experiment']}{' --quick' * rid['quick']}"
+                 f"{' --efficient' * rid['efficient']}: {rid['n_learners']} learners "
+                 f"({rid['n_seeds']} seeds x {len(self.exp.alphas)} alphas), {n_tasks} tasks, "
+                 f"device {report.device_description()}")
         start = None
         if resume:
-            start = io.load_checkpoint(folder.checkpoint, learner, batch, run_id)
-            say(f"  resuming after task {start[0]} from {folder.checkpoint}")
-        state, history, timing = run_batch(learner, batch, chunk,
-                                           progress=say if progress else None,
-                                           on_chunk=folder.saver(run_id), start=start,
-                                           devices=devices)
-        say("  the seed's search from home on the same tasks (reference) ...")
-        scratch = _reference(exp, quick, backend, batch, seed, timing)
+            start = io.load_checkpoint(folder.checkpoint, learner, batch, rid)
+            self.say(f"  resuming after task {start[0]} from {folder.checkpoint}")
+        state, history, timing = self.learners(folder, learner, batch, start)
+        scratch = None
+        if with_reference:
+            self.say("  the seed's search from home on the same tasks (reference) ...")
+            scratch = self.reference(folder, batch, timing)
         timing["total_wall_s"] = time.perf_counter() - t_start
-        summary = report.summarize(name, learner, batch.params, history, scratch, timing,
-                                   n_seeds)
-        summary.update(quick=bool(quick), efficient=bool(efficient))
-        if out is not None and writer:
-            _write_outputs(out, exp, quick, learner, state, batch, history, scratch, summary, say)
-    say(report.format_summary(summary))
-    return summary
+        summary = report.summarize(rid["experiment"], learner, batch.params, history, scratch,
+                                   timing, rid["n_seeds"])
+        summary.update(quick=rid["quick"], efficient=rid["efficient"])
+        if folder.out is not None and self.writer:
+            _write_outputs(folder.out, self.exp, rid["quick"], learner, state, batch, history,
+                           scratch, summary, self.kept)
+            self.say(f"  wrote {folder.out}/summary.json, history.npz, skill.npz, "
+                     "rollouts.png")
+        self.say(report.format_summary(summary))
+        return summary
+
+    def learners(self, folder: OutputFolder, learner, batch, start):
+        """``run_batch`` with a checkpoint, the progress and a stop check after each chunk."""
+        save, chunk = folder.saver(self.run_id), self.run_id["chunk"]
+        self.kept.learners = 0 if start is None else start[0]
+
+        def on_chunk(done, state, history):
+            if save is not None:
+                with _writing(folder.checkpoint, self.kept):
+                    save(done, state, history)
+                self.kept.learners = done
+            with _writing("stdout", self.kept):
+                update(done, _chunk_postfix(history, chunk))
+            self.stops.check(self.kept)
+
+        lines = self.say if self.progress.mode == "lines" else None
+        with self.progress.bar("learners", batch.taus.shape[1], self.kept.learners) as update:
+            return run_batch(learner, batch, chunk, progress=lines, on_chunk=on_chunk,
+                             start=start, devices=self.devices)
+
+    def reference(self, folder: OutputFolder, batch, timing: dict):
+        """The reference in chunks, continued from ``OUT/reference.npz`` where it holds
+        this reference's (``Reference.identity``), checkpointed there after each chunk."""
+        t0, n_tasks, chunk = time.perf_counter(), batch.taus.shape[1], self.run_id["chunk"]
+        ref = make_reference(self.exp, self.run_id["quick"], self.run_id["backend"], batch,
+                             self.run_id["seed"], chunk)
+        path = None if folder.out is None else folder.out / "reference.npz"
+        done, parts = self._cached_reference(path, ref, n_tasks)
+        self.kept.ref_done = done
+        with self.progress.bar("reference", n_tasks, done) as update:
+            while done < n_tasks:
+                t_chunk = time.perf_counter()
+                parts.append(ref.run(done, done + chunk))
+                done += chunk
+                if path is not None and self.writer:
+                    with _writing(path, self.kept):
+                        io.save_reference(path, done, concat_tasks(parts), ref.identity)
+                    self.kept.ref_done = done
+                median = np.median(parts[-1].n_rollouts)
+                with _writing("stdout", self.kept):
+                    update(done, f"rollouts/task {median:.1f}")
+                    self.progress.chunk_line(
+                        f"  reference {done:4d}/{n_tasks} | median rollouts/task {median:7.1f}"
+                        f" | chunk {time.perf_counter() - t_chunk:6.1f} s | total "
+                        f"{time.perf_counter() - t0:6.1f} s")
+                self.stops.check(self.kept)
+        timing["scratch_wall_s"] = time.perf_counter() - t0
+        return concat_tasks(parts)
+
+    def _cached_reference(self, path, ref: Reference, n_tasks: int) -> tuple[int, list]:
+        """(tasks done, [their results]) from ``path`` if it holds this reference's."""
+        try:
+            cached = None if path is None else io.load_reference(path, ref.identity, n_tasks)
+        except ValueError as err:
+            self.say(f"  {err}; the reference runs afresh")
+            return 0, []
+        if cached is None or set(cached[1]) != set(ref.result_type._fields):
+            return 0, []
+        self.say(f"  the reference's first {cached[0]} tasks from {path}")
+        return cached[0], [ref.result_type(**cached[1])]
+
+
+def _write_outputs(out: Path, exp: Experiment, quick, learner, state, batch, history, scratch,
+                   summary, kept: _Kept) -> None:
+    """Every file via a unique temporary name and a rename; summary.json last."""
+    scratch_rollouts = None if scratch is None else scratch.n_rollouts
+    flags = " --quick" * quick + " --efficient" * summary["efficient"]
+    made_by = (f"jaxps run {exp.name}{flags} (learner 0 of "
+               f"{summary['n_learners']}, {summary['device']}, {summary['date']})")
+    text = json.dumps(summary, indent=2).encode()
+    writes = [
+        (out / "history.npz", lambda: io.save_history(out / "history.npz", history,
+                                                      batch.params, scratch_rollouts)),
+        (out / "skill.npz", lambda: io.save_skill(
+            out / "skill.npz", learner, jax.tree.map(lambda x: x[0], state),
+            extra={"experiment": exp.name, "quick": bool(quick), "made_by": made_by})),
+        (out / "rollouts.png", lambda: io.write_atomically(
+            out / "rollouts.png", lambda f: plot.save_summary_figure(
+                f, history, scratch_rollouts, batch.params.alpha, title=exp.name))),
+        (out, lambda: exp.figures is not None and exp.figures(out, learner, state, batch)),
+        (out / "summary.json", lambda: io.write_atomically(out / "summary.json",
+                                                           lambda f: f.write(text))),
+    ]
+    for path, write in writes:
+        with _writing(path, kept):
+            write()
+
+
+class _Kept:
+    """What a run has on disk: the tasks its learners' checkpoint and its reference's
+    hold (0: none)."""
+
+    def __init__(self, out: Path | None, n_tasks: int, reference: bool):
+        self.out, self.n_tasks, self.reference = out, n_tasks, reference
+        self.learners = self.ref_done = 0
+
+    def describe(self) -> tuple[str, bool]:
+        """(what was kept, whether --resume continues from it)."""
+        n = self.n_tasks
+        if self.out is None or not self.learners:
+            why = "no output folder" if self.out is None else "no chunk had finished"
+            return f"nothing kept ({why})", False
+        if self.learners < n:
+            return f"checkpoint of task {self.learners} of {n} kept", True
+        if not self.reference or self.ref_done == n:
+            return f"checkpoints of all {n} tasks kept", True
+        return (f"the learners' checkpoint of all {n} tasks and the reference's of task "
+                f"{self.ref_done} kept"), True
+
+    def interrupted(self) -> Interrupted:
+        n = self.n_tasks
+        where = (f"after task {self.learners} of {n}" if self.learners < n else
+                 f"in the reference after task {self.ref_done} of {n}")
+        what, resumable = self.describe()
+        return Interrupted(f"interrupted {where} ({what})", resumable)
+
+
+@contextlib.contextmanager
+def _writing(path, kept: _Kept):
+    """Within ``with``: an OSError (writing ``path``) becomes an OutputError naming it and
+    what was kept."""
+    try:
+        yield
+    except OSError as err:
+        what, resumable = kept.describe()
+        raise OutputError(f"cannot write {path}: {err.strerror or err}; {what}",
+                          resumable) from None
+
+
+class _StopSignals:
+    """Within ``with`` (main thread): SIGINT and SIGTERM ask the run to stop after the
+    chunk in flight, its checkpoint written; a second one raises KeyboardInterrupt."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.requested, self._previous = False, {}
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def check(self, kept: _Kept) -> None:
+        """Raise ``kept.interrupted()`` if a stop was asked for (several processes: as
+        process 0 says, so that all stop after the same chunk)."""
+        requested = self.requested
+        if jax.process_count() > 1:
+            from jax.experimental import multihost_utils
+
+            requested = bool(multihost_utils.broadcast_one_to_all(np.int32(requested)))
+        if requested:
+            raise kept.interrupted()
+
+    def __enter__(self) -> _StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
 
 
 class OutputFolder:
@@ -199,11 +468,18 @@ class OutputFolder:
     Entering checks that the folder can be written (before anything compiles) and takes
     ``OUT/.jaxps.lock`` with ``flock``: a second run on the same folder fails at once with a
     ValueError (the lock dies with its process, so a killed run leaves none behind). Of
-    several processes only the writer (process 0) locks and writes.
+    several processes only the writer (process 0) locks and writes. A folder that holds a
+    run (``summary.json`` or ``checkpoint.npz``) is refused unless the run resumes it or
+    ``overwrite`` (which removes that run's results and checkpoint first; the reference's
+    ``reference.npz`` stays, reused where it is this run's).
     """
 
-    def __init__(self, out: Path | None, resume: bool, writer: bool = True):
+    RESULTS = ("summary.json", "checkpoint.npz", "history.npz", "skill.npz", "rollouts.png")
+
+    def __init__(self, out: Path | None, resume: bool, writer: bool = True,
+                 overwrite: bool = False):
         self.out, self.resume, self.writer, self._lock = out, resume, writer, None
+        self.overwrite = overwrite
         self.checkpoint = None if out is None else out / "checkpoint.npz"
 
     def __enter__(self) -> OutputFolder:
@@ -240,10 +516,26 @@ class OutputFolder:
                 self._lock = None
             raise ValueError(f"--out {self.out} cannot be written or locked: "
                              f"{err.strerror or err}") from None
-        for name in ("summary.json", "history.npz", "skill.npz", "rollouts.png",
-                     "checkpoint.npz"):
+        for name in (*self.RESULTS, "reference.npz"):
             if (self.out / name).is_dir():
                 raise ValueError(f"--out {self.out}: {name} is a directory")
+        if not self.resume:
+            self._check_previous()
+
+    def _check_previous(self) -> None:
+        """Refuse a folder that holds a run; with ``overwrite``, remove that run's files."""
+        found = [name for name in self.RESULTS[:2] if (self.out / name).is_file()]
+        if found and not self.overwrite:
+            what = "a finished run" if found[0] == "summary.json" else "an unfinished run"
+            raise ValueError(f"--out {self.out} holds {what} ({found[0]}): continue it with "
+                             "--resume, choose another --out, or replace it with --overwrite")
+        if self.overwrite:
+            try:
+                for name in self.RESULTS:
+                    (self.out / name).unlink(missing_ok=True)
+            except OSError as err:
+                raise ValueError(f"--overwrite: cannot remove {err.filename}: "
+                                 f"{err.strerror or err}") from None
 
     def saver(self, run_id: dict):
         """``on_chunk`` for ``run_batch``: a checkpoint after every chunk (None: no folder)."""
