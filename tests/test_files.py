@@ -85,8 +85,8 @@ def checkpoint_cases(root):
 
     def huge_member(dst):
         rewrite(src, dst, lambda k, a: a)
-        with zipfile.ZipFile(dst, "a") as zf:
-            zf.writestr("state_0.npy", npy_claiming((10**13,)))
+        with zipfile.ZipFile(dst, "a") as zf, pytest.warns(UserWarning, match="Duplicate name"):
+            zf.writestr("state_0.npy", npy_claiming((10**13,)))  # a second member of the name
 
     cases = [(f"tasks_done={v!r}", header_field("tasks_done", v))
              for v in (30, 7, -10, 0, 6, "3", None, 2.5, True, 10**30)]
