@@ -67,3 +67,30 @@ def test_a_summary_pairs_each_condition_with_scratch_seed_by_seed():
 def test_bad_input_is_refused(num, den, kwargs, needle):
     with pytest.raises(ValueError, match=needle):
         ratio_interval(num, den, **kwargs)
+
+
+def test_a_summary_without_reference_is_rounded_and_says_the_ratio_is_unknown():
+    """``--no-reference``: the reference's fields and the ratios are None, the table says
+    "unknown"; measured values carry 4 significant digits (no float32 noise)."""
+    import json
+
+    import jax.numpy as jnp
+    from _tiny import LEARNER
+
+    from jaxps import make_params
+    from jaxps.app.report import format_summary, summarize
+    from jaxps.runner import tile_params
+
+    params = tile_params(make_params(LEARNER, alpha=jnp.array([0.0, 1e-3])), 2)  # 4 learners
+    rate = np.float32(10) * np.float32(1 / 24)  # 0.41666668 in float32
+    history = SimpleNamespace(rollouts=np.full((4, 6), 3), eval_error=np.full((4, 6), 1 / 3),
+                              eval_success_rate=np.full((4, 6), rate, np.float32))
+    summary = summarize("tiny", LEARNER, params, history, None,
+                        {"wall_s": 1.23456, "first_chunk_s": None, "compile_s": 0.5}, 2)
+    assert summary["scratch_total_rollouts"] is None and summary["tail_median_rollouts"] == 3
+    assert all(c["scratch_over_ps"] is None for c in summary["conditions"].values())
+    assert summary["final_eval_success_rate"] == 0.4167 and summary["wall_s"] == 1.235
+    assert summary["eval_error"][0] == 0.3333
+    text = json.dumps(summary) + format_summary(summary)
+    assert "0.41666" not in text and "0.33333" not in text
+    assert "unknown (no reference)" in format_summary(summary)
