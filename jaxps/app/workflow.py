@@ -342,7 +342,7 @@ class _Run:
                         f"  reference {done:4d}/{n_tasks} | median rollouts/task {median:7.1f}"
                         f" | chunk {time.perf_counter() - t_chunk:6.1f} s | total "
                         f"{time.perf_counter() - t0:6.1f} s")
-                self.stops.check(self.kept)
+                self.stops.check(self.kept, collective=False)  # (each process's own)
         timing["scratch_wall_s"] = time.perf_counter() - t0
         return concat_tasks(parts)
 
@@ -440,11 +440,12 @@ class _StopSignals:
             raise KeyboardInterrupt
         self.requested = True
 
-    def check(self, kept: _Kept) -> None:
-        """Raise ``kept.interrupted()`` if a stop was asked for (several processes: as
-        process 0 says, so that all stop after the same chunk)."""
+    def check(self, kept: _Kept, collective: bool = True) -> None:
+        """Raise ``kept.interrupted()`` if a stop was asked for. Several processes, with
+        ``collective`` (every process calls it after the same chunks): as process 0 says,
+        so that all stop after the same chunk."""
         requested = self.requested
-        if jax.process_count() > 1:
+        if collective and jax.process_count() > 1:
             from jax.experimental import multihost_utils
 
             requested = bool(multihost_utils.broadcast_one_to_all(np.int32(requested)))
