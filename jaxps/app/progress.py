@@ -59,7 +59,7 @@ class Progress:
         from tqdm import tqdm
 
         bar = tqdm(total=total, initial=done, desc=label, unit="task", file=self.stream,
-                   dynamic_ncols=True, leave=True)
+                   leave=True)
         self._bar = bar
 
         def update(now: int, postfix: str = "") -> None:
