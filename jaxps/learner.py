@@ -205,10 +205,15 @@ def _sample(task: Task, config: LearnerConfig, key):
 
 def scratch(learner: Learner, key, taus, params: LearnerParams) -> SearchResult:
     """The reference: the learner's search from the home θ, without skill and without
-    regularization, on every task of ``taus`` (N, E). Returns a SearchResult with a
-    leading axis N (its rollouts include no PS check)."""
+    regularization, on every task of ``taus`` (N, E), task i drawing from
+    ``split(key, N)[i]``. Returns a SearchResult with a leading axis N (its rollouts
+    include no PS check)."""
+    return scratch_tasks(learner, jax.random.split(key, taus.shape[0]), taus, params)
+
+
+def scratch_tasks(learner: Learner, keys, taus, params: LearnerParams) -> SearchResult:
+    """``scratch`` with one key per task: keys (N,), taus (N, E)."""
     params = params._replace(alpha=jnp.zeros_like(params.alpha))
-    keys = jax.random.split(key, taus.shape[0])
     home = learner.task.theta_home
     return jax.vmap(lambda k, t: search_task(learner.task, learner.search, k, t, home,
                                              params))(keys, taus)

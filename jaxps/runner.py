@@ -26,6 +26,7 @@ from jaxps.learner import (
     TaskRecord,
     sample_tasks,
     scratch,
+    scratch_tasks,
 )
 from jaxps.search import SearchResult
 
@@ -137,14 +138,27 @@ def to_host(tree):
     return jax.tree.map(one, tree)
 
 
+def learners_per_device(n_real: int, n_devices: int) -> int:
+    """The learners each device holds when ``n_real`` are sharded over ``n_devices``.
+
+    XLA compiles a vmapped loop into float code that depends on the batch size (a batch
+    of 1 drops the vmapped axis altogether), so while the learners are no more than the
+    devices each device holds the whole batch's shape: device 0 runs the real learners
+    in the single-device run's shape, the others run copies of learner 0. With more
+    learners than devices each device holds ⌈B / D⌉ ≥ 2 (README, "Many devices").
+    """
+    return n_real if n_real <= n_devices else -(-n_real // n_devices)
+
+
 def shard_batch(batch: Batch, devices) -> tuple[Batch, int]:
-    """Pad the learner axis to a multiple of the device count and shard it over devices.
+    """Pad the learner axis to ``learners_per_device`` × the device count and shard it
+    over devices.
 
     Padding learners are copies of learner 0 (valid inputs, results dropped later).
     Returns (sharded batch, number of real learners).
     """
     n_real = batch.keys.shape[0]
-    n_total = n_real + (-n_real) % len(devices)
+    n_total = learners_per_device(n_real, len(devices)) * len(devices)
     return to_global(pad_learners(batch, n_total), learner_sharding(devices)), n_real
 
 
@@ -153,14 +167,15 @@ def _real(state: LearnerState, n_real: int) -> LearnerState:
     return jax.tree.map(lambda x: x[:n_real], to_host(state))
 
 
-_SCRATCH: dict[Callable, Callable] = {}
+_SCRATCH: dict[tuple, Callable] = {}
 
 
-def _scratch_fn(learner: Learner) -> Callable:
-    """One ``scratch`` closure per learner (so that its jit is reused across calls)."""
-    if learner.run_tasks not in _SCRATCH:
-        _SCRATCH[learner.run_tasks] = functools.partial(scratch, learner)
-    return _SCRATCH[learner.run_tasks]
+def _scratch_fn(learner: Learner, fn=scratch) -> Callable:
+    """One ``fn`` (``scratch``, ``scratch_tasks``) closure per learner (so that its jit is
+    reused across calls)."""
+    if (learner.run_tasks, fn) not in _SCRATCH:
+        _SCRATCH[learner.run_tasks, fn] = functools.partial(fn, learner)
+    return _SCRATCH[learner.run_tasks, fn]
 
 
 @functools.lru_cache(maxsize=32)
@@ -170,7 +185,8 @@ def _batched(fn: Callable, sharding: NamedSharding | None):
     return jax.jit(jax.vmap(fn), out_shardings=sharding)
 
 
-def _concat_history(parts: list[TaskRecord]) -> TaskRecord:
+def concat_tasks(parts: list):
+    """Chunks of per-task results (fields (B, n_i, ...)) joined along the task axis."""
     return jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *parts)
 
 
@@ -232,13 +248,15 @@ def run_batch(
     run_chunk = _batched(learner.run_tasks, sharding)
     t0 = time.perf_counter()
     done, state, parts = _starting_point(learner, batch, start, sharding)
-    first_chunk_s = None
-    t_compile = time.perf_counter()
-    compiled = run_chunk.lower(state, batch.taus[:, :chunk], batch.eval_taus,
-                               batch.params).compile()
-    compile_s = time.perf_counter() - t_compile
-    if progress is not None:
-        progress(f"  compiled a chunk of {chunk} tasks for {n_real} learners in {compile_s:.1f} s")
+    first_chunk_s, compile_s = None, 0.0
+    if done < n_tasks:  # (a resumed run whose tasks are all done compiles nothing)
+        t_compile = time.perf_counter()
+        compiled = run_chunk.lower(state, batch.taus[:, :chunk], batch.eval_taus,
+                                   batch.params).compile()
+        compile_s = time.perf_counter() - t_compile
+        if progress is not None:
+            progress(f"  compiled a chunk of {chunk} tasks for {n_real} learners in "
+                     f"{compile_s:.1f} s")
     while done < n_tasks:
         taus = batch.taus[:, done:done + chunk]
         t_chunk = time.perf_counter()
@@ -256,8 +274,8 @@ def run_batch(
                 f"{time.perf_counter() - t_chunk:6.1f} s | total {time.perf_counter() - t0:6.1f} s"
             )
         if on_chunk is not None:
-            on_chunk(done, _real(state, n_real), _concat_history(parts))
-    history = _concat_history(parts)
+            on_chunk(done, _real(state, n_real), concat_tasks(parts))
+    history = concat_tasks(parts)
     state = _real(state, n_real)
     timing = {"wall_s": time.perf_counter() - t0, "first_chunk_s": first_chunk_s,
               "compile_s": compile_s}
@@ -271,11 +289,37 @@ def run_scratch(learner: Learner, batch: Batch, n_conditions: int, seed: int) ->
     seed's tasks, so each seed's sequence is run once). The keys come from ``seed + 10000``,
     apart from the learners' keys. Returns a SearchResult as NumPy with fields (S, N, ...).
     """
+    taus, params = _seed_rows(batch, n_conditions)
+    result = _batched(_scratch_fn(learner), None)(_reference_keys(seed, taus.shape[0]), taus,
+                                                  params)
+    return jax.tree.map(np.asarray, result)
+
+
+def run_scratch_tasks(learner: Learner, batch: Batch, n_conditions: int, seed: int,
+                      start: int, stop: int) -> SearchResult:
+    """``run_scratch`` on the tasks [start, stop) of every seed: the reference in chunks.
+
+    Task i of a seed draws from the same key as in ``run_scratch`` (``scratch``'s
+    ``split(seed's reference key, N)[i]``), whatever the chunks; every chunk of one size
+    compiles once. Returns a SearchResult as NumPy with fields (S, stop - start, ...).
+    """
+    taus, params = _seed_rows(batch, n_conditions)
+    n_tasks = taus.shape[1]
+    keys = jax.vmap(lambda k: jax.random.split(k, n_tasks)[start:stop])(
+        _reference_keys(seed, taus.shape[0]))
+    result = _batched(_scratch_fn(learner, scratch_tasks), None)(keys, taus[:, start:stop], params)
+    return jax.tree.map(np.asarray, result)
+
+
+def _seed_rows(batch: Batch, n_conditions: int):
+    """(taus (S, N, E), params (S,)) of each seed's first learner: the conditions of a seed
+    share its tasks, so the reference runs each seed's sequence once."""
     def per_seed(x):
         return x[::n_conditions]
 
-    n_seeds = batch.keys.shape[0] // n_conditions
-    keys = jax.random.split(jax.random.key(seed + 10_000), n_seeds)
-    result = _batched(_scratch_fn(learner), None)(keys, per_seed(batch.taus),
-                                             jax.tree.map(per_seed, batch.params))
-    return jax.tree.map(np.asarray, result)
+    return per_seed(batch.taus), jax.tree.map(per_seed, batch.params)
+
+
+def _reference_keys(seed: int, n_seeds: int) -> jax.Array:
+    """The reference's key of every seed, from ``seed + 10000`` (apart from the learners')."""
+    return jax.random.split(jax.random.key(seed + 10_000), n_seeds)

@@ -8,6 +8,7 @@ import sys
 import numpy as np
 import pytest
 
+import jaxps
 from jaxps import make_batch, make_params
 from jaxps.app import cli, workflow
 from jaxps.app.presets import EFFICIENT, EXPERIMENTS, get_experiment
@@ -32,7 +33,7 @@ def test_presets_are_data_and_quick_is_derived_from_full():
         quick = exp.small()
         assert dataclasses.replace(quick, config=exp.config, seeds=exp.seeds) == exp
         assert quick.config.n_train_tasks < exp.config.n_train_tasks and quick.seeds < exp.seeds
-        assert exp.reference_learner().plan == (__import__("jaxps").stages.THESIS)
+        assert exp.reference_learner().plan == jaxps.stages.THESIS
         assert "sigma0" not in (exp.reference or exp.search)
         if name.endswith("thesis") or name == "planar-arm":
             assert exp.plan == ({"name": "search"},)
@@ -46,7 +47,7 @@ def test_presets_are_data_and_quick_is_derived_from_full():
     assert reaching.build().plan[-1].name == "retry"
 
 
-def test_the_reference_searches_with_its_own_sigma0(monkeypatch):
+def test_the_reference_searches_with_its_own_sigma0():
     """A preset may set its learners' σ₀ (reaching: 0.07); ``jaxps run``'s reference, the
     thesis's search from home, keeps its own (the task's)."""
     planar = get_experiment("planar-arm-efficient").small()
@@ -54,14 +55,13 @@ def test_the_reference_searches_with_its_own_sigma0(monkeypatch):
     learner = exp.build()  # 2 alphas: 3 seeds x 2 = 6 learners
     batch = make_batch(learner, 0, 3, workflow._params(learner, exp))
     np.testing.assert_allclose(batch.params.search.sigma0, np.full(6, 0.05))
-    seen = {}
-    monkeypatch.setattr(workflow, "run_scratch",
-                        lambda ref, b, n_conditions, seed: seen.update(params=b.params))
-    workflow._reference(exp, batch, 0, {})
+    reference, ref_batch = workflow._reference_parts(exp, batch)
     own = float(make_params(exp.reference_learner()).search.sigma0)
     assert own == pytest.approx(learner.task.sigma0) != pytest.approx(0.05)
-    np.testing.assert_allclose(seen["params"].search.sigma0, np.full(6, own))
-    np.testing.assert_array_equal(seen["params"].alpha, batch.params.alpha)  # the learners'
+    assert reference.plan == jaxps.stages.THESIS and reference.search.pop_size == 10
+    np.testing.assert_allclose(ref_batch.params.search.sigma0, np.full(6, own))
+    np.testing.assert_array_equal(ref_batch.params.alpha, batch.params.alpha)  # the learners'
+    np.testing.assert_array_equal(ref_batch.taus, batch.taus)
 
 
 @pytest.mark.parametrize("args,needle", [
@@ -98,9 +98,15 @@ def test_quick_main_job_bootstraps(tmp_path):
     for condition in summary["conditions"].values():  # scratch/PS and its interval
         low, high = condition["scratch_over_ps_ci90"]
         assert 1.0 < low <= high  # (the point lies inside here; percentile intervals may not)
-        assert condition["scratch_over_ps"] == pytest.approx(
-            summary["scratch_total_rollouts"] / condition["total_rollouts"])
-    assert "scratch/PS, α = 0.001 (90 % CI)" in proc.stdout
+        assert condition["scratch_over_ps"] == pytest.approx(  # 4 significant digits
+            summary["scratch_total_rollouts"] / condition["total_rollouts"], rel=1e-3)
+    assert "from home / with PS, α = 0.001 (90 % CI)" in proc.stdout
+    # the verdict line, last: the saving of the last condition and what PS alone solves
+    last = list(summary["conditions"].values())[-1]
+    verdict = proc.stdout.strip().splitlines()[-1]
+    assert verdict.startswith("verdict (α = 0.001): bootstrapping used ")
+    assert f"({last['scratch_over_ps']:.1f}× fewer; 90 % CI " in verdict
+    assert f"PS alone solves {100 * last['final_eval_success_rate']:.0f} % of held-out" in verdict
     for name in ("history.npz", "skill.npz", "rollouts.png"):
         assert (out / name).stat().st_size > 0
 
