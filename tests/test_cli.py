@@ -8,7 +8,6 @@ import sys
 import numpy as np
 import pytest
 
-import jaxps
 from jaxps import make_batch, make_params
 from jaxps.app import cli, workflow
 from jaxps.app.presets import EFFICIENT, EXPERIMENTS, get_experiment
@@ -33,7 +32,7 @@ def test_presets_are_data_and_quick_is_derived_from_full():
         quick = exp.small()
         assert dataclasses.replace(quick, config=exp.config, seeds=exp.seeds) == exp
         assert quick.config.n_train_tasks < exp.config.n_train_tasks and quick.seeds < exp.seeds
-        assert exp.reference_learner().plan == jaxps.stages.THESIS
+        assert [st.name for st in exp.reference_learner().plan] == ["search"]
         assert "sigma0" not in (exp.reference or exp.search)
         if name.endswith("thesis") or name == "planar-arm":
             assert exp.plan == ({"name": "search"},)
@@ -58,7 +57,7 @@ def test_the_reference_searches_with_its_own_sigma0():
     reference, ref_batch = workflow._reference_parts(exp, batch)
     own = float(make_params(exp.reference_learner()).search.sigma0)
     assert own == pytest.approx(learner.task.sigma0) != pytest.approx(0.05)
-    assert reference.plan == jaxps.stages.THESIS and reference.search.pop_size == 10
+    assert [st.name for st in reference.plan] == ["search"] and reference.search.pop_size == 10
     np.testing.assert_allclose(ref_batch.params.search.sigma0, np.full(6, own))
     np.testing.assert_array_equal(ref_batch.params.alpha, batch.params.alpha)  # the learners'
     np.testing.assert_array_equal(ref_batch.taus, batch.taus)

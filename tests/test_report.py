@@ -84,7 +84,9 @@ def test_a_summary_without_reference_is_rounded_and_says_the_ratio_is_unknown():
     params = tile_params(make_params(LEARNER, alpha=jnp.array([0.0, 1e-3])), 2)  # 4 learners
     rate = np.float32(10) * np.float32(1 / 24)  # 0.41666668 in float32
     history = SimpleNamespace(rollouts=np.full((4, 6), 3), eval_error=np.full((4, 6), 1 / 3),
-                              eval_success_rate=np.full((4, 6), rate, np.float32))
+                              eval_success_rate=np.full((4, 6), rate, np.float32),
+                              rollouts_by_stage=np.stack([np.ones((4, 6)), np.full((4, 6), 2)],
+                                                         axis=-1))
     summary = summarize("tiny", LEARNER, params, history, None,
                         {"wall_s": 1.23456, "first_chunk_s": None, "compile_s": 0.5}, 2)
     assert summary["scratch_total_rollouts"] is None and summary["tail_median_rollouts"] == 3
@@ -94,3 +96,7 @@ def test_a_summary_without_reference_is_rounded_and_says_the_ratio_is_unknown():
     text = json.dumps(summary) + format_summary(summary)
     assert "0.41666" not in text and "0.33333" not in text
     assert "unknown (no reference)" in format_summary(summary)
+    assert summary["rollouts_by_stage"] == {"ps": 6.0, "search": 12.0}
+    assert format_summary(summary).splitlines()[-1] == (
+        "verdict (α = 0.001): PS alone solves 42 % of held-out targets; no reference, the "
+        "saving is unknown")

@@ -236,5 +236,5 @@ def format_summary(summary: dict) -> str:
         ("reference [s]", _number(summary["scratch_wall_s"], ".1f")),
         ("whole command [s]", f"{summary['total_wall_s'] or 0:.1f}"),
     ]
-    lines = [f"{'(medians over learners)':34s}{'value':>20s}"]
-    return "\n".join(lines + [f"{k:34s}{v:>20s}" for k, v in rows] + [verdict(summary)])
+    lines = [f"{'(medians over learners)':42s}{'value':>20s}"]
+    return "\n".join(lines + [f"{k:42s}{v:>20s}" for k, v in rows] + [verdict(summary)])
