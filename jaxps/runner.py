@@ -201,15 +201,11 @@ def _starting_point(learner: Learner, batch: Batch, start, sharding):
     return done, state, [] if history is None else [history]
 
 
-def run_batch(
-    learner: Learner,
-    batch: Batch,
-    chunk_size: int | None = None,
-    progress: Callable[[str], None] | None = print,
-    on_chunk: Callable[[int, LearnerState, TaskRecord], None] | None = None,
-    start: tuple[int, LearnerState, TaskRecord | None] | None = None,
-    devices=None,
-) -> tuple[LearnerState, TaskRecord, dict]:
+def run_batch(learner: Learner, batch: Batch, chunk_size: int | None = None,
+              progress: Callable[[str], None] | None = print,
+              on_chunk: Callable[[int, LearnerState, TaskRecord], None] | None = None,
+              start: tuple[int, LearnerState, TaskRecord | None] | None = None,
+              devices=None) -> tuple[LearnerState, TaskRecord, dict]:
     """Run all learners of ``batch`` over their tasks.
 
     Args:
@@ -220,13 +216,10 @@ def run_batch(
         on_chunk: called after every chunk with (tasks done, state, history so far),
             e.g. to write a checkpoint.
         start: (tasks done, state, history) to resume from, as ``on_chunk`` received them.
-        devices: None (default device), ``"all"``, an int N or a list: the learner axis is
-            padded to a multiple of the device count and sharded over them
-            (``jax.sharding``); results are returned for the real learners only. With
-            several processes (``jax.distributed``) "all" spans every host's devices; every
-            process then calls this with the same batch (and ``on_chunk`` set on all or
-            on none: gathering the state for it is a collective) and gets the whole
-            results.
+        devices: None (default device), ``"all"``, an int N or a list: the learners are
+            sharded over them (``shard_batch``), results are the real learners'. With
+            several processes "all" spans every host's devices; every process calls this
+            with the same batch (and ``on_chunk`` on all or none) and gets the results.
 
     Returns:
         (final state, history with fields (B, N, ...) as NumPy, timing dict with
@@ -237,49 +230,62 @@ def run_batch(
     chunk = n_tasks if chunk_size is None else validation.positive_int("chunk_size", chunk_size)
     if n_tasks % chunk:
         raise ValueError(f"chunk_size must divide the {n_tasks} training tasks, got {chunk_size}")
-    n_real = batch.keys.shape[0]
-    sharding = None
-    if devices is not None:
-        chosen = select_devices(devices)
-        batch, n_real = shard_batch(batch, chosen)
-        sharding = learner_sharding(chosen)
-    # Fixed output shardings keep every chunk's inputs laid out like the first one's, so
-    # the chunk compiled ahead of time (to time the compile) runs for all chunks.
-    run_chunk = _batched(learner.run_tasks, sharding)
+    batch, n_real, sharding = _placed(batch, devices)
     t0 = time.perf_counter()
     done, state, parts = _starting_point(learner, batch, start, sharding)
-    first_chunk_s, compile_s = None, 0.0
-    if done < n_tasks:  # (a resumed run whose tasks are all done compiles nothing)
-        t_compile = time.perf_counter()
-        compiled = run_chunk.lower(state, batch.taus[:, :chunk], batch.eval_taus,
-                                   batch.params).compile()
-        compile_s = time.perf_counter() - t_compile
-        if progress is not None:
-            progress(f"  compiled a chunk of {chunk} tasks for {n_real} learners in "
-                     f"{compile_s:.1f} s")
+    compiled, compile_s = _compiled_chunk(learner, batch, state, chunk, sharding, done, progress,
+                                          n_real)
+    first_chunk_s = None
     while done < n_tasks:
-        taus = batch.taus[:, done:done + chunk]
         t_chunk = time.perf_counter()
-        state, record = compiled(state, taus, batch.eval_taus, batch.params)
-        record = jax.tree.map(lambda x: np.asarray(x)[:n_real], to_host(record))
-        if first_chunk_s is None:
-            first_chunk_s = time.perf_counter() - t0
-        parts.append(record)
+        state, record = compiled(state, batch.taus[:, done:done + chunk], batch.eval_taus,
+                                 batch.params)
+        parts.append(jax.tree.map(lambda x: np.asarray(x)[:n_real], to_host(record)))
+        first_chunk_s = first_chunk_s or time.perf_counter() - t0
         done += chunk
         if progress is not None:
-            progress(
-                f"  tasks {done:4d}/{n_tasks} | median rollouts/task "
-                f"{np.median(record.rollouts):7.1f} | held-out success "
-                f"{np.median(record.eval_success_rate[:, -1]):.2f} | chunk "
-                f"{time.perf_counter() - t_chunk:6.1f} s | total {time.perf_counter() - t0:6.1f} s"
-            )
+            progress(_chunk_line(parts[-1], done, n_tasks, t_chunk, t0))
         if on_chunk is not None:
             on_chunk(done, _real(state, n_real), concat_tasks(parts))
-    history = concat_tasks(parts)
-    state = _real(state, n_real)
     timing = {"wall_s": time.perf_counter() - t0, "first_chunk_s": first_chunk_s,
               "compile_s": compile_s}
-    return state, history, timing
+    return _real(state, n_real), concat_tasks(parts), timing
+
+
+def _placed(batch: Batch, devices):
+    """(the batch, sharded over ``devices`` where given; its real learners; the sharding or
+    None)."""
+    if devices is None:
+        return batch, batch.keys.shape[0], None
+    chosen = select_devices(devices)
+    batch, n_real = shard_batch(batch, chosen)
+    return batch, n_real, learner_sharding(chosen)
+
+
+def _compiled_chunk(learner, batch, state, chunk, sharding, done, progress, n_real):
+    """(the chunk's compiled ``run_tasks``, its compile time): fixed output shardings keep
+    every chunk's inputs laid out like the first one's, so the chunk compiled ahead of
+    time (to time the compile) runs for all chunks; a resumed run whose tasks are all done
+    compiles nothing."""
+    if done >= batch.taus.shape[1]:
+        return None, 0.0
+    t_compile = time.perf_counter()
+    compiled = _batched(learner.run_tasks, sharding).lower(
+        state, batch.taus[:, :chunk], batch.eval_taus, batch.params).compile()
+    compile_s = time.perf_counter() - t_compile
+    if progress is not None:
+        progress(f"  compiled a chunk of {chunk} tasks for {n_real} learners in "
+                 f"{compile_s:.1f} s")
+    return compiled, compile_s
+
+
+def _chunk_line(record, done, n_tasks, t_chunk, t0) -> str:
+    """The progress line after a chunk."""
+    now = time.perf_counter()
+    return (f"  tasks {done:4d}/{n_tasks} | median rollouts/task "
+            f"{np.median(record.rollouts):7.1f} | held-out success "
+            f"{np.median(record.eval_success_rate[:, -1]):.2f} | chunk "
+            f"{now - t_chunk:6.1f} s | total {now - t0:6.1f} s")
 
 
 def run_scratch(learner: Learner, batch: Batch, n_conditions: int, seed: int) -> SearchResult:

@@ -92,7 +92,7 @@ class Experiment:
 
 
 def _reaching_figures(out, learner, state, batch) -> None:
-    from jaxps.tasks.reaching_figures import save_reaching_figures
+    from jaxps.app.reaching_figures import save_reaching_figures
 
     save_reaching_figures(out, learner, state, batch)
 

@@ -237,8 +237,8 @@ def show_reaching(out, learner, state, taus, fmt: str = "gif") -> list[Path]:
     import matplotlib.pyplot as plt
 
     from jaxps import io, plot
+    from jaxps.app.reaching_figures import ps_rollouts
     from jaxps.tasks import reaching
-    from jaxps.tasks.reaching_figures import ps_rollouts
 
     _, sims, info, targets = ps_rollouts(learner, state, taus)
     errors, success = np.asarray(info.error[:, 0]), np.asarray(info.success[:, 0])

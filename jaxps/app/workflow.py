@@ -145,22 +145,12 @@ def _with_backend(exp: Experiment, backend: str | None) -> Experiment:
     return exp.with_task(backend=backend)
 
 
-def run_experiment(
-    name: str,
-    quick: bool = False,
-    n_seeds: int | None = None,
-    out_dir: str | Path | None = None,
-    seed: int = 0,
-    progress: bool | Progress = True,
-    checkpoint_every: int | None = None,
-    resume: bool = False,
-    devices=None,
-    backend: str | None = None,
-    efficient: bool = False,
-    distributed: bool = False,
-    reference: bool = True,
-    overwrite: bool = False,
-) -> dict:
+def run_experiment(name: str, quick: bool = False, n_seeds: int | None = None,
+                   out_dir: str | Path | None = None, seed: int = 0,
+                   progress: bool | Progress = True, checkpoint_every: int | None = None,
+                   resume: bool = False, devices=None, backend: str | None = None,
+                   efficient: bool = False, distributed: bool = False,
+                   reference: bool = True, overwrite: bool = False) -> dict:
     """Run a named experiment and (if ``out_dir``) write its outputs.
 
     Args:
@@ -173,20 +163,17 @@ def run_experiment(
         progress: True: a progress bar on a terminal, a line per chunk of tasks otherwise;
             False: silent; or a ``Progress``.
         checkpoint_every: tasks per chunk (a checkpoint in ``out_dir`` after each).
-        resume: continue from ``out_dir/checkpoint.npz`` (missing, corrupt or foreign: an
-            error, never a silent restart).
+        resume: continue from ``out_dir/checkpoint.npz`` (missing, corrupt, foreign: error).
         devices: None, "all" or N: shard the learners over devices (``run_batch``).
         backend: simulator of a MuJoCo task ("auto", "mjx", "c"); default the preset's.
         efficient: the experiment's efficient variant (``Experiment.efficient``).
         distributed: one of several processes (after ``jaxps.distributed.initialize``):
             learners sharded over all their devices; process 0 prints and writes.
-        reference: run the reference (the search from home on the same tasks; False: the
+        reference: run the reference (CMA-ES from home on the same tasks; False: the
             summary's ratios are None).
-        overwrite: replace a run ``out_dir`` holds (without it, and without ``resume``,
-            such a folder is refused).
+        overwrite: replace a run ``out_dir`` holds (else refused, but with ``resume``).
 
-    Returns:
-        The summary dictionary (also written as ``out_dir/summary.json``).
+    Returns: the summary dictionary (also written as ``out_dir/summary.json``).
 
     Raises:
         Interrupted: SIGINT or SIGTERM; the last finished chunk is on disk.
@@ -196,13 +183,10 @@ def run_experiment(
     exp = _with_backend(get_experiment(name, efficient).setting(quick), backend)
     writer = not distributed or distributed_is_writer()
     devices = "all" if distributed and devices is None else devices
-    n_seeds, chunk = _check_arguments(exp, n_seeds, checkpoint_every, resume, out_dir,
-                                      devices)
     if resume and overwrite:
         raise ValueError("resume and overwrite exclude each other")
-    run_id = dict(experiment=exp.name, quick=bool(quick), backend=backend, n_seeds=n_seeds,
-                  seed=int(seed), chunk=chunk, n_learners=n_seeds * len(exp.alphas),
-                  parts=_parts(exp))
+    run_id = _run_id(exp, quick, backend, seed, *_check_arguments(
+        exp, n_seeds, checkpoint_every, resume, out_dir, devices))
     out = None if out_dir is None else Path(out_dir)
     run = _Run(exp, run_id, devices, _progress_of(progress, writer),
                _Kept(out, exp.config.n_train_tasks, reference), _StopSignals(), writer)
@@ -211,6 +195,13 @@ def run_experiment(
             return run.execute(folder, resume, reference, t_start)
         except KeyboardInterrupt:
             raise run.kept.interrupted() from None
+
+
+def _run_id(exp: Experiment, quick, backend, seed, n_seeds: int, chunk: int) -> dict:
+    """What identifies a run: a checkpoint of another run is foreign."""
+    return dict(experiment=exp.name, quick=bool(quick), backend=backend, n_seeds=n_seeds,
+                seed=int(seed), chunk=chunk, n_learners=n_seeds * len(exp.alphas),
+                parts=_parts(exp))
 
 
 def _progress_of(progress, writer: bool) -> Progress:
