@@ -303,13 +303,16 @@ def _read_skill_file(path: Path) -> tuple[dict, dict]:
     return meta, arrays
 
 
-def load_skill(path, task=None) -> tuple[Learner, LearnerState, dict]:
+def load_skill(path, task=None, plan=None) -> tuple[Learner, LearnerState, dict]:
     """Load a skill written by ``save_skill``.
 
     Args:
         path: the ``.npz`` file.
         task: the Task to rebuild the learner with; default: the registered task named
             in the file (a user's own, unregistered task must be passed).
+        plan: the stages to rebuild it with, named as in the file; default: the
+            registered stages named in the file (a stage of a user's own that is not
+            registered, ``jaxps.stages.register``, must be passed).
 
     Returns:
         (learner, state, metadata).
@@ -328,13 +331,22 @@ def load_skill(path, task=None) -> tuple[Learner, LearnerState, dict]:
         if (task.num_params, task.task_dim) != (meta["num_params"], meta["task_dim"]):
             raise ValueError(f"skill has F={meta['num_params']}, E={meta['task_dim']} but the "
                              f"task has F={task.num_params}, E={task.task_dim}")
-        learner = build_learner(task, meta["skill"], meta["search"], meta["plan"],
+        plan = meta["plan"] if plan is None else _same_stages(tuple(plan), meta["plan"])
+        learner = build_learner(task, meta["skill"], meta["search"], plan,
                                 LearnerConfig(**meta["learner_config"]))
     except (KeyError, TypeError, ValueError) as err:
         raise ValueError(f"{path}: cannot rebuild the learner ({type(err).__name__}: {err})"
                          ) from None
     template = jax.eval_shape(learner.init, jax.random.key(0), make_params(learner))
     return learner, _state_from(path, arrays, template), meta
+
+
+def _same_stages(plan: tuple, specs: list) -> tuple:
+    """``plan`` if its stages are named as the file's ``specs``; else ValueError."""
+    names, saved = [getattr(s, "name", s) for s in plan], [s.get("name") for s in specs]
+    if names != saved:
+        raise ValueError(f"the plan's stages {names} are not the file's {saved}")
+    return plan
 
 
 def _state_from(path, arrays: dict, template: LearnerState) -> LearnerState:

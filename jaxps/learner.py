@@ -29,7 +29,7 @@ from jaxps import skills, stages, validation
 from jaxps.elm import as_task
 from jaxps.search import Search, SearchParams, SearchResult, es_search, search_params
 from jaxps.skills import Skill, elm_skill
-from jaxps.stages.base import Job, Parts, Stage, TaskContext, masked, stage_key
+from jaxps.stages.base import STAGE_SALT, Job, Parts, Stage, TaskContext, masked, stage_key
 from jaxps.tasks.base import Task, finite_or_worst
 
 
@@ -79,7 +79,7 @@ class TaskRecord(NamedTuple):
     rollouts: jax.Array  # () int32, all rollouts of the task (= rollouts_by_stage.sum())
     rollouts_by_stage: jax.Array  # (S,) int32, per ``Learner.stage_names`` (0: the PS check)
     generations: jax.Array  # () int32, full-space search generations
-    sigma0: jax.Array  # () σ₀ of the task's searches from PS's side
+    sigma0: jax.Array  # () σ₀ the task's main search started with (``Job.sigma0``)
     source: jax.Array  # () int32, the ``stage_names`` index of the start that won (0: θ_PS)
     r_ps: jax.Array  # () task reward of θ_PS
     r_opt: jax.Array  # () task reward of θ*
@@ -254,7 +254,8 @@ class _Static(NamedTuple):
 
 def _init(s: _Static, key, params: LearnerParams) -> LearnerState:
     k_skill, k_run = jax.random.split(key)
-    states = tuple(None if st.init is None else st.init(jax.random.fold_in(k_skill, i), s.parts)
+    states = tuple(None if st.init is None else
+                   st.init(jax.random.fold_in(k_skill, STAGE_SALT + i), s.parts)
                    for i, st in enumerate(s.plan, start=1))
     return LearnerState(s.parts.skill.init(k_skill, params.skill), k_run, states, jnp.int32(0))
 
@@ -354,13 +355,14 @@ def part_spec(part: Skill | Search) -> dict:
     return {"name": part.name, **part.config}
 
 
-def build_learner(task: Task, skill: dict, search: dict, plan: list[dict],
-                  config: LearnerConfig) -> Learner:
+def build_learner(task: Task, skill: dict, search: dict, plan, config: LearnerConfig) -> Learner:
     """A learner from part specs ``{"name": ..., **config}`` (the registries of skills,
-    searches and stages)."""
+    searches and stages); ``plan`` is a list of stage specs or a tuple of stages."""
+    if not all(isinstance(stage, Stage) for stage in plan):
+        plan = stages.build_plan(plan)
     return make_learner(task, skills.make(task=task, **skill),
                         searches.make(num_dims=task.num_params, **search),
-                        plan=stages.build_plan(plan), config=config)
+                        plan=tuple(plan), config=config)
 
 
 def _check_types(task, skill, search, plan, config) -> None:
@@ -384,7 +386,9 @@ def _check_parts(parts: Parts, plan, config: LearnerConfig) -> None:
     names = [stage.name for stage in plan]
     if "ps" in names or len(set(names)) != len(names):
         raise ValueError(f"plan: stage names must be distinct and not 'ps' (the PS check), "
-                         f"got {names}; rename one with stage._replace(name=...)")
+                         f"got {names}")
+    if sum(stage.task_key for stage in plan) > 1:
+        raise ValueError("plan: one stage at most draws the task key (the Search part)")
     task, skill, search = parts.task, parts.skill, parts.search
     if search.num_dims != task.num_params:
         raise ValueError(f"search is for F={search.num_dims} but the task has "

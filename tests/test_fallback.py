@@ -152,20 +152,21 @@ def test_a_task_still_unsolved_gets_a_last_search_from_home_with_its_own_cap(key
     """The subspace search from home walks into the dead end and the search from there
     runs to the cap; the retry, in the full space from home, solves, past the cap (its
     generations and rollouts add up), and PS learns its θ*; with ``pop_size`` 12 its
-    generations cost 12 rollouts each, by default twice the search's 8 (IPOP). (A key
-    whose search from the dead end stays there: asserted below.)"""
-    key = jax.random.key(1)
-
-    def run(*retry):
+    generations cost 12 rollouts each, by default twice the search's 8 (IPOP). Whether the
+    search from the dead end stays there depends on its key: the first of 8 keys where it
+    does is used (one must)."""
+    def run(key, *retry):
         learner = make_learner(DEAD_END_TASK, nearest_skill(DEAD_END_TASK, capacity=2),
                                SEARCH_F, config=LearnerConfig(n_train_tasks=1, n_eval_tasks=1),
                                plan=(st.subspace_search(30), st.policy_search(), *retry))
         return jax.jit(learner.run)(key, make_params(learner, sigma0=0.1))
 
-    _, stuck = run()
-    assert not bool(stuck.r_opt[0] >= THRESHOLD) and int(stuck.generations[0]) == 80
+    keys = [jax.random.key(k) for k in range(8)]
+    stuck_by_key = [(k, run(k)[1]) for k in keys]
+    key, stuck = next((k, h) for k, h in stuck_by_key if float(h.r_opt[0]) < THRESHOLD)
+    assert int(stuck.generations[0]) == 80
     for retry, pop in ((st.retry_from_home(12), 12), (RETRY, 16)):
-        state, hist = run(retry)
+        state, hist = run(key, retry)
         by_stage = np.asarray(hist.rollouts_by_stage[0])
         assert bool(hist.r_opt[0] >= THRESHOLD) and bool(hist.consolidated[0])
         assert 80 < int(hist.generations[0]) < 160 and int(state.ps.count) == 1
@@ -238,18 +239,25 @@ def test_a_retry_after_a_fallback_that_failed_counts_every_rollout(key):
     fallback from home (its subspace search first, then the generations left under the
     cap, as in the reaching preset) walks into the dead end too and fails; the retry (full
     space from home, a cap of its own) solves. Every rollout is in its stage's column.
-    (A key with such a task: asserted below.)"""
-    key = jax.random.key(1)
+    Whether a fallback fails depends on its key: the first of 8 keys with such a task is
+    used (one must)."""
     learner = make_learner(
         DEAD_END_TASK, _wrong(DEAD_END_TASK, DEAD_END), SEARCH_F,
         config=LearnerConfig(n_train_tasks=3, n_eval_tasks=1),
         plan=(st.subspace_search(30), GIVE_UP, st.fallback_from_home(30), RETRY))
-    _, hist = jax.jit(learner.run)(key, make_params(learner, sigma0=0.1))
+    run = jax.jit(learner.run)
+    params = make_params(learner, sigma0=0.1)
+
+    def both_ran(hist):
+        by_stage = np.asarray(hist.rollouts_by_stage)
+        return (by_stage[:, 3] > 0) & (by_stage[:, 4] > 0)
+
+    hist = next(h for h in (run(jax.random.key(k), params)[1] for k in range(8))
+                if both_ran(h).any())
     by_stage = np.asarray(hist.rollouts_by_stage)
     subspace, search, fallback, retry = (by_stage[:, i] for i in (1, 2, 3, 4))
     assert np.all(np.asarray(hist.r_opt) >= THRESHOLD)
-    both = (fallback > 0) & (retry > 0)
-    assert both.any()  # a fallback and the retry on one task
+    both = both_ran(hist)
     assert np.all(search % 8 == 0) and np.all(search[fallback > 0] >= (WINDOW + 1) * 8)
     stage_pop = 4 + int(3 * np.log(2))
     # the fallback: home, its subspace search (30 generations: the dead end never solves)

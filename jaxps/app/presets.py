@@ -100,8 +100,17 @@ def _reaching_figures(out, learner, state, batch) -> None:
 EXPERIMENTS: dict[str, Experiment] = {}
 
 
-def register(experiment: Experiment) -> None:
-    """Add an experiment to the registry (``jaxps run NAME`` finds it)."""
+def register(experiment: Experiment, replace: bool = False) -> None:
+    """Add an experiment (``jaxps run NAME`` finds it); a name already taken only with
+    ``replace=True``. Its chunk size must divide its full and quick task counts."""
+    if experiment.name in EXPERIMENTS and replace is not True:
+        raise ValueError(f"experiment {experiment.name!r} is already registered; pass "
+                         "replace=True to replace it")
+    for setting in (experiment, experiment.small()):
+        if setting.config.n_train_tasks % experiment.chunk_size:
+            raise ValueError(f"experiment {experiment.name!r}: chunk_size "
+                             f"{experiment.chunk_size} must divide its "
+                             f"{setting.config.n_train_tasks} training tasks")
     EXPERIMENTS[experiment.name] = experiment
 
 

@@ -14,7 +14,8 @@ A stage may keep state across tasks (``init``, ``learn``): the memory of solved 
 task, with what the learner consolidated.
 
 Keys: the stage at position p (``Learner.stage_names``; 0 is the PS check) draws from
-``fold_in(task key, p)``; the plan's Search part
+``fold_in(task key, STAGE_SALT + p)`` (apart from every key a search splits off); the plan's
+Search part
 (``task_key=True``) draws from the task key itself, so that a stage added before or after
 it leaves its samples unchanged wherever the new stage does not act.
 """
@@ -145,6 +146,9 @@ def solved_first(search: Search) -> bool:
     return bool(search.config.get("solved_first", False))
 
 
+STAGE_SALT = 1_000_003  # fold_in(key, i) is split(key, n)[i]: stage keys start far above
+
+
 def stage_key(stage: Stage, key, position: int):
     """The key the stage at ``position`` draws from (the module doc)."""
-    return key if stage.task_key else jax.random.fold_in(key, position)
+    return key if stage.task_key else jax.random.fold_in(key, STAGE_SALT + position)
