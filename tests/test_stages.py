@@ -253,7 +253,7 @@ def test_plans_are_data_and_stages_are_registered():
     assert [stages.stage_spec(s) for s in plan] == spec
     with pytest.raises(ValueError, match="unknown stage"):
         stages.build_plan([{"name": "nope"}])
-    with pytest.raises(ValueError, match="registered already"):
+    with pytest.raises(ValueError, match="already registered"):
         stages.register("search", stages.policy_search)
     with pytest.raises(ValueError, match="a plan spec"):
         stages.build_plan({"name": "search"})
