@@ -104,7 +104,7 @@ def test_quick_main_job_bootstraps(tmp_path):
     last = list(summary["conditions"].values())[-1]
     verdict = proc.stdout.strip().splitlines()[-1]
     assert verdict.startswith("verdict (α = 0.001): bootstrapping used ")
-    assert f"({last['scratch_over_ps']:.1f}× fewer; 90 % CI " in verdict
+    assert f"(from home / with PS = {last['scratch_over_ps']:.1f}, 90 % CI " in verdict
     assert f"PS alone solves {100 * last['final_eval_success_rate']:.0f} % of held-out" in verdict
     for name in ("history.npz", "skill.npz", "rollouts.png"):
         assert (out / name).stat().st_size > 0

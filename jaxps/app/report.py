@@ -202,9 +202,10 @@ def verdict(summary: dict) -> str:
     ratio, ci = c["scratch_over_ps"], c["scratch_over_ps_ci90"]
     if ratio is None:
         return f"verdict (α = {c['alpha']:g}): {solved}; no reference, the saving is unknown"
-    interval = "" if ci is None else f"; 90 % CI {ci[0]:.1f}–{ci[1]:.1f}"
+    interval = "" if ci is None else f", 90 % CI {ci[0]:.1f}–{ci[1]:.1f}"
     return (f"verdict (α = {c['alpha']:g}): bootstrapping used {1 / ratio:.2f}× the rollouts "
-            f"of CMA-ES from home on the same tasks ({ratio:.1f}× fewer{interval}); {solved}")
+            f"of CMA-ES from home on the same tasks (from home / with PS = {ratio:.1f}"
+            f"{interval}); {solved}")
 
 
 UNKNOWN = "unknown (no reference)"
