@@ -51,3 +51,32 @@ def test_a_bare_reward_callback():
     reward, info = jax.jit(task.rollout_reward)(jnp.zeros((4, 3)), jnp.array([0.1, 0.0]))
     np.testing.assert_allclose(reward, -0.01, rtol=1e-6)
     assert not np.any(info.success)
+
+
+def test_the_callback_sees_only_the_rollouts_that_are_counted():
+    """Rows that are not due (a stopped search's candidates under vmap, a start that is not
+    tried, a fallback that is not due) reach the learner as NaN θ and are not passed on: the
+    rows the simulator runs are exactly the counted rollouts plus the held-out
+    evaluations (an efficient plan of three learners, one call)."""
+    from jaxps import stages
+
+    seen = []
+
+    def counting(thetas, taus):
+        seen.append(thetas.shape[0])
+        assert np.all(np.isfinite(thetas))
+        return numpy_reward(thetas, taus)
+
+    task = from_callback("counted", counting, **KW)
+    config = LearnerConfig(n_train_tasks=8, n_eval_tasks=4)
+    plan = (stages.home_start(), stages.nearest_start(), stages.policy_search(5),
+            stages.fallback_from_home(), stages.retry_from_home())
+    learner = make_learner(task, plan=plan, config=config)
+    params = make_params(learner, alpha=jnp.array([0.0, 1e-3, 1e-2]), ridge=1e-4)
+    seen.clear()
+    _, hist = jax.jit(jax.vmap(learner.run))(jax.random.split(jax.random.key(1), 3), params)
+    counted = int(np.sum(hist.rollouts)) + 3 * 8 * 4  # + PS alone on the held-out tasks
+    assert sum(seen) == counted
+    masked = from_callback("masked", numpy_reward, **KW).rollout_reward(
+        jnp.array([[0.1, 0.2, 0.0], [jnp.nan, 0.0, 0.0]]), jnp.array([0.1, 0.2]))
+    assert np.isfinite(masked[0][0]) and masked[0][1] == -np.inf and not masked[1].success[1]

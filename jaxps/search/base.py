@@ -187,13 +187,21 @@ def _generation(optimizer: Optimizer, polish: int, solved_first: bool, carry: Se
 
 def _loop(generation, max_generations: int, carry: SearchCarry, objective_fn, params,
           reward_threshold, stop=None) -> SearchCarry:
-    """Generations until the cap, the search is done, or ``stop(carry)`` (() bool)."""
+    """Generations until the cap, the search is done, or ``stop(carry)`` (() bool).
+
+    Under ``vmap`` the loop runs until every search of the batch has stopped; a stopped
+    one's candidates are scored as NaN (discarded with its carry), so that a simulator
+    behind a host callback does not run them (``jaxps.tasks.callback.host_map``)."""
     def going(c):
         on = (c.generation < max_generations) & ~c.done
         return on if stop is None else on & ~stop(c)
 
-    return jax.lax.while_loop(
-        going, lambda c: generation(c, objective_fn, params, reward_threshold), carry)
+    def body(c):
+        live = going(c)  # always True without vmap
+        return generation(c, lambda thetas: objective_fn(jnp.where(live, thetas, jnp.nan)),
+                          params, reward_threshold)
+
+    return jax.lax.while_loop(going, body, carry)
 
 
 def run_search(search: Search, key, objective_fn, mean, params, reward_threshold, start,

@@ -134,11 +134,17 @@ def try_start(job: Job, ctx: TaskContext, theta, due, from_home: bool):
     """Roll out a start candidate θ (F,) where ``due`` (() bool); it becomes the job's
     start (``source``: this stage) where its task reward is higher. Returns (job,
     rollouts () int32)."""
-    reward = finite_or_worst(ctx.parts.task.rollout_reward(theta[None], ctx.tau)[0][0])
+    reward = finite_or_worst(rollout_where(ctx.parts.task, due, theta, ctx.tau))
     better = due & (reward > job.reward)
     new = job._replace(theta=theta.astype(job.theta.dtype), reward=reward,
                        source=jnp.int32(ctx.position), from_home=jnp.bool_(from_home))
     return masked(better, new, job), jnp.int32(due)
+
+
+def rollout_where(task: Task, due, theta, tau):
+    """() task reward of θ (F,) for τ where ``due`` (() bool), NaN elsewhere: a θ of NaN is
+    not rolled out by a simulator behind a host callback (``host_map``)."""
+    return task.rollout_reward(jnp.where(due, theta, jnp.nan)[None], tau)[0][0]
 
 
 def solved_first(search: Search) -> bool:

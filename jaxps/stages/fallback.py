@@ -28,6 +28,7 @@ from jaxps.stages.base import (
     TaskContext,
     masked,
     regularized_objective,
+    rollout_where,
     unsolved,
 )
 from jaxps.stages.subspace import check_subspace, search_subspace
@@ -56,7 +57,7 @@ def search_from_home(parts: Parts, key, ctx: TaskContext, due, search, budget=No
     """
     task, threshold = parts.task, ctx.threshold
     objective_fn = regularized_objective(task, ctx.tau, task.theta_home, 0.0)
-    r_home = finite_or_worst(objective_fn(task.theta_home[None])[1][0])
+    r_home = finite_or_worst(rollout_where(task, due, task.theta_home, ctx.tau))
     start, n_stage = (task.theta_home, r_home, r_home), jnp.int32(0)
     k_stage, k_full = jax.random.split(key)
     if subspace_generations is not None:

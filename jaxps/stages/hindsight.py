@@ -13,7 +13,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxps.stages.base import Job, Parts, Stage, TaskContext
+from jaxps.stages.base import Job, Parts, Stage, TaskContext, rollout_where, unsolved
 
 
 def check_outcome(parts: Parts) -> None:
@@ -37,9 +37,10 @@ def hindsight_label() -> Stage:
 
     def run(key, job: Job, ctx: TaskContext, state):
         del key, state
-        task = ctx.parts.task
-        achieved = jnp.asarray(task.outcome(job.theta)).astype(ctx.tau.dtype)
-        confirmed = task.rollout_reward(job.theta[None], achieved)[0][0] >= job.reward
+        task, solved = ctx.parts.task, ~unsolved(job, ctx)  # (a label matters where solved)
+        theta = jnp.where(solved, job.theta, jnp.nan)
+        achieved = jnp.asarray(task.outcome(theta)).astype(ctx.tau.dtype)
+        confirmed = rollout_where(task, solved, job.theta, achieved) >= job.reward
         return job._replace(label=jnp.where(confirmed, achieved, ctx.tau)), jnp.int32(0)
 
     return Stage("hindsight", run, check=check_outcome)

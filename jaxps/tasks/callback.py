@@ -41,8 +41,24 @@ def host_rollouts(out, n: int, reward_threshold: float):
     return reward.astype(np.float32), error.astype(np.float32), success
 
 
+def _live_rows(fn: Callable, rows: list, out_shapes) -> tuple:
+    """``fn`` on the rows whose first argument is finite; a row with NaN or ±inf there is
+    not due (a search that has stopped, a start that is not tried: the learner masks them
+    so) and is not passed on: its outputs are NaN (False, 0 for bool and integer ones)."""
+    live = np.all(np.isfinite(rows[0].reshape(rows[0].shape[0], -1)), axis=1)
+    if live.all():
+        return fn(*rows)
+    outs = [np.full((live.size, *s.shape), np.nan if np.issubdtype(s.dtype, np.inexact)
+                    else 0, s.dtype) for s in out_shapes]
+    if live.any():
+        for out, part in zip(outs, fn(*[r[live] for r in rows]), strict=True):
+            out[live] = np.asarray(part, out.dtype)
+    return tuple(outs)
+
+
 def host_map(fn: Callable, out_shapes, args, core_ndims):
-    """Call ``fn`` on all rows of ``args`` at once, from inside jit/vmap.
+    """Call ``fn`` on all rows of ``args`` at once, from inside jit/vmap (but those whose
+    first argument is not finite: ``_live_rows``).
 
     Args:
         fn: NumPy function ``fn(*rows) -> tuple of arrays``; each row array has a leading
@@ -64,7 +80,7 @@ def host_map(fn: Callable, out_shapes, args, core_ndims):
         lead = leading(xs)
         rows = [np.broadcast_to(x, lead + x.shape[x.ndim - c:]).reshape(
             (-1,) + x.shape[x.ndim - c:]) for x, c in zip(xs, core_ndims, strict=True)]
-        outs = fn(*rows)
+        outs = _live_rows(fn, rows, out_shapes)
         return tuple(np.asarray(o, s.dtype).reshape(lead + s.shape)
                      for o, s in zip(outs, out_shapes, strict=True))
 
