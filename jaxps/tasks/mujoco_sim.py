@@ -52,7 +52,9 @@ def mjx_tracker(mj_model, qpos0, site: int):
     from mujoco import mjx
 
     mx = mjx.put_model(mj_model, impl="jax")
-    d0 = mjx.forward(mx, mjx.make_data(mx, impl="jax").replace(qpos=jnp.asarray(qpos0)))
+    # mjx.step runs forward itself: the rest state needs qpos only (an eager
+    # mjx.forward here would dispatch op by op, ~90 s on a CPU).
+    d0 = mjx.make_data(mx, impl="jax").replace(qpos=jnp.asarray(qpos0))
 
     def pose(d):
         return d.site_xpos[site], jnp.max(jnp.maximum(-d._impl.contact.dist, 0.0))
