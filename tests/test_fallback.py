@@ -1,6 +1,8 @@
 """A search that gives up (``policy_search(give_up_window)``), the fallback from home that
 takes over (``fallback_from_home``) and the last search from home (``retry_from_home``)."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -155,18 +157,18 @@ def test_a_task_still_unsolved_gets_a_last_search_from_home_with_its_own_cap(key
     generations cost 12 rollouts each, by default twice the search's 8 (IPOP). Whether the
     search from the dead end stays there depends on its key: the first of 8 keys where it
     does is used (one must)."""
-    def run(key, *retry):
+    def learner_run(*retry):  # one compile per plan, called with every key it needs
         learner = make_learner(DEAD_END_TASK, nearest_skill(DEAD_END_TASK, capacity=2),
                                SEARCH_F, config=LearnerConfig(n_train_tasks=1, n_eval_tasks=1),
                                plan=(st.subspace_search(30), st.policy_search(), *retry))
-        return jax.jit(learner.run)(key, make_params(learner, sigma0=0.1))
+        return functools.partial(jax.jit(learner.run), params=make_params(learner, sigma0=0.1))
 
-    keys = [jax.random.key(k) for k in range(8)]
-    stuck_by_key = [(k, run(k)[1]) for k in keys]
-    key, stuck = next((k, h) for k, h in stuck_by_key if float(h.r_opt[0]) < THRESHOLD)
+    without_retry = learner_run()
+    runs = ((jax.random.key(k), without_retry(jax.random.key(k))[1]) for k in range(8))
+    key, stuck = next((k, h) for k, h in runs if float(h.r_opt[0]) < THRESHOLD)
     assert int(stuck.generations[0]) == 80
     for retry, pop in ((st.retry_from_home(12), 12), (RETRY, 16)):
-        state, hist = run(key, retry)
+        state, hist = learner_run(retry)(key)
         by_stage = np.asarray(hist.rollouts_by_stage[0])
         assert bool(hist.r_opt[0] >= THRESHOLD) and bool(hist.consolidated[0])
         assert 80 < int(hist.generations[0]) < 160 and int(state.ps.count) == 1
