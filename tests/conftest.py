@@ -1,6 +1,21 @@
-import jax
-import numpy as np
-import pytest
+import os
+import shutil
+import tempfile
+
+# One persistent XLA compilation cache for the test run, this process and every subprocess
+# (the CLI runs, the notebooks' kernels): a program compiled once (e.g. ``planar-arm
+# --quick``'s chunk) is loaded, not compiled again, by the next process that builds the
+# same program. Executables are the same, so are results; removed when the run ends.
+_OWN_CACHE = "JAX_COMPILATION_CACHE_DIR" not in os.environ  # else the user's, kept
+if _OWN_CACHE:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="jaxps-tests-xla-")
+_CACHE = os.environ["JAX_COMPILATION_CACHE_DIR"]
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+jax.config.update("jax_compilation_cache_dir", _CACHE)
 
 # The fast subset, ``pytest -m "not slow"``: the unit-level tests. Marked ``slow`` are the
 # notebooks, every test of the files that compile whole learners or run the CLI, and the
@@ -21,6 +36,7 @@ SLOW = {
     ),
     "test_elm.py": ("test_os_elm_equals_batch_ridge_after_k_updates",),
     "test_export.py": ("test_reaching_export_is_the_dmp_rollout_of_ps",),
+    "test_hyperparameters.py": ("test_the_rule_lets_ps_alone_solve_held_out_throws",),
     "test_search.py": (
         "test_every_search_solves_shifted_sphere_and_rotated_ellipsoid",
         "test_non_finite_rewards_rank_worst",
@@ -55,3 +71,8 @@ def key():
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if _OWN_CACHE:
+        shutil.rmtree(_CACHE, ignore_errors=True)

@@ -30,14 +30,15 @@ SCRIPT = textwrap.dedent("""
     w1, w4 = np.asarray(s1.ps.w_out), np.asarray(s4.ps.w_out)
     assert w4.shape == w1.shape == (5, 4, 8)
     assert np.max(np.abs(w4 - w1)) <= 1e-2 * max(1.0, np.max(np.abs(w1)))
-    for n, devices in ((2, "all"), (2, 2), (3, "all")):  # learners <= devices: bit for bit
-        few = jax.tree.map(lambda x: x[:n], batch)
+    for n, device_counts in ((2, ("all", 2)), (3, ("all",))):  # learners <= devices:
+        few = jax.tree.map(lambda x: x[:n], batch)                # bit for bit
         sf, hf, _ = run_batch(learner, few, 3, progress=None)
-        sd, hd, _ = run_batch(learner, few, 3, progress=None, devices=devices)
-        for f in hf._fields:
-            np.testing.assert_array_equal(getattr(hd, f), getattr(hf, f), err_msg=f)
-        for a, b in zip(jax.tree.leaves(sd.ps), jax.tree.leaves(sf.ps), strict=True):
-            np.testing.assert_array_equal(a, b)
+        for devices in device_counts:
+            sd, hd, _ = run_batch(learner, few, 3, progress=None, devices=devices)
+            for f in hf._fields:
+                np.testing.assert_array_equal(getattr(hd, f), getattr(hf, f), err_msg=f)
+            for a, b in zip(jax.tree.leaves(sd.ps), jax.tree.leaves(sf.ps), strict=True):
+                np.testing.assert_array_equal(a, b)
     try:
         run_batch(learner, batch, 3, progress=None, devices=8)
     except ValueError as err:
