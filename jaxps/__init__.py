@@ -42,6 +42,8 @@ _EXPORTS = {
     "ELMState": "jaxps.elm",
     "make_elm": "jaxps.elm",
     "readout_norm": "jaxps.elm",
+    "Suggestion": "jaxps.hyperparameters",
+    "suggest_hyperparameters": "jaxps.hyperparameters",
     "load_history": "jaxps.io",
     "load_skill": "jaxps.io",
     "save_history": "jaxps.io",
