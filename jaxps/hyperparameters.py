@@ -1,6 +1,8 @@
 """σ₀ and α from a task's error slope at home: a rule of thumb for a new task.
 
-For a reward R = −error² that succeeds at error ≤ tol (r_th = −tol², every built-in task):
+For a reward R = −error² that succeeds at error ≤ tol (r_th = −tol², as the planar arm's),
+given as ``(reward, (error, success))`` so that the error is in the task's units (with a
+bare reward the error is −R, and ``tolerance`` must say what error succeeds):
 
     ‖J‖ = median over n sampled tasks τ of ‖∂error(θ; τ)/∂θ‖ at θ_home (central differences),
     σ₀  = 3 tol / ‖J‖       a search's first step moves the error by about three tolerances,
@@ -37,8 +39,8 @@ def error_slope(task: Task, key: jax.Array, n_tasks: int = 8, step: float = 1e-3
     n_tasks = validation.positive_int("n_tasks", n_tasks)
     step = validation.positive_float("step", step)
     num_params = task.num_params
-    offsets = step * jnp.eye(num_params)
-    home = jnp.asarray(task.theta_home, jnp.float32)
+    home = jnp.asarray(task.theta_home)
+    offsets = step * jnp.eye(num_params, dtype=home.dtype)
     thetas = jnp.concatenate([home + offsets, home - offsets])  # (2F, F)
 
     def slope(tau):
@@ -46,10 +48,15 @@ def error_slope(task: Task, key: jax.Array, n_tasks: int = 8, step: float = 1e-3
         return jnp.linalg.norm((error[:num_params] - error[num_params:]) / (2 * step))
 
     slopes = np.asarray(jax.lax.map(slope, task.sample_train(key, n_tasks)))
-    if not np.all(np.isfinite(slopes)) or not np.any(slopes > 0):
+    finite = slopes[np.isfinite(slopes)]
+    if finite.size == 0:
+        raise ValueError(f"task {task.name!r}: the error is not finite around θ_home on "
+                         f"{n_tasks} tasks; choose σ₀ and α by hand")
+    median = float(np.median(finite))
+    if not median > 0:
         raise ValueError(f"task {task.name!r}: the error does not change around θ_home "
                          f"(slopes {slopes}); choose σ₀ and α by hand")
-    return float(np.median(slopes))
+    return median
 
 
 def suggest_hyperparameters(task: Task, key: jax.Array, tolerance: float | None = None,
@@ -61,7 +68,10 @@ def suggest_hyperparameters(task: Task, key: jax.Array, tolerance: float | None 
     if not isinstance(task, Task):
         raise TypeError(f"suggest_hyperparameters takes a Task, got {type(task).__name__}")
     if tolerance is None:
-        tolerance = float(np.sqrt(abs(task.reward_threshold)))
+        if not task.reward_threshold < 0:
+            raise ValueError(f"task {task.name!r} has r_th = {task.reward_threshold:g}, not "
+                             "−tolerance²: pass tolerance= (the error that succeeds)")
+        tolerance = float(np.sqrt(-task.reward_threshold))
     tolerance = validation.positive_float("tolerance", tolerance)
     slope = error_slope(task, key, n_tasks)
     return Suggestion(sigma0=3.0 * tolerance / slope, alpha=0.2 * tolerance * slope,
