@@ -1,3 +1,4 @@
+import atexit
 import os
 import shutil
 import tempfile
@@ -10,6 +11,8 @@ _OWN_CACHE = "JAX_COMPILATION_CACHE_DIR" not in os.environ  # else the user's, k
 if _OWN_CACHE:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="jaxps-tests-xla-")
 _CACHE = os.environ["JAX_COMPILATION_CACHE_DIR"]
+if _OWN_CACHE:
+    atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
@@ -71,8 +74,3 @@ def key():
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
-
-
-def pytest_sessionfinish(session, exitstatus):
-    if _OWN_CACHE:
-        shutil.rmtree(_CACHE, ignore_errors=True)
