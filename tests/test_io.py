@@ -31,8 +31,8 @@ def test_skill_round_trip_and_resume_learning(tmp_path, key, learner):
     taus, eval_taus = sample_tasks(learner, jax.random.key(5))
     run = jax.jit(learner.run_tasks)
     state0 = learner.init(key, params)
-    half_state, _ = run(state0, taus[:3], eval_taus, params)
-    full_state, second_in_memory = run(half_state, taus[3:], eval_taus, params)
+    full_state, full = run(state0, taus, eval_taus, params)
+    half_state, first = run(state0, taus[:3], eval_taus, params)
     io.save_skill(tmp_path / "s.npz", learner, half_state, extra={"experiment": "tiny"})
     # the task is rebuilt from the file (a registered family), the skill and search too
     learner2, loaded, meta = io.load_skill(tmp_path / "s.npz")
@@ -45,8 +45,8 @@ def test_skill_round_trip_and_resume_learning(tmp_path, key, learner):
                                       learner2.predict(loaded, tau))
     resumed_state, second = jax.jit(learner2.run_tasks)(loaded, taus[3:], eval_taus, params)
     for f in ("rollouts", "r_opt", "r_ps", "consolidated", "eval_error"):
-        np.testing.assert_array_equal(getattr(second, f), getattr(second_in_memory, f),
-                                      err_msg=f)
+        np.testing.assert_array_equal(np.concatenate([getattr(first, f), getattr(second, f)]),
+                                      getattr(full, f), err_msg=f)
     for a, b in zip(jax.tree.leaves(resumed_state._replace(key=None)),
                     jax.tree.leaves(full_state._replace(key=None)), strict=True):
         np.testing.assert_array_equal(a, b)
