@@ -33,6 +33,7 @@ from jaxps.stages.fallback import fallback_from_home
 from jaxps.stages.hindsight import hindsight_label
 from jaxps.stages.home import home_start
 from jaxps.stages.manifold import manifold_search
+from jaxps.stages.margin import label_margin
 from jaxps.stages.nearest import nearest_start
 from jaxps.stages.retry import retry_from_home
 from jaxps.stages.search import policy_search
@@ -43,7 +44,7 @@ _REGISTRY = Registry("stage", {
     "home": home_start, "nearest": nearest_start, "alpha_once_learned": alpha_once_learned,
     "manifold": manifold_search, "sigma0": uncertainty_sigma0, "subspace": subspace_search,
     "search": policy_search, "fallback": fallback_from_home, "retry": retry_from_home,
-    "hindsight": hindsight_label,
+    "margin": label_margin, "hindsight": hindsight_label,
 })
 
 THESIS = (policy_search(),)
@@ -77,7 +78,7 @@ def build_plan(specs) -> tuple[Stage, ...]:
 
 
 __all__ = ["THESIS", "Job", "Parts", "Stage", "TaskContext", "alpha_once_learned",
-           "build_plan", "fallback_from_home", "hindsight_label", "home_start", "make",
-           "manifold_search", "names", "nearest_start", "policy_search", "register",
+           "build_plan", "fallback_from_home", "hindsight_label", "home_start", "label_margin",
+           "make", "manifold_search", "names", "nearest_start", "policy_search", "register",
            "regularized_objective", "retry_from_home", "stage_spec", "subspace_search",
            "try_start", "uncertainty_sigma0"]
