@@ -11,11 +11,12 @@ from collections.abc import Callable
 from jaxps.registry import Registry
 from jaxps.skills.base import Skill
 from jaxps.skills.elm import ELMParams, elm_skill
+from jaxps.skills.gcv import GCVState, gcv_skill
 from jaxps.skills.nearest import NearestState, nearest_skill
 from jaxps.skills.tiled import tiled_skill
 
-_REGISTRY = Registry("skill", {"elm": elm_skill, "nearest": nearest_skill,
-                                "tiled": tiled_skill})
+_REGISTRY = Registry("skill", {"elm": elm_skill, "gcv": gcv_skill,
+                                "nearest": nearest_skill, "tiled": tiled_skill})
 
 
 def register(name: str, factory: Callable[..., Skill], replace: bool = False) -> None:
@@ -36,5 +37,5 @@ def make(name: str, task, **config) -> Skill:
     return _REGISTRY.make(name, task, **config)
 
 
-__all__ = ["ELMParams", "NearestState", "Skill", "elm_skill", "make", "names",
-           "nearest_skill", "register", "tiled_skill"]
+__all__ = ["ELMParams", "GCVState", "NearestState", "Skill", "elm_skill", "gcv_skill",
+           "make", "names", "nearest_skill", "register", "tiled_skill"]
