@@ -34,6 +34,8 @@ _EXPORTS = {
     "sample_tasks": "jaxps.learner",
     "scratch": "jaxps.learner",
     "search_task": "jaxps.learner",
+    "run_active": "jaxps.active",
+    "run_active_tasks": "jaxps.active",
     "DMP": "jaxps.dmp",
     "DMPConfig": "jaxps.dmp",
     "Trajectory": "jaxps.dmp",
