@@ -1,0 +1,272 @@
+"""Does PS alone generalize? Held-out success against training tasks and rollouts.
+
+    python benchmarks/generalization.py --experiment {planar-arm-efficient,reaching,...} \
+        [--quick] [--seeds N] [--seed S] [--tasks N] [--links L] [--box X0 Y0 X1 Y1] \
+        [--conditions NAME ...] [--candidates K] [--scratch] --out X.json
+
+A condition is ``preset`` or a ``+``-joined set of changes to the experiment (e.g.
+``gcv+margin``), all at α = 1e-3 (``rollout_counts.py``'s) on the same held-out tasks per
+seed:
+
+* ``preset``: the experiment's parts and plan, uniform training tasks (make_batch's, so
+  the tasks of ``jaxps run EXPERIMENT --seed S --seeds N``);
+* ``margin``: the plan with ``label_margin`` before a ``hindsight`` stage (else last):
+  labels searched on to an error of ``--margin-fraction`` × the tolerance;
+* ``active``: each training task the most uncertain of ``--candidates`` K draws of the
+  task sampler (``jaxps.active``);
+* ``gcv``: the skill's ELMs (a tiled skill's cells too) replaced by the GCV ridge ELM
+  (``jaxps.skills.gcv``: γ chosen from the data, not the preset's ``ridge``).
+
+Every condition runs its learners as one vmapped call per chunk of tasks (K = 1 is
+uniform sampling, bit for bit ``run_batch``'s). With ``--scratch`` the reference, CMA-ES
+from home (``run_scratch``'s keys), runs on each condition's training tasks (once for
+the conditions that share them). Per condition: total rollouts (median), the
+reference's total over it (90 % bootstrap interval over seeds),
+held-out success of PS alone after the checkpoints' numbers of tasks (median over seeds,
+its 90 % bootstrap interval), the fraction of the last third of training tasks that θ_PS
+solved before any search, and the held-out success per 1,000 training rollouts at the
+end. JSON (the curves per seed too), a printed table and a PNG: held-out success against
+training tasks and against cumulative training rollouts (median, quartiles).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common  # noqa: E402
+
+from jaxps import make_batch, make_params, run_active_tasks  # noqa: E402
+from jaxps.active import sample_candidates  # noqa: E402
+from jaxps.app.presets import EXPERIMENTS, get_experiment  # noqa: E402
+from jaxps.app.report import ratio_with_interval  # noqa: E402
+from jaxps.runner import run_scratch_tasks  # noqa: E402
+
+ALPHA = 1e-3
+CHANGES = ("margin", "active", "gcv")
+CONDITIONS = ("preset", "margin", "active", "gcv", "gcv+margin+active")
+CHECKPOINTS = (25, 50, 60, 100, 200)
+BOOTSTRAP = 2000
+
+
+def parse(argv):
+    p = _common.parser(__doc__.splitlines()[0], "results/generalization.json")
+    p.add_argument("--experiment", choices=sorted(EXPERIMENTS), default="planar-arm-efficient")
+    p.add_argument("--seeds", type=int, default=8)
+    p.add_argument("--tasks", type=int, default=None, help="training tasks (default: preset)")
+    p.add_argument("--eval-tasks", type=int, default=None, help="held-out tasks per seed")
+    p.add_argument("--links", type=int, default=None, help="planar arm: number of links")
+    p.add_argument("--box", type=float, nargs=4, default=None, metavar=("X0", "Y0", "X1", "Y1"),
+                   help="planar arm: the target box")
+    p.add_argument("--conditions", nargs="*", default=list(CONDITIONS),
+                   help=f"preset or +-joined changes of {CHANGES}")
+    p.add_argument("--candidates", type=int, default=8, help="K of active task choice")
+    p.add_argument("--margin-fraction", type=float, default=0.5)
+    p.add_argument("--margin-generations", type=int, default=5)
+    p.add_argument("--margin-sigma", type=float, default=0.5,
+                   help="σ₀ of the margin search as a fraction of the job's")
+    p.add_argument("--scratch", action="store_true",
+                   help="run the reference (CMA-ES from home) on each condition's tasks")
+    args = p.parse_args(argv)
+    for name in args.conditions:
+        if name != "preset" and not set(name.split("+")) <= set(CHANGES):
+            p.error(f"condition {name!r}: preset or +-joined changes of {CHANGES}")
+    return args
+
+
+def base_experiment(args):
+    exp = get_experiment(args.experiment).setting(args.quick)
+    task = {**({"n_links": args.links} if args.links else {}),
+            **({"target_low": args.box[:2], "target_high": args.box[2:]} if args.box else {})}
+    config = exp.config._replace(n_train_tasks=args.tasks or exp.config.n_train_tasks,
+                                 n_eval_tasks=args.eval_tasks or exp.config.n_eval_tasks)
+    return dataclasses.replace(exp.with_task(**task), config=config)
+
+
+def with_margin(exp, args):
+    margin = {"name": "margin", "error_fraction": args.margin_fraction,
+              "generations": args.margin_generations, "sigma_fraction": args.margin_sigma}
+    plan = list(exp.plan)
+    at = next((i for i, s in enumerate(plan) if s["name"] == "hindsight"), len(plan))
+    return dataclasses.replace(exp, plan=(*plan[:at], margin, *plan[at:]))
+
+
+def with_gcv(exp):
+    """The experiment with its ELM skill (or a tiled skill's ELM cells) made GCV ones."""
+    skill = dict(exp.skill)
+    elm_only = ("ridge", "forgetting", "dtype")
+    if skill["name"] == "tiled" and skill.get("base", "elm") == "elm":
+        skill["base"] = "gcv"
+    elif skill["name"] == "elm":
+        skill["name"] = "gcv"
+    else:
+        raise ValueError(f"gcv: the skill {exp.skill} has no ELM to replace")
+    skill = {k: v for k, v in skill.items() if k not in elm_only}
+    params = {k: v for k, v in exp.params.items() if k not in elm_only}
+    return dataclasses.replace(exp, skill=skill, params=params)
+
+
+def condition(exp, args, name: str):
+    """(experiment, K) of a condition."""
+    changes = set() if name == "preset" else set(name.split("+"))
+    exp = with_gcv(exp) if "gcv" in changes else exp
+    exp = with_margin(exp, args) if "margin" in changes else exp
+    return exp, args.candidates if "active" in changes else 1
+
+
+def run_condition(exp, args, n_candidates: int, label: str):
+    """(history as NumPy (B, N, ...), wall s) of one condition's learners."""
+    learner = exp.build()
+    batch = make_batch(learner, args.seed, args.seeds,
+                       make_params(learner, alpha=ALPHA, **exp.params))
+    seed_keys = jax.random.split(jax.random.key(args.seed), args.seeds)
+    task_keys = jax.vmap(lambda k: jax.random.fold_in(k, 0))(seed_keys)  # make_batch's
+    candidates, _ = jax.vmap(lambda k: sample_candidates(learner, k, n_candidates))(task_keys)
+    state = jax.jit(jax.vmap(learner.init))(batch.keys, batch.params)
+    chunk_fn = jax.jit(jax.vmap(lambda st, c, e, p: run_active_tasks(learner, st, c, e, p)))
+    n, step, records = exp.config.n_train_tasks, exp.chunk_size, []
+    t0 = time.perf_counter()
+    for start in range(0, n, step):
+        state, rec = chunk_fn(state, candidates[:, start:start + step], batch.eval_taus,
+                              batch.params)
+        records.append(jax.tree.map(np.asarray, rec))
+        held = np.median(records[-1].eval_success_rate[:, -1])
+        print(f"  {label}: {start + step}/{n} tasks, held-out {held:.2f} "
+              f"({time.perf_counter() - t0:.0f} s)", flush=True)
+    hist = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *records)
+    return hist, time.perf_counter() - t0
+
+
+def run_reference(exp, args, taus) -> np.ndarray:
+    """(S,) total rollouts of the reference on each seed's training tasks ``taus`` (S, N,
+    E): ``run_scratch``'s keys (as ``jaxps run``'s reference), in chunks of tasks."""
+    reference = exp.reference_learner()
+    batch = make_batch(reference, args.seed, args.seeds, make_params(reference, alpha=ALPHA))
+    batch = batch._replace(taus=jnp.asarray(taus))
+    n, step, totals = taus.shape[1], exp.chunk_size, 0
+    t0 = time.perf_counter()
+    for start in range(0, n, step):
+        result = run_scratch_tasks(reference, batch, 1, args.seed, start, start + step)
+        totals = totals + result.n_rollouts.sum(axis=1)
+        print(f"  reference: {start + step}/{n} tasks ({time.perf_counter() - t0:.0f} s)",
+              flush=True)
+    return np.asarray(totals)
+
+
+def median_interval(values, rng) -> list[float]:
+    """The 90 % percentile-bootstrap interval of the median over seeds."""
+    values = np.asarray(values, float)
+    draws = rng.choice(values, size=(BOOTSTRAP, values.size), replace=True)
+    return np.quantile(np.median(draws, axis=1), [0.05, 0.95]).tolist()
+
+
+def checkpoints(n_tasks: int) -> list[int]:
+    """The numbers of training tasks after which held-out success is reported."""
+    return sorted({k for k in CHECKPOINTS if k < n_tasks} | {n_tasks})
+
+
+def summarize(hist, threshold, n_tasks: int, wall: float, scratch=None) -> dict:
+    rng = np.random.default_rng(0)
+    success = hist.eval_success_rate  # (B, N)
+    cumulative = np.cumsum(hist.rollouts, axis=1)
+    last_third = slice(n_tasks - n_tasks // 3, n_tasks)
+    ps_solved = (hist.r_ps >= threshold)[:, last_third].mean(axis=1)
+    at = {k: {"median": float(np.median(success[:, k - 1])),
+              "ci90": median_interval(success[:, k - 1], rng)}
+          for k in checkpoints(n_tasks)}
+    ratio, ci = (None, None) if scratch is None else ratio_with_interval(scratch,
+                                                                         cumulative[:, -1])
+    return {"total": float(np.median(cumulative[:, -1])),
+            "scratch_total": None if scratch is None else float(np.median(scratch)),
+            "scratch_over_total": ratio, "scratch_over_total_ci90": ci,
+            "total_per_seed": cumulative[:, -1].astype(int).tolist(),
+            "held_out_after": at,
+            "last_third_solved_by_ps": float(np.median(ps_solved)),
+            "held_out_per_1000_rollouts": float(np.median(success[:, -1] / cumulative[:, -1]
+                                                          * 1000)),
+            "wall_s": wall, "curves": {"held_out": success.tolist(),
+                                       "cumulative_rollouts": cumulative.tolist()}}
+
+
+def plot(path, results: dict, title: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    for name, r in results.items():
+        y = np.asarray(r["curves"]["held_out"])
+        x = np.median(np.asarray(r["curves"]["cumulative_rollouts"]), axis=0)
+        tasks = np.arange(1, y.shape[1] + 1)
+        q1, med, q3 = np.quantile(y, [0.25, 0.5, 0.75], axis=0)
+        for ax, xs in ((a1, tasks), (a2, x)):
+            ax.plot(xs, med, label=name)
+            ax.fill_between(xs, q1, q3, alpha=0.2)
+    a1.set_xlabel("training tasks")
+    a2.set_xlabel("training rollouts (median over seeds)")
+    a2.set_xscale("log")
+    for ax in (a1, a2):
+        ax.set_ylabel("held-out success of PS alone")
+        ax.set_ylim(0, 1.02)
+        ax.axhline(0.8, color="grey", ls=":", lw=1)
+        ax.legend(loc="lower right")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None):
+    args = parse(argv)
+    exp = base_experiment(args)
+    threshold = exp.build().task.reward_threshold
+    results, references = {}, {}
+    for name in args.conditions:
+        cond, k = condition(exp, args, name)
+        hist, wall = run_condition(cond, args, k, name)
+        scratch = None
+        if args.scratch:  # conditions on the same tasks share one reference run
+            tasks = hist.tau.tobytes()
+            if tasks not in references:
+                references[tasks] = run_reference(exp, args, hist.tau)
+            scratch = references[tasks]
+        results[name] = summarize(hist, threshold, exp.config.n_train_tasks, wall, scratch)
+    payload = {**_common.provenance(args), "experiment": exp.name, "task": exp.task,
+               "n_seeds": args.seeds, "n_train_tasks": exp.config.n_train_tasks,
+               "n_eval_tasks": exp.config.n_eval_tasks, "alpha": ALPHA,
+               "candidates": args.candidates,
+               "margin": {"error_fraction": args.margin_fraction,
+                          "generations": args.margin_generations,
+                          "sigma_fraction": args.margin_sigma}, "results": results}
+    out = _common.write_json(args.out, payload)
+    plot(out.with_suffix(".png"), results,
+         f"{exp.name} {exp.task}, {args.seeds} seeds from {args.seed}")
+    marks = checkpoints(exp.config.n_train_tasks)
+    def ratio(r):
+        ci = r["scratch_over_total_ci90"]
+        return "not run" if r["scratch_total"] is None else (
+            f"{r['scratch_over_total']:.1f}" + ("" if ci is None else
+                                                f" [{ci[0]:.1f}, {ci[1]:.1f}]"))
+
+    rows = [[name, r["total"], ratio(r),
+             *(f"{r['held_out_after'][k]['median']:.2f} [{r['held_out_after'][k]['ci90'][0]:.2f}"
+               f", {r['held_out_after'][k]['ci90'][1]:.2f}]" for k in marks),
+             r["last_third_solved_by_ps"], r["held_out_per_1000_rollouts"]]
+            for name, r in results.items()]
+    print(_common.table(rows, ["condition", "total rollouts (median)",
+                               "from home / total (90 % CI)",
+                               *(f"held-out after {k} (90 % CI)" for k in marks),
+                               "last third solved by θ_PS", "held-out per 1,000 rollouts"]))
+    print(f"{exp.name}, {args.seeds} seeds from --seed {args.seed}; wrote {out} and "
+          f"{out.with_suffix('.png')}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,53 @@
+"""benchmarks/generalization.py: its conditions and its summary, on made-up histories."""
+
+import importlib.util
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def load():
+    sys.path.insert(0, str(BENCHMARKS))
+    spec = importlib.util.spec_from_file_location("generalization_benchmark",
+                                                  BENCHMARKS / "generalization.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_conditions_change_the_preset_as_named():
+    gb = load()
+    args = gb.parse(["--experiment", "planar-arm-efficient", "--candidates", "5"])
+    exp = gb.base_experiment(args)
+    same, k = gb.condition(exp, args, "preset")
+    assert same == exp and k == 1
+    changed, k = gb.condition(exp, args, "gcv+margin+active")
+    assert k == 5 and changed.skill == {"name": "gcv"} and "ridge" not in changed.params
+    names = [s["name"] for s in changed.plan]
+    assert names[-2:] == ["margin", "hindsight"]  # the margin comes before the label
+    tiled = gb.with_gcv(gb.base_experiment(gb.parse(["--experiment", "reaching"])))
+    assert tiled.skill == {"name": "tiled", "cells": [2, 2], "n_hidden": 50, "base": "gcv"}
+    with pytest.raises(SystemExit):
+        gb.parse(["--conditions", "preset", "margin+faster"])
+
+
+def test_summary_of_made_up_histories():
+    gb = load()
+    hist = SimpleNamespace(
+        eval_success_rate=np.array([[0.1, 0.5, 0.9], [0.2, 0.4, 0.7]]),
+        rollouts=np.array([[10, 20, 30], [5, 5, 10]]),
+        r_ps=np.array([[-1.0, -1.0, 0.0], [-1.0, 0.0, -1.0]]))
+    r = gb.summarize(hist, -0.5, 3, wall=1.0, scratch=np.array([120, 40]))
+    assert r["total"] == pytest.approx(np.median([60, 20]))
+    assert r["held_out_after"][3]["median"] == pytest.approx(0.8)
+    lo, hi = r["held_out_after"][3]["ci90"]
+    assert 0.7 <= lo <= hi <= 0.9
+    assert r["last_third_solved_by_ps"] == pytest.approx(0.5)  # the last task: 1 of 2 seeds
+    assert r["scratch_over_total"] == pytest.approx(80 / 40)
+    assert r["held_out_per_1000_rollouts"] == pytest.approx(np.median([0.9 / 60, 0.7 / 20]) * 1000)
+    assert gb.checkpoints(60) == [25, 50, 60] and gb.checkpoints(30) == [25, 30]
