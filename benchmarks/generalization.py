@@ -23,7 +23,8 @@ from home (``run_scratch``'s keys), runs on each condition's training tasks (onc
 the conditions that share them). Per condition: total rollouts (median), the
 reference's total over it (90 % bootstrap interval over seeds),
 held-out success of PS alone after the checkpoints' numbers of tasks (median over seeds,
-its 90 % bootstrap interval), the fraction of the last third of training tasks that θ_PS
+its 90 % bootstrap interval), the fraction of the last third of its own training tasks
+(chosen ones for ``active``, so harder ones) that θ_PS
 solved before any search, and the held-out success per 1,000 training rollouts at the
 end. JSON (the curves per seed too), a printed table and a PNG: held-out success against
 training tasks and against cumulative training rollouts (median, quartiles).
@@ -263,7 +264,8 @@ def main(argv=None):
     print(_common.table(rows, ["condition", "total rollouts (median)",
                                "from home / total (90 % CI)",
                                *(f"held-out after {k} (90 % CI)" for k in marks),
-                               "last third solved by θ_PS", "held-out per 1,000 rollouts"]))
+                               "last third of its own tasks solved by θ_PS",
+                               "held-out per 1,000 rollouts"]))
     print(f"{exp.name}, {args.seeds} seeds from --seed {args.seed}; wrote {out} and "
           f"{out.with_suffix('.png')}")
 

@@ -25,6 +25,7 @@ def assert_same_records(a, b):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=field)
 
 
+@pytest.mark.slow
 def test_one_candidate_is_the_uniform_learner_bit_for_bit(key):
     run = jax.jit(lambda k: jaxps.run_active(LEARNER, k, PARAMS, 1))
     state, records = run(key)
@@ -35,6 +36,7 @@ def test_one_candidate_is_the_uniform_learner_bit_for_bit(key):
                  state_u._replace(key=None))
 
 
+@pytest.mark.slow
 def test_the_chosen_task_is_the_most_uncertain_candidate(key):
     candidates, eval_taus = sample_candidates(LEARNER, key, 5)
     assert candidates.shape == (LEARNER.config.n_train_tasks, 5, 2)

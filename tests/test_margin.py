@@ -54,7 +54,7 @@ def test_a_label_on_the_rim_moves_inside_the_margin(key, rng, fraction):
     assert float(job.reward) >= float(before.reward)
     pop = SEARCH.pop_size
     assert 0 < int(n) <= 40 * pop and int(n) % pop == 0
-    assert int(job.generations) == 3 + int(n) // pop
+    assert int(job.generations) == 3  # the margin's are not the solving searches'
     np.testing.assert_array_equal(job.label, before.label)  # the label's τ is unchanged
 
 

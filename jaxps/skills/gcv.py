@@ -8,17 +8,22 @@ last ``capacity``: H (n, N_H), Y (n, F)) by ridge regression
 
 at the γ of a log grid that minimizes Golub, Heath & Wahba's (1979)
 
-    GCV(γ) = n · RSS(γ) / (n − df(γ))²,   df(γ) = Σ_i f_i,   f_i = s_i² / (s_i² + γ),
-    RSS(γ) = ‖Y‖² − ‖C‖² + Σ_i (1 − f_i)² ‖C_i‖²,   C = Uᵀ Y,
+    GCV(γ) = n · RSS(γ) / (n − df(γ))²,   n − df(γ) = n − r + Σ_{i≤r} g_i,
+    RSS(γ) = ‖Y − U_r C‖² + Σ_{i≤r} g_i² ‖C_i‖²,   C = U_rᵀ Y,   g_i = γ / (s_i² + γ),
 
-all from one SVD of H (better conditioned than HᵀH: γ far below the OS-ELM's float32
-floor of 1e-6 stays exact). So the readout's capacity follows the data: a small γ where
-the labels are a smooth function of τ, a large one where they are noisy. Uncertainty is
-hᵀ(HᵀH + γI)⁻¹h = Σ_i (v_iᵀh)² / (s_i² + γ) (the ELM's hᵀPh); count is n.
+with r the rank of H and g_i = 1 − f_i, f_i = s_i²/(s_i² + γ) the hat matrix's
+eigenvalues, all from one SVD of H (better conditioned than HᵀH; g_i rather than 1 − f_i
+and n − r as an integer, so that a γ far below the OS-ELM's float32 floor of 1e-6 is
+scored without cancellation). So the readout's capacity follows the
+data: a small γ where the labels are a smooth function of τ, a large one where they are
+noisy. Uncertainty is hᵀ(HᵀH + γ_u I)⁻¹h = Σ_i (v_iᵀh)² / (s_i² + γ_u) at a fixed γ_u
+(``uncertainty_ridge``, the ELM's γ), so that its scale does not follow the chosen γ;
+count is n.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -42,7 +47,7 @@ class GCVState(NamedTuple):
     w_out: jax.Array  # (F, N_H) readout at the chosen γ
     v: jax.Array  # (N_H, N_H) right singular vectors of H (columns)
     s2: jax.Array  # (N_H,) squared singular values of H
-    ridge: jax.Array  # () the chosen γ
+    ridge: jax.Array  # () the chosen γ (the grid's largest while empty)
 
 
 class GCVParams(NamedTuple):
@@ -61,13 +66,13 @@ def gcv_readout(h, ys, valid, ridges):
     ys = jnp.where(valid[:, None], ys, 0.0)
     n = jnp.sum(valid).astype(h.dtype)
     u, s, vt = jnp.linalg.svd(h, full_matrices=False)
-    c = u.T @ ys  # (N_H, F)
-    c2 = jnp.sum(c**2, axis=1)
+    kept = s > s[0] * max(h.shape) * jnp.finfo(h.dtype).eps  # H's rank r: f_i = 0 beyond
+    c = jnp.where(kept[:, None], u.T @ ys, 0.0)  # (N_H, F)
     s2 = s**2
-    f = s2[None, :] / (s2[None, :] + ridges[:, None])  # (G, N_H)
-    rss = jnp.sum(ys**2) - jnp.sum(c2) + jnp.sum((1 - f) ** 2 * c2, axis=1)
-    dof = jnp.sum(f, axis=1)
-    gcv = jnp.where(n > dof, n * jnp.maximum(rss, 0.0) / (n - dof) ** 2, jnp.inf)
+    g = jnp.where(kept, ridges[:, None] / (s2 + ridges[:, None]), 0.0)  # (G, N_H), 1 − f_i
+    rss = jnp.sum((ys - u @ c) ** 2) + jnp.sum(g**2 * jnp.sum(c**2, axis=1), axis=1)
+    left = n - jnp.sum(kept) + jnp.sum(g, axis=1)  # n − df(γ) = (n − r) + Σ_{i≤r} g_i
+    gcv = jnp.where(left > 0, n * rss / jnp.maximum(left, 1e-30) ** 2, jnp.inf)
     ridge = ridges[jnp.argmin(gcv)]
     w_out = (vt.T * (s / (s2 + ridge))) @ c
     return w_out.T, vt.T, s2, ridge
@@ -75,17 +80,20 @@ def gcv_readout(h, ys, valid, ridges):
 
 def gcv_skill(task: Task, n_hidden: int = 50, input_scale: float = 2.0,
               bias_scale: float = 1.0, capacity: int = 1000, min_ridge: float = 1e-8,
-              max_ridge: float = 1.0, n_ridges: int = 33) -> Skill:
+              max_ridge: float = 1.0, n_ridges: int = 33,
+              uncertainty_ridge: float = 1e-5) -> Skill:
     """The GCV ridge ELM over ``task``'s task space (see the module doc).
 
     Args:
         task: the Task (bounds scale τ; F sizes the readout).
         n_hidden, input_scale, bias_scale: the ELM's features (``elm_skill``'s).
         capacity: pairs kept, >= n_hidden; when full, the oldest is overwritten.
-        min_ridge, max_ridge, n_ridges: the grid of γ (log-spaced).
+        min_ridge, max_ridge, n_ridges: the grid of γ (log-spaced; float32 holds it).
+        uncertainty_ridge: γ_u of the uncertainty.
 
     Returns: Skill ``gcv`` with state ``GCVState`` and no params.
     """
+    n_hidden = validation.positive_int("gcv n_hidden", n_hidden, maximum=4096)
     capacity = validation.positive_int("gcv capacity", capacity, maximum=100_000)
     if capacity < n_hidden:
         raise ValueError(f"gcv capacity must be >= n_hidden = {n_hidden} (the SVD of H "
@@ -95,20 +103,24 @@ def gcv_skill(task: Task, n_hidden: int = 50, input_scale: float = 2.0,
     n_ridges = validation.positive_int("gcv n_ridges", n_ridges, maximum=1000)
     if not low <= high:
         raise ValueError(f"gcv min_ridge must be <= max_ridge, got {min_ridge}, {max_ridge}")
+    if low < 1e-30:
+        raise ValueError(f"gcv min_ridge must be >= 1e-30 (float32), got {min_ridge}")
+    ridge_u = validation.positive_float("gcv uncertainty_ridge", uncertainty_ridge)
     elm = make_elm(task.task_low, task.task_high, n_hidden, task.num_params, input_scale,
                    bias_scale)
     ridges = jnp.asarray(ridge_grid(low, high, n_ridges), jnp.float32)
     e, f = task.task_dim, task.num_params
     config = dict(n_hidden=n_hidden, input_scale=input_scale, bias_scale=bias_scale,
                   capacity=capacity, min_ridge=min_ridge, max_ridge=max_ridge,
-                  n_ridges=n_ridges)
+                  n_ridges=n_ridges, uncertainty_ridge=uncertainty_ridge)
 
     def init(key, params) -> GCVState:
         del params
         features = elm.init(key, 1.0)
-        return GCVState(features.w_inp, features.b, jnp.zeros((capacity, e)),
-                        jnp.zeros((capacity, f)), jnp.int32(0), jnp.zeros((f, n_hidden)),
-                        jnp.eye(n_hidden), jnp.zeros(n_hidden), ridges[-1])
+        zeros = functools.partial(jnp.zeros, dtype=jnp.float32)
+        return GCVState(features.w_inp, features.b, zeros((capacity, e)), zeros((capacity, f)),
+                        jnp.int32(0), zeros((f, n_hidden)), jnp.eye(n_hidden, dtype=jnp.float32),
+                        zeros(n_hidden), ridges[-1])
 
     def update(state: GCVState, tau, offset, params) -> GCVState:
         del params
@@ -126,7 +138,7 @@ def gcv_skill(task: Task, n_hidden: int = 50, input_scale: float = 2.0,
 
     def uncertainty(state: GCVState, tau):
         proj = state.v.T @ elm.features(state, tau)
-        return jnp.sum(proj**2 / (state.s2 + state.ridge))
+        return jnp.sum(proj**2 / (state.s2 + ridge_u))
 
     return Skill("gcv", config, GCVParams(), init, predict, update, uncertainty,
                  readout_norm, count=lambda state, tau: jnp.minimum(state.count, capacity))

@@ -15,6 +15,7 @@ has the protocol). The thesis's algorithm is ``THESIS = (policy_search(),)``: a 
 | ``search`` | ``policy_search(...)`` | the learner's Search part (may give up) |
 | ``fallback`` | ``fallback_from_home(...)`` | where the search gave up, search from home |
 | ``retry`` | ``retry_from_home(...)`` | a task still unsolved: one more search from home |
+| ``margin`` | ``label_margin(...)`` | a solved task: search on to f tolerances inside |
 | ``hindsight`` | ``hindsight_label()`` | consolidate θ* at the task it achieved |
 
 ``make(name, **options)`` builds a registered stage (``{"name": ..., **options}`` in a

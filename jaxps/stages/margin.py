@@ -10,8 +10,10 @@ stage searches on from θ* on the task reward R alone (no pull toward θ_PS) unt
 for a reward R = −error² (r_th = −tolerance²) an error of at most f · tolerance, or
 until ``generations`` generations ran, with σ₀ = ``sigma_fraction`` · the job's σ₀. θ*
 becomes the search's best (its task reward is never below θ*'s); a θ* that already clears
-the margin costs nothing. Put it after the searches that solve the task, before
-``hindsight``.
+the margin costs nothing. Its rollouts are its column of ``rollouts_by_stage``; its
+generations are not added to ``Job.generations`` (the searches' that solved the task,
+which ``uncertainty_sigma0`` learns from). Put it after the searches that solve the
+task, before ``hindsight`` (whose exact labels leave it little to do).
 """
 
 from __future__ import annotations
@@ -58,10 +60,9 @@ def label_margin(error_fraction: float = 0.5, generations: int = 5,
                             (job.reward, job.reward), ~due,
                             lambda c: c.generation >= generations)
         better = due & (result.reward > job.reward)
-        job = job._replace(theta=jnp.where(better, result.theta, job.theta).astype(job.theta.dtype),
-                           reward=jnp.where(better, result.reward, job.reward),
-                           generations=job.generations + result.n_generations)
-        return job, result.n_rollouts
+        theta = jnp.where(better, result.theta, job.theta).astype(job.theta.dtype)
+        reward = jnp.where(better, result.reward, job.reward).astype(job.reward.dtype)
+        return job._replace(theta=theta, reward=reward), result.n_rollouts
 
     return Stage("margin", run, options={"error_fraction": error_fraction,
                                          "generations": generations,
