@@ -91,13 +91,13 @@ def test_margin_rejects_bad_options_and_a_reward_without_an_error_scale():
 
 @pytest.mark.slow
 def test_ps_alone_solves_the_last_third_of_a_smooth_task():
-    """θ*(τ) exact and smooth (tests/_smooth.py), 90 tasks, 8 seeds from 1000 (chosen on
+    """θ*(τ) exact and smooth (tests/_smooth.py), 90 tasks, 8 seeds from 2000 (chosen on
     seeds 0–7): with the GCV skill and labels within 0.3 tolerances PS alone solves ≥ 95 %
     of the last 30 training tasks before any search (median over seeds); the OS-ELM at
     γ = 1e-5 with labels on the rim stays far below."""
     plan_start = (stages.alpha_once_learned(), stages.home_start(), stages.uncertainty_sigma0(),
                   stages.policy_search())
-    keys = jax.vmap(jax.random.key)(jnp.arange(1000, 1008))
+    keys = jax.vmap(jax.random.key)(jnp.arange(2000, 2008))
     solved = {}
     for name, skill, plan in (
             ("gcv_margin", skills.make("gcv", TASK),

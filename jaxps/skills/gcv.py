@@ -35,6 +35,8 @@ from jaxps.elm import make_elm, readout_norm
 from jaxps.skills.base import Skill
 from jaxps.tasks.base import Task
 
+RANK_TOLERANCE = 32  # s_i ≤ 32 ε s_1 counts as 0 (rounding); smaller s_i are resolved
+
 
 class GCVState(NamedTuple):
     """The features, the memory of pairs and the readout fit to them."""
@@ -66,7 +68,7 @@ def gcv_readout(h, ys, valid, ridges):
     ys = jnp.where(valid[:, None], ys, 0.0)
     n = jnp.sum(valid).astype(h.dtype)
     u, s, vt = jnp.linalg.svd(h, full_matrices=False)
-    kept = s > s[0] * max(h.shape) * jnp.finfo(h.dtype).eps  # H's rank r: f_i = 0 beyond
+    kept = s > RANK_TOLERANCE * s[0] * jnp.finfo(h.dtype).eps  # H's rank r: f_i = 0 beyond
     c = jnp.where(kept[:, None], u.T @ ys, 0.0)  # (N_H, F)
     s2 = s**2
     g = jnp.where(kept, ridges[:, None] / (s2 + ridges[:, None]), 0.0)  # (G, N_H), 1 − f_i
