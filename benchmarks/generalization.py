@@ -224,6 +224,27 @@ def plot(path, results: dict, title: str) -> None:
     plt.close(fig)
 
 
+def print_table(results: dict, marks: list[int], scratch: bool) -> None:
+    """The conditions' table (the reference's column only where it ran)."""
+    def ratio(r):
+        ci = r["scratch_over_total_ci90"]
+        return f"{r['scratch_over_total']:.1f}" + ("" if ci is None else
+                                                    f" [{ci[0]:.1f}, {ci[1]:.1f}]")
+
+    def held(r, k):
+        median, (low, high) = r["held_out_after"][k]["median"], r["held_out_after"][k]["ci90"]
+        return f"{median:.2f} [{low:.2f}, {high:.2f}]"
+
+    rows = [[name, r["total"], *([ratio(r)] if scratch else []),
+             *(held(r, k) for k in marks), r["last_third_solved_by_ps"],
+             r["held_out_per_1000_rollouts"]] for name, r in results.items()]
+    print(_common.table(rows, ["condition", "total rollouts (median)",
+                               *(["from home / total (90 % CI)"] if scratch else []),
+                               *(f"held-out after {k} (90 % CI)" for k in marks),
+                               "last third of its own tasks solved by θ_PS",
+                               "held-out per 1,000 rollouts"]))
+
+
 def main(argv=None):
     args = parse(argv)
     exp = base_experiment(args)
@@ -247,25 +268,11 @@ def main(argv=None):
                           "generations": args.margin_generations,
                           "sigma_fraction": args.margin_sigma}, "results": results}
     out = _common.write_json(args.out, payload)
+    options = ", ".join(f"{k} {v}" for k, v in exp.task.items() if k != "name")
     plot(out.with_suffix(".png"), results,
-         f"{exp.name} {exp.task}, {args.seeds} seeds from {args.seed}")
-    marks = checkpoints(exp.config.n_train_tasks)
-    def ratio(r):
-        ci = r["scratch_over_total_ci90"]
-        return "not run" if r["scratch_total"] is None else (
-            f"{r['scratch_over_total']:.1f}" + ("" if ci is None else
-                                                f" [{ci[0]:.1f}, {ci[1]:.1f}]"))
-
-    rows = [[name, r["total"], ratio(r),
-             *(f"{r['held_out_after'][k]['median']:.2f} [{r['held_out_after'][k]['ci90'][0]:.2f}"
-               f", {r['held_out_after'][k]['ci90'][1]:.2f}]" for k in marks),
-             r["last_third_solved_by_ps"], r["held_out_per_1000_rollouts"]]
-            for name, r in results.items()]
-    print(_common.table(rows, ["condition", "total rollouts (median)",
-                               "from home / total (90 % CI)",
-                               *(f"held-out after {k} (90 % CI)" for k in marks),
-                               "last third of its own tasks solved by θ_PS",
-                               "held-out per 1,000 rollouts"]))
+         f"{exp.name} ({options}), {args.seeds} seeds from {args.seed}" if options else
+         f"{exp.name}, {args.seeds} seeds from {args.seed}")
+    print_table(results, checkpoints(exp.config.n_train_tasks), args.scratch)
     print(f"{exp.name}, {args.seeds} seeds from --seed {args.seed}; wrote {out} and "
           f"{out.with_suffix('.png')}")
 

@@ -36,7 +36,7 @@ def test_conditions_change_the_preset_as_named():
         gb.parse(["--conditions", "preset", "margin+faster"])
 
 
-def test_summary_of_made_up_histories():
+def test_summary_of_made_up_histories(capsys):
     gb = load()
     hist = SimpleNamespace(
         eval_success_rate=np.array([[0.1, 0.5, 0.9], [0.2, 0.4, 0.7]]),
@@ -51,3 +51,9 @@ def test_summary_of_made_up_histories():
     assert r["scratch_over_total"] == pytest.approx(80 / 40)
     assert r["held_out_per_1000_rollouts"] == pytest.approx(np.median([0.9 / 60, 0.7 / 20]) * 1000)
     assert gb.checkpoints(60) == [25, 50, 60] and gb.checkpoints(30) == [25, 30]
+    gb.print_table({"x": r}, [3], scratch=True)
+    with_reference = capsys.readouterr().out
+    assert "from home / total" in with_reference and "2.0 [" in with_reference
+    gb.print_table({"x": r}, [3], scratch=False)
+    assert "from home" not in capsys.readouterr().out
+
