@@ -1,22 +1,13 @@
 """benchmarks/contextual.py: its curve helpers, and one tiny C-CMA-ES run end to end."""
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
-
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+from _benchmarks import load_benchmark
 
 
 def load():
-    sys.path.insert(0, str(BENCHMARKS))
-    spec = importlib.util.spec_from_file_location("contextual_benchmark",
-                                                  BENCHMARKS / "contextual.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("contextual")
 
 
 def test_step_curves_on_a_grid_and_rollouts_to_target():

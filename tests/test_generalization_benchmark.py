@@ -1,23 +1,14 @@
 """benchmarks/generalization.py: its conditions and its summary, on made-up histories."""
 
-import importlib.util
-import sys
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
-
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+from _benchmarks import load_benchmark
 
 
 def load():
-    sys.path.insert(0, str(BENCHMARKS))
-    spec = importlib.util.spec_from_file_location("generalization_benchmark",
-                                                  BENCHMARKS / "generalization.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("generalization")
 
 
 def test_conditions_change_the_preset_as_named():
