@@ -47,14 +47,13 @@ import _common  # noqa: E402
 from jaxps import make_batch, make_params, run_active_tasks  # noqa: E402
 from jaxps.active import sample_candidates  # noqa: E402
 from jaxps.app.presets import EXPERIMENTS, get_experiment  # noqa: E402
-from jaxps.app.report import ratio_with_interval  # noqa: E402
+from jaxps.app.report import ratio_interval, ratio_with_interval  # noqa: E402
 from jaxps.runner import run_scratch_tasks  # noqa: E402
 
 ALPHA = 1e-3
 CHANGES = ("margin", "active", "gcv")
 CONDITIONS = ("preset", "margin", "active", "gcv", "gcv+margin+active")
 CHECKPOINTS = (25, 50, 60, 100, 200)
-BOOTSTRAP = 2000
 
 
 def parse(argv):
@@ -161,11 +160,11 @@ def run_reference(exp, args, taus) -> np.ndarray:
     return np.asarray(totals)
 
 
-def median_interval(values, rng) -> list[float]:
-    """The 90 % percentile-bootstrap interval of the median over seeds."""
+def median_interval(values) -> list[float]:
+    """The 90 % percentile-bootstrap interval of the median over seeds (``ratio_interval``
+    of the values over ones)."""
     values = np.asarray(values, float)
-    draws = rng.choice(values, size=(BOOTSTRAP, values.size), replace=True)
-    return np.quantile(np.median(draws, axis=1), [0.05, 0.95]).tolist()
+    return list(ratio_interval(values, np.ones_like(values)))
 
 
 def checkpoints(n_tasks: int) -> list[int]:
@@ -174,13 +173,12 @@ def checkpoints(n_tasks: int) -> list[int]:
 
 
 def summarize(hist, threshold, n_tasks: int, wall: float, scratch=None) -> dict:
-    rng = np.random.default_rng(0)
     success = hist.eval_success_rate  # (B, N)
     cumulative = np.cumsum(hist.rollouts, axis=1)
     last_third = slice(n_tasks - n_tasks // 3, n_tasks)
     ps_solved = (hist.r_ps >= threshold)[:, last_third].mean(axis=1)
     at = {k: {"median": float(np.median(success[:, k - 1])),
-              "ci90": median_interval(success[:, k - 1], rng)}
+              "ci90": median_interval(success[:, k - 1])}
           for k in checkpoints(n_tasks)}
     ratio, ci = (None, None) if scratch is None else ratio_with_interval(scratch,
                                                                          cumulative[:, -1])
