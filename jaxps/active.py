@@ -47,6 +47,12 @@ def run_active_tasks(learner: Learner, state: LearnerState, candidates, eval_tau
                      params: LearnerParams) -> tuple[LearnerState, TaskRecord]:
     """``Learner.run_tasks`` with a choice per task: candidates (n, K, E) -> records of
     the n chosen tasks (``TaskRecord.tau``)."""
+    _check(learner)
+    e = learner.task.task_dim
+    if len(candidates.shape) != 3 or candidates.shape[2] != e or candidates.shape[1] < 1:
+        raise ValueError(f"candidates must have shape (n, K, {e}) with K >= 1, got "
+                         f"{tuple(candidates.shape)}")
+
     def step(carry, cands):
         return learner.step(carry, choose_task(learner, carry, cands), eval_taus, params)
 
@@ -57,9 +63,16 @@ def run_active(learner: Learner, key, params: LearnerParams, n_candidates: int,
                task_key=None) -> tuple[LearnerState, TaskRecord]:
     """The learner with active task choice among ``n_candidates`` (K) per task; keys as
     in ``Learner.run`` (tasks from ``task_key``, else from ``key``)."""
+    _check(learner)
     n_candidates = validation.positive_int("n_candidates", n_candidates, maximum=10_000)
     k_tasks, k_learner = jax.random.split(key)
     candidates, eval_taus = sample_candidates(
         learner, k_tasks if task_key is None else task_key, n_candidates)
     return run_active_tasks(learner, learner.init(k_learner, params), candidates, eval_taus,
                             params)
+
+
+def _check(learner) -> None:
+    if not isinstance(learner, Learner):
+        raise TypeError(f"active task choice takes a Learner (from make_learner), got "
+                        f"{type(learner).__name__}")

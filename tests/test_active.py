@@ -62,6 +62,11 @@ def test_a_nan_uncertainty_is_never_chosen():
     np.testing.assert_array_equal(choose_task(Fake, state, cands), cands[2])
 
 
-def test_run_active_rejects_a_bad_candidate_count(key):
+def test_run_active_rejects_bad_input(key):
     with pytest.raises(ValueError, match="n_candidates"):
         jaxps.run_active(LEARNER, key, PARAMS, 0)
+    with pytest.raises(TypeError, match="takes a Learner"):
+        jaxps.run_active(TASK, key, PARAMS, 2)
+    state = LEARNER.init(key, PARAMS)
+    with pytest.raises(ValueError, match=r"shape \(n, K, 2\)"):
+        jaxps.run_active_tasks(LEARNER, state, jnp.zeros((3, 2)), jnp.zeros((4, 2)), PARAMS)
