@@ -80,21 +80,8 @@ def gcv_readout(h, ys, valid, ridges):
     return w_out.T, vt.T, s2, ridge
 
 
-def gcv_skill(task: Task, n_hidden: int = 50, input_scale: float = 2.0,
-              bias_scale: float = 1.0, capacity: int = 1000, min_ridge: float = 1e-8,
-              max_ridge: float = 1.0, n_ridges: int = 33,
-              uncertainty_ridge: float = 1e-5) -> Skill:
-    """The GCV ridge ELM over ``task``'s task space (see the module doc).
-
-    Args:
-        task: the Task (bounds scale τ; F sizes the readout).
-        n_hidden, input_scale, bias_scale: the ELM's features (``elm_skill``'s).
-        capacity: pairs kept, >= n_hidden; when full, the oldest is overwritten.
-        min_ridge, max_ridge, n_ridges: the grid of γ (log-spaced; float32 holds it).
-        uncertainty_ridge: γ_u of the uncertainty.
-
-    Returns: Skill ``gcv`` with state ``GCVState`` and no params.
-    """
+def _checked(n_hidden, capacity, min_ridge, max_ridge, n_ridges, uncertainty_ridge) -> float:
+    """``gcv_skill``'s settings validated (ValueError naming one); returns γ_u."""
     n_hidden = validation.positive_int("gcv n_hidden", n_hidden, maximum=4096)
     capacity = validation.positive_int("gcv capacity", capacity, maximum=100_000)
     if capacity < n_hidden:
@@ -102,15 +89,32 @@ def gcv_skill(task: Task, n_hidden: int = 50, input_scale: float = 2.0,
                          f"spans every feature direction), got {capacity}")
     low = validation.positive_float("gcv min_ridge", min_ridge)
     high = validation.positive_float("gcv max_ridge", max_ridge)
-    n_ridges = validation.positive_int("gcv n_ridges", n_ridges, maximum=1000)
+    validation.positive_int("gcv n_ridges", n_ridges, maximum=1000)
     if not low <= high:
         raise ValueError(f"gcv min_ridge must be <= max_ridge, got {min_ridge}, {max_ridge}")
     if low < 1e-30:
         raise ValueError(f"gcv min_ridge must be >= 1e-30 (float32), got {min_ridge}")
-    ridge_u = validation.positive_float("gcv uncertainty_ridge", uncertainty_ridge)
+    return validation.positive_float("gcv uncertainty_ridge", uncertainty_ridge)
+
+
+def gcv_skill(task: Task, n_hidden: int = 50, input_scale: float = 2.0,
+              bias_scale: float = 1.0, capacity: int = 1000, min_ridge: float = 1e-8,
+              max_ridge: float = 1.0, n_ridges: int = 33,
+              uncertainty_ridge: float = 1e-5) -> Skill:
+    """The GCV ridge ELM over ``task``'s task space (see the module doc): Skill ``gcv``
+    with state ``GCVState`` and no params.
+
+    Args:
+        task: the Task (bounds scale τ; F sizes the readout).
+        n_hidden, input_scale, bias_scale: the ELM's features (``elm_skill``'s).
+        capacity: pairs kept, >= n_hidden; when full, the oldest is overwritten.
+        min_ridge, max_ridge, n_ridges: the grid of γ (log-spaced; float32 holds it).
+        uncertainty_ridge: γ_u of the uncertainty.
+    """
+    ridge_u = _checked(n_hidden, capacity, min_ridge, max_ridge, n_ridges, uncertainty_ridge)
     elm = make_elm(task.task_low, task.task_high, n_hidden, task.num_params, input_scale,
                    bias_scale)
-    ridges = jnp.asarray(ridge_grid(low, high, n_ridges), jnp.float32)
+    ridges = jnp.asarray(ridge_grid(min_ridge, max_ridge, n_ridges), jnp.float32)
     e, f = task.task_dim, task.num_params
     config = dict(n_hidden=n_hidden, input_scale=input_scale, bias_scale=bias_scale,
                   capacity=capacity, min_ridge=min_ridge, max_ridge=max_ridge,
