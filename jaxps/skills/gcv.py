@@ -97,6 +97,15 @@ def _checked(n_hidden, capacity, min_ridge, max_ridge, n_ridges, uncertainty_rid
     return validation.positive_float("gcv uncertainty_ridge", uncertainty_ridge)
 
 
+def _empty(features, capacity: int, task: Task, ridge) -> GCVState:
+    """The empty skill on the ELM's random ``features`` (W_inp, b): predicts 0 (home)."""
+    n_hidden, f = features.b.shape[0], task.num_params
+    zeros = functools.partial(jnp.zeros, dtype=jnp.float32)
+    return GCVState(features.w_inp, features.b, zeros((capacity, task.task_dim)),
+                    zeros((capacity, f)), jnp.int32(0), zeros((f, n_hidden)),
+                    jnp.eye(n_hidden, dtype=jnp.float32), zeros(n_hidden), ridge)
+
+
 def gcv_skill(task: Task, n_hidden: int = 50, input_scale: float = 2.0,
               bias_scale: float = 1.0, capacity: int = 1000, min_ridge: float = 1e-8,
               max_ridge: float = 1.0, n_ridges: int = 33,
@@ -115,18 +124,13 @@ def gcv_skill(task: Task, n_hidden: int = 50, input_scale: float = 2.0,
     elm = make_elm(task.task_low, task.task_high, n_hidden, task.num_params, input_scale,
                    bias_scale)
     ridges = jnp.asarray(ridge_grid(min_ridge, max_ridge, n_ridges), jnp.float32)
-    e, f = task.task_dim, task.num_params
     config = dict(n_hidden=n_hidden, input_scale=input_scale, bias_scale=bias_scale,
                   capacity=capacity, min_ridge=min_ridge, max_ridge=max_ridge,
                   n_ridges=n_ridges, uncertainty_ridge=uncertainty_ridge)
 
     def init(key, params) -> GCVState:
         del params
-        features = elm.init(key, 1.0)
-        zeros = functools.partial(jnp.zeros, dtype=jnp.float32)
-        return GCVState(features.w_inp, features.b, zeros((capacity, e)), zeros((capacity, f)),
-                        jnp.int32(0), zeros((f, n_hidden)), jnp.eye(n_hidden, dtype=jnp.float32),
-                        zeros(n_hidden), ridges[-1])
+        return _empty(elm.init(key, 1.0), capacity, task, ridges[-1])
 
     def update(state: GCVState, tau, offset, params) -> GCVState:
         del params
