@@ -22,10 +22,13 @@ TILED_HYBRID = make_learner(TASK, tiled_skill(TASK, cells=(2, 1), n_hidden=8), S
                             config=CONFIG,
                             plan=(stages.nearest_start(), stages.manifold_search(2),
                                   stages.uncertainty_sigma0(), stages.policy_search()))
+# memory-based cells of local regression: a stacked skill state with no params
+TILED_LOCAL = make_learner(TASK, tiled_skill(TASK, cells=(2, 1), base="local", capacity=8),
+                           SEARCH, config=CONFIG)
 
 
-@pytest.mark.parametrize("learner", [LEARNER, NEAREST, TILED_HYBRID],
-                         ids=["elm", "nearest", "tiled-hybrid"])
+@pytest.mark.parametrize("learner", [LEARNER, NEAREST, TILED_HYBRID, TILED_LOCAL],
+                         ids=["elm", "nearest", "tiled-hybrid", "tiled-local"])
 def test_skill_round_trip_and_resume_learning(tmp_path, key, learner):
     params = make_params(learner, alpha=1e-3, sigma0=0.1)
     taus, eval_taus = sample_tasks(learner, jax.random.key(5))

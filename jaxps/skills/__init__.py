@@ -12,11 +12,14 @@ from jaxps.registry import Registry
 from jaxps.skills.base import Skill
 from jaxps.skills.elm import ELMParams, elm_skill
 from jaxps.skills.gcv import GCVState, gcv_skill
+from jaxps.skills.local import LocalState, local_skill
 from jaxps.skills.nearest import NearestState, nearest_skill
+from jaxps.skills.polynomial import PolynomialState, polynomial_skill
 from jaxps.skills.tiled import tiled_skill
 
-_REGISTRY = Registry("skill", {"elm": elm_skill, "gcv": gcv_skill,
-                                "nearest": nearest_skill, "tiled": tiled_skill})
+_REGISTRY = Registry("skill", {"elm": elm_skill, "gcv": gcv_skill, "local": local_skill,
+                                "nearest": nearest_skill, "polynomial": polynomial_skill,
+                                "tiled": tiled_skill})
 
 
 def register(name: str, factory: Callable[..., Skill], replace: bool = False) -> None:
@@ -37,5 +40,6 @@ def make(name: str, task, **config) -> Skill:
     return _REGISTRY.make(name, task, **config)
 
 
-__all__ = ["ELMParams", "GCVState", "NearestState", "Skill", "elm_skill", "gcv_skill",
-           "make", "names", "nearest_skill", "register", "tiled_skill"]
+__all__ = ["ELMParams", "GCVState", "LocalState", "NearestState", "PolynomialState", "Skill",
+           "elm_skill", "gcv_skill", "local_skill", "make", "names", "nearest_skill",
+           "polynomial_skill", "register", "tiled_skill"]

@@ -3,9 +3,9 @@
 Where the solutions of neighbouring tasks are not one smooth function of τ — reaching
 through different openings of a grid, grasping from different sides — a single
 regression blends the solutions of two regimes near their border and predicts a policy
-that belongs to neither. A tiled skill keeps one sub-skill (an ELM, a GCV ridge ELM or
-nearest neighbours) per cell of a regular grid over the task box; a task is predicted and
-consolidated only by its own cell's sub-skill:
+that belongs to neither. A tiled skill keeps one sub-skill (an ELM, a GCV ridge ELM,
+local regression, nearest neighbours or a polynomial) per cell of a regular grid over the
+task box; a task is predicted and consolidated only by its own cell's sub-skill:
 
     c(τ) = (⌊u_e n_e⌋)_e with u = (τ − low) / (high − low),   PS(τ) = PS_c(τ)(τ̃),
     τ̃ = low + (u n − c(τ)) (high − low)   (the cell stretched to the whole box).
@@ -28,10 +28,13 @@ from jaxps.elm import as_task
 from jaxps.skills.base import Skill
 from jaxps.skills.elm import elm_skill
 from jaxps.skills.gcv import gcv_skill
+from jaxps.skills.local import local_skill
 from jaxps.skills.nearest import nearest_skill
+from jaxps.skills.polynomial import polynomial_skill
 from jaxps.tasks.base import Task
 
-BASES = {"elm": elm_skill, "gcv": gcv_skill, "nearest": nearest_skill}
+BASES = {"elm": elm_skill, "gcv": gcv_skill, "local": local_skill, "nearest": nearest_skill,
+         "polynomial": polynomial_skill}
 MAX_CELLS = 4096
 
 
@@ -60,7 +63,8 @@ def tiled_skill(task: Task, cells=(2, 2), base: str = "elm", **base_config) -> S
     Args:
         task: the Task.
         cells: (E,) cells per task dimension, e.g. (2, 2) for a 2-D task.
-        base: "elm", "gcv" or "nearest"; ``base_config`` goes to its factory.
+        base: "elm", "gcv", "local", "nearest" or "polynomial"; ``base_config`` goes
+            to its factory.
 
     Returns: Skill ``tiled`` whose state is the base's state stacked to (C, ...).
     """

@@ -1,0 +1,110 @@
+"""Locally weighted regression (LOESS): a polynomial fit around each query task.
+
+Where the map τ → θ* bends (an inverse kinematics over a whole opening), one low-degree
+polynomial is biased and a high-degree one needs many pairs; a local fit is both: at a
+query τ, the pairs of a memory (the last ``capacity``) are weighted by their distance to
+τ in the scaled task space τ̂ ∈ [-1, 1]^E and a polynomial of ``degree`` (1: affine) in τ̂
+is fit by weighted ridge regression (Cleveland 1979):
+
+    w_i = exp(−‖τ̂_i − τ̂‖² / (2 h²)),   A(τ) = Φᵀ W Φ + γ I,
+    PS(τ) = φ(τ̂)ᵀ A(τ)⁻¹ Φᵀ W Y,          u(τ) = φ(τ̂)ᵀ A(τ)⁻¹ φ(τ̂),
+
+Φ (n, P) the monomials of the remembered tasks (``jaxps.skills.polynomial``), Y (n, F)
+their offsets, h the ``bandwidth``. Near many pairs PS follows their local trend; where
+none are near, A → γI, u grows as 1/γ and PS falls back to home (offset 0). An update
+only stores the pair; predict solves one P × P system. Count is the pairs remembered.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxps import validation
+from jaxps.elm import as_task, scale_to_unit
+from jaxps.skills.base import Skill
+from jaxps.skills.polynomial import MAX_FEATURES, monomial_features, monomials
+from jaxps.tasks.base import Task
+
+
+class LocalState(NamedTuple):
+    """The memory of pairs."""
+
+    taus: jax.Array  # (C, E) consolidated tasks scaled to [-1, 1] (min(count, C) rows valid)
+    offsets: jax.Array  # (C, F) their θ* − θ_home
+    count: jax.Array  # () int32, pairs consolidated so far
+
+
+class LocalParams(NamedTuple):
+    """The local skill has no vmappable hyperparameters (h, γ are settings)."""
+
+
+def _checked(degree, bandwidth, ridge, capacity, task_dim) -> list[tuple[int, ...]]:
+    """``local_skill``'s settings validated (ValueError naming one); the monomials."""
+    degree = validation.positive_int("local degree", degree)
+    validation.positive_int("number of monomials", math.comb(task_dim + degree, degree),
+                            maximum=MAX_FEATURES)
+    validation.positive_float("local bandwidth", bandwidth)
+    validation.positive_float("local ridge", ridge)
+    validation.positive_int("local capacity", capacity, maximum=100_000)
+    return monomials(task_dim, degree)
+
+
+def local_skill(task: Task, degree: int = 1, bandwidth: float = 0.3, ridge: float = 1e-3,
+                capacity: int = 500) -> Skill:
+    """LOESS over ``task``'s scaled task space (see the module doc): Skill ``local`` with
+    state ``LocalState`` and no params.
+
+    Args:
+        task: the Task (its bounds scale τ to [-1, 1]; F sizes the output).
+        degree: the local polynomial's degree (1: a local affine map).
+        bandwidth: h, the weights' length scale in τ̂ (the task box is 2 wide).
+        ridge: γ > 0 of the weighted ridge regression.
+        capacity: pairs kept; when full, the oldest is overwritten.
+    """
+    terms = _checked(degree, bandwidth, ridge, capacity, task.task_dim)
+    low, high = jnp.asarray(task.task_low), jnp.asarray(task.task_high)
+    eye = ridge * jnp.eye(len(terms), dtype=jnp.float32)
+    config = dict(degree=degree, bandwidth=bandwidth, ridge=ridge, capacity=capacity)
+
+    def scaled(tau):
+        tau = as_task(tau)
+        if tau.shape != (task.task_dim,):
+            raise ValueError(f"tau must have shape ({task.task_dim},), got {tau.shape}")
+        return scale_to_unit(tau.astype(jnp.float32), low, high)
+
+    def local_system(state: LocalState, t):
+        """(A (P, P), ΦᵀW (P, C), φ(τ̂) (P,)) of the weighted fit at τ̂ = t."""
+        phi = jax.vmap(lambda x: monomial_features(x, terms))(state.taus)
+        valid = jnp.arange(capacity) < state.count
+        w = jnp.where(valid, jnp.exp(-jnp.sum((state.taus - t) ** 2, axis=1)
+                                     / (2 * bandwidth**2)), 0.0)
+        phi_w = (phi * w[:, None]).T
+        return phi_w @ phi + eye, phi_w, monomial_features(t, terms)
+
+    def init(key, params) -> LocalState:
+        del key, params
+        return LocalState(jnp.zeros((capacity, task.task_dim), jnp.float32),
+                          jnp.zeros((capacity, task.num_params), jnp.float32), jnp.int32(0))
+
+    def predict(state: LocalState, tau):
+        a, phi_w, phi = local_system(state, scaled(tau))
+        return jnp.linalg.solve(a, phi) @ (phi_w @ state.offsets)
+
+    def update(state: LocalState, tau, offset, params) -> LocalState:
+        del params
+        i = state.count % capacity
+        return LocalState(state.taus.at[i].set(scaled(tau)),
+                          state.offsets.at[i].set(jnp.asarray(offset, jnp.float32)),
+                          state.count + 1)
+
+    def uncertainty(state: LocalState, tau):
+        a, _, phi = local_system(state, scaled(tau))
+        return phi @ jnp.linalg.solve(a, phi)
+
+    return Skill("local", config, LocalParams(), init, predict, update, uncertainty,
+                 lambda state: jnp.float32(0.0),  # no readout
+                 count=lambda state, tau: jnp.minimum(state.count, capacity))
