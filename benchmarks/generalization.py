@@ -15,18 +15,22 @@ seed:
 * ``active``: each training task the most uncertain of ``--candidates`` K draws of the
   task sampler (``jaxps.active``);
 * ``gcv``: the skill's ELMs (a tiled skill's cells too) replaced by the GCV ridge ELM
-  (``jaxps.skills.gcv``: γ chosen from the data, not the preset's ``ridge``).
+  (``jaxps.skills.gcv``: γ chosen from the data, not the preset's ``ridge``);
+* ``linear``: the ELMs replaced by affine maps of τ (``jaxps.skills.polynomial``, degree
+  1, the preset's ``ridge``), ``local``: by local linear regression
+  (``jaxps.skills.local``, bandwidth 0.3); both without the ``sigma0`` stage (see
+  ``with_base``).
 
 Every condition runs its learners as one vmapped call per chunk of tasks (K = 1 is
 uniform sampling, bit for bit ``run_batch``'s). With ``--scratch`` the reference, CMA-ES
 from home (``run_scratch``'s keys), runs on each condition's training tasks (once for
-the conditions that share them). Per condition: total rollouts (median), the
-reference's total over it (90 % bootstrap interval over seeds),
-held-out success of PS alone after the checkpoints' numbers of tasks (median over seeds,
-its 90 % bootstrap interval), the fraction of the last third of its own training tasks
-(chosen ones for ``active``, so harder ones) that θ_PS
-solved before any search, and the held-out success per 1,000 training rollouts at the
-end. JSON (the curves per seed too), a printed table and a PNG: held-out success against
+the conditions that share them). Per condition: total rollouts (median); after each
+checkpoint's number of tasks, held-out success of PS alone (median over seeds, its 90 %
+bootstrap interval) and the reference's rollouts on those tasks over the condition's
+(median over median, 90 % bootstrap interval over seeds); the fraction of the last third
+of its own training tasks (chosen ones for ``active``, so harder ones) that θ_PS solved
+before any search; and the held-out success per 1,000 training rollouts at the end.
+JSON (the curves per seed too), a printed table and a PNG: held-out success against
 training tasks and against cumulative training rollouts (median, quartiles).
 """
 
@@ -51,7 +55,7 @@ from jaxps.app.report import ratio_interval, ratio_with_interval  # noqa: E402
 from jaxps.runner import run_scratch_tasks  # noqa: E402
 
 ALPHA = 1e-3
-CHANGES = ("margin", "active", "gcv")
+CHANGES = ("margin", "active", "gcv", "linear", "local")
 CONDITIONS = ("preset", "margin", "active", "gcv", "gcv+margin+active")
 CHECKPOINTS = (25, 50, 60, 100, 200)
 
@@ -98,25 +102,41 @@ def with_margin(exp, args):
     return dataclasses.replace(exp, plan=(*plan[:at], margin, *plan[at:]))
 
 
-def with_gcv(exp):
-    """The experiment with its ELM skill (or a tiled skill's ELM cells) made GCV ones."""
-    skill = dict(exp.skill)
-    elm_only = ("ridge", "forgetting", "dtype")
+# The skill bases a condition can put in place of the preset's ELMs, and the ELM settings
+# (of the skill spec and of the params) that the base does not take.
+BASES = {"gcv": ("ridge", "forgetting", "dtype"),
+         "linear": ("n_hidden", "input_scale", "bias_scale"),
+         "local": ("n_hidden", "input_scale", "bias_scale", "ridge", "forgetting", "dtype")}
+
+
+def with_base(exp, base: str):
+    """The experiment with its ELM skill (or a tiled skill's ELM cells) replaced: ``gcv``
+    by the GCV ridge ELM, ``linear`` by the polynomial skill of degree 1 and no ``sigma0``
+    stage (σ₀ from PS's uncertainty falls to its floor where that uncertainty barely
+    varies over a cell, as a linear map's does: searches start at the search's σ₀)."""
+    skill, drop = dict(exp.skill), BASES[base]
+    name = {"gcv": "gcv", "linear": "polynomial", "local": "local"}[base]
     if skill["name"] == "tiled" and skill.get("base", "elm") == "elm":
-        skill["base"] = "gcv"
+        skill["base"] = name
     elif skill["name"] == "elm":
-        skill["name"] = "gcv"
+        skill["name"] = name
     else:
-        raise ValueError(f"gcv: the skill {exp.skill} has no ELM to replace")
-    skill = {k: v for k, v in skill.items() if k not in elm_only}
-    params = {k: v for k, v in exp.params.items() if k not in elm_only}
-    return dataclasses.replace(exp, skill=skill, params=params)
+        raise ValueError(f"{base}: the skill {exp.skill} has no ELM to replace")
+    skill = {k: v for k, v in skill.items() if k not in drop}
+    params = {k: v for k, v in exp.params.items() if k not in drop}
+    plan = exp.plan
+    if base == "linear":
+        skill["degree"] = 1
+    if base in ("linear", "local"):
+        plan = tuple(stage for stage in plan if stage["name"] != "sigma0")
+    return dataclasses.replace(exp, skill=skill, params=params, plan=plan)
 
 
 def condition(exp, args, name: str):
     """(experiment, K) of a condition."""
     changes = set() if name == "preset" else set(name.split("+"))
-    exp = with_gcv(exp) if "gcv" in changes else exp
+    for base in BASES:
+        exp = with_base(exp, base) if base in changes else exp
     exp = with_margin(exp, args) if "margin" in changes else exp
     return exp, args.candidates if "active" in changes else 1
 
@@ -145,19 +165,19 @@ def run_condition(exp, args, n_candidates: int, label: str):
 
 
 def run_reference(exp, args, taus) -> np.ndarray:
-    """(S,) total rollouts of the reference on each seed's training tasks ``taus`` (S, N,
-    E): ``run_scratch``'s keys (as ``jaxps run``'s reference), in chunks of tasks."""
+    """(S, N) rollouts of the reference on each seed's training tasks ``taus`` (S, N, E):
+    ``run_scratch``'s keys (as ``jaxps run``'s reference), in chunks of tasks."""
     reference = exp.reference_learner()
     batch = make_batch(reference, args.seed, args.seeds, make_params(reference, alpha=ALPHA))
     batch = batch._replace(taus=jnp.asarray(taus))
-    n, step, totals = taus.shape[1], exp.chunk_size, 0
+    n, step, counts = taus.shape[1], exp.chunk_size, []
     t0 = time.perf_counter()
     for start in range(0, n, step):
         result = run_scratch_tasks(reference, batch, 1, args.seed, start, start + step)
-        totals = totals + result.n_rollouts.sum(axis=1)
+        counts.append(np.asarray(result.n_rollouts))
         print(f"  reference: {start + step}/{n} tasks ({time.perf_counter() - t0:.0f} s)",
               flush=True)
-    return np.asarray(totals)
+    return np.concatenate(counts, axis=1)
 
 
 def median_interval(values) -> list[float]:
@@ -173,18 +193,26 @@ def checkpoints(n_tasks: int) -> list[int]:
 
 
 def summarize(hist, threshold, n_tasks: int, wall: float, scratch=None) -> dict:
+    """One condition's numbers; ``scratch`` (S, N): the reference's rollouts per task."""
     success = hist.eval_success_rate  # (B, N)
     cumulative = np.cumsum(hist.rollouts, axis=1)
     last_third = slice(n_tasks - n_tasks // 3, n_tasks)
     ps_solved = (hist.r_ps >= threshold)[:, last_third].mean(axis=1)
     at = {k: {"median": float(np.median(success[:, k - 1])),
-              "ci90": median_interval(success[:, k - 1])}
+              "ci90": median_interval(success[:, k - 1]),
+              "total": float(np.median(cumulative[:, k - 1]))}
           for k in checkpoints(n_tasks)}
-    ratio, ci = (None, None) if scratch is None else ratio_with_interval(scratch,
-                                                                         cumulative[:, -1])
+    if scratch is not None:
+        scratch_cumulative = np.cumsum(scratch, axis=1)
+        for k, row in at.items():
+            ratio, ci = ratio_with_interval(scratch_cumulative[:, k - 1], cumulative[:, k - 1])
+            row.update(scratch_total=float(np.median(scratch_cumulative[:, k - 1])),
+                       scratch_over_total=ratio, scratch_over_total_ci90=ci)
+    final = at[n_tasks]
     return {"total": float(np.median(cumulative[:, -1])),
-            "scratch_total": None if scratch is None else float(np.median(scratch)),
-            "scratch_over_total": ratio, "scratch_over_total_ci90": ci,
+            "scratch_total": final.get("scratch_total"),
+            "scratch_over_total": final.get("scratch_over_total"),
+            "scratch_over_total_ci90": final.get("scratch_over_total_ci90"),
             "total_per_seed": cumulative[:, -1].astype(int).tolist(),
             "held_out_after": at,
             "last_third_solved_by_ps": float(np.median(ps_solved)),
@@ -223,22 +251,21 @@ def plot(path, results: dict, title: str) -> None:
 
 
 def print_table(results: dict, marks: list[int], scratch: bool) -> None:
-    """The conditions' table (the reference's column only where it ran)."""
-    def ratio(r):
-        ci = r["scratch_over_total_ci90"]
-        return f"{r['scratch_over_total']:.1f}" + ("" if ci is None else
-                                                    f" [{ci[0]:.1f}, {ci[1]:.1f}]")
-
+    """The conditions' table: after each checkpoint's tasks, held-out success and (where
+    the reference ran) the reference's rollouts over the condition's on the same tasks."""
     def held(r, k):
-        median, (low, high) = r["held_out_after"][k]["median"], r["held_out_after"][k]["ci90"]
-        return f"{median:.2f} [{low:.2f}, {high:.2f}]"
+        row = r["held_out_after"][k]
+        cell = f"{row['median']:.2f} [{row['ci90'][0]:.2f}, {row['ci90'][1]:.2f}]"
+        if scratch:
+            low, high = row["scratch_over_total_ci90"]
+            cell += f" at {row['scratch_over_total']:.1f}× [{low:.1f}, {high:.1f}]"
+        return cell
 
-    rows = [[name, r["total"], *([ratio(r)] if scratch else []),
-             *(held(r, k) for k in marks), r["last_third_solved_by_ps"],
+    rows = [[name, r["total"], *(held(r, k) for k in marks), r["last_third_solved_by_ps"],
              r["held_out_per_1000_rollouts"]] for name, r in results.items()]
+    after = "held-out after {} (90 % CI)" + (" at from home / PS" if scratch else "")
     print(_common.table(rows, ["condition", "total rollouts (median)",
-                               *(["from home / total (90 % CI)"] if scratch else []),
-                               *(f"held-out after {k} (90 % CI)" for k in marks),
+                               *(after.format(k) for k in marks),
                                "last third of its own tasks solved by θ_PS",
                                "held-out per 1,000 rollouts"]))
 
