@@ -53,6 +53,17 @@ def _checked(degree, bandwidth, ridge, capacity, task_dim) -> list[tuple[int, ..
     return monomials(task_dim, degree)
 
 
+def local_system(state: LocalState, t, terms, bandwidth: float, ridge: float):
+    """(A (P, P), ΦᵀW (P, C), φ(τ̂) (P,)) of the weighted fit at τ̂ = ``t`` (E,)."""
+    phi = jax.vmap(lambda x: monomial_features(x, terms))(state.taus)
+    valid = jnp.arange(state.taus.shape[0]) < state.count
+    w = jnp.where(valid, jnp.exp(-jnp.sum((state.taus - t) ** 2, axis=1)
+                                 / (2 * bandwidth**2)), 0.0)
+    phi_w = (phi * w[:, None]).T
+    a = phi_w @ phi + ridge * jnp.eye(len(terms), dtype=phi.dtype)
+    return a, phi_w, monomial_features(t, terms)
+
+
 def local_skill(task: Task, degree: int = 1, bandwidth: float = 0.3, ridge: float = 1e-3,
                 capacity: int = 500) -> Skill:
     """LOESS over ``task``'s scaled task space (see the module doc): Skill ``local`` with
@@ -67,7 +78,6 @@ def local_skill(task: Task, degree: int = 1, bandwidth: float = 0.3, ridge: floa
     """
     terms = _checked(degree, bandwidth, ridge, capacity, task.task_dim)
     low, high = jnp.asarray(task.task_low), jnp.asarray(task.task_high)
-    eye = ridge * jnp.eye(len(terms), dtype=jnp.float32)
     config = dict(degree=degree, bandwidth=bandwidth, ridge=ridge, capacity=capacity)
 
     def scaled(tau):
@@ -76,22 +86,13 @@ def local_skill(task: Task, degree: int = 1, bandwidth: float = 0.3, ridge: floa
             raise ValueError(f"tau must have shape ({task.task_dim},), got {tau.shape}")
         return scale_to_unit(tau.astype(jnp.float32), low, high)
 
-    def local_system(state: LocalState, t):
-        """(A (P, P), ΦᵀW (P, C), φ(τ̂) (P,)) of the weighted fit at τ̂ = t."""
-        phi = jax.vmap(lambda x: monomial_features(x, terms))(state.taus)
-        valid = jnp.arange(capacity) < state.count
-        w = jnp.where(valid, jnp.exp(-jnp.sum((state.taus - t) ** 2, axis=1)
-                                     / (2 * bandwidth**2)), 0.0)
-        phi_w = (phi * w[:, None]).T
-        return phi_w @ phi + eye, phi_w, monomial_features(t, terms)
-
     def init(key, params) -> LocalState:
         del key, params
         return LocalState(jnp.zeros((capacity, task.task_dim), jnp.float32),
                           jnp.zeros((capacity, task.num_params), jnp.float32), jnp.int32(0))
 
     def predict(state: LocalState, tau):
-        a, phi_w, phi = local_system(state, scaled(tau))
+        a, phi_w, phi = local_system(state, scaled(tau), terms, bandwidth, ridge)
         return jnp.linalg.solve(a, phi) @ (phi_w @ state.offsets)
 
     def update(state: LocalState, tau, offset, params) -> LocalState:
@@ -102,7 +103,7 @@ def local_skill(task: Task, degree: int = 1, bandwidth: float = 0.3, ridge: floa
                           state.count + 1)
 
     def uncertainty(state: LocalState, tau):
-        a, _, phi = local_system(state, scaled(tau))
+        a, _, phi = local_system(state, scaled(tau), terms, bandwidth, ridge)
         return phi @ jnp.linalg.solve(a, phi)
 
     return Skill("local", config, LocalParams(), init, predict, update, uncertainty,

@@ -63,8 +63,7 @@ def tiled_skill(task: Task, cells=(2, 2), base: str = "elm", **base_config) -> S
     Args:
         task: the Task.
         cells: (E,) cells per task dimension, e.g. (2, 2) for a 2-D task.
-        base: "elm", "gcv", "local", "nearest" or "polynomial"; ``base_config`` goes
-            to its factory.
+        base: a name of ``BASES``; ``base_config`` goes to its factory.
 
     Returns: Skill ``tiled`` whose state is the base's state stacked to (C, ...).
     """
