@@ -82,6 +82,8 @@ def parse(argv):
     for name in args.conditions:
         if name != "preset" and not set(name.split("+")) <= set(CHANGES):
             p.error(f"condition {name!r}: preset or +-joined changes of {CHANGES}")
+        if len(set(name.split("+")) & set(BASES)) > 1:
+            p.error(f"condition {name!r}: at most one of {sorted(BASES)} replaces the ELMs")
     return args
 
 
@@ -111,9 +113,10 @@ BASES = {"gcv": ("ridge", "forgetting", "dtype"),
 
 def with_base(exp, base: str):
     """The experiment with its ELM skill (or a tiled skill's ELM cells) replaced: ``gcv``
-    by the GCV ridge ELM, ``linear`` by the polynomial skill of degree 1 and no ``sigma0``
-    stage (σ₀ from PS's uncertainty falls to its floor where that uncertainty barely
-    varies over a cell, as a linear map's does: searches start at the search's σ₀)."""
+    by the GCV ridge ELM; ``linear`` by the polynomial skill of degree 1 (the preset's
+    ridge) and ``local`` by the local skill (its own ridge 1e-3), both with no ``sigma0``
+    stage (chosen on seeds 0–7: with it, the linear fits' σ₀ settles at its floor and
+    ``local+active`` spends 15,162 rollouts on 100 targets instead of 10,766)."""
     skill, drop = dict(exp.skill), BASES[base]
     name = {"gcv": "gcv", "linear": "polynomial", "local": "local"}[base]
     if skill["name"] == "tiled" and skill.get("base", "elm") == "elm":
@@ -180,11 +183,11 @@ def run_reference(exp, args, taus) -> np.ndarray:
     return np.concatenate(counts, axis=1)
 
 
-def median_interval(values) -> list[float]:
+def median_interval(values) -> list[float] | None:
     """The 90 % percentile-bootstrap interval of the median over seeds (``ratio_interval``
-    of the values over ones)."""
+    of the values over ones); None for one seed."""
     values = np.asarray(values, float)
-    return list(ratio_interval(values, np.ones_like(values)))
+    return list(ratio_interval(values, np.ones_like(values))) if values.size > 1 else None
 
 
 def checkpoints(n_tasks: int) -> list[int]:
@@ -196,7 +199,7 @@ def summarize(hist, threshold, n_tasks: int, wall: float, scratch=None) -> dict:
     """One condition's numbers; ``scratch`` (S, N): the reference's rollouts per task."""
     success = hist.eval_success_rate  # (B, N)
     cumulative = np.cumsum(hist.rollouts, axis=1)
-    last_third = slice(n_tasks - n_tasks // 3, n_tasks)
+    last_third = slice(n_tasks - max(1, n_tasks // 3), n_tasks)  # at least the last task
     ps_solved = (hist.r_ps >= threshold)[:, last_third].mean(axis=1)
     at = {k: {"median": float(np.median(success[:, k - 1])),
               "ci90": median_interval(success[:, k - 1]),
@@ -253,12 +256,15 @@ def plot(path, results: dict, title: str) -> None:
 def print_table(results: dict, marks: list[int], scratch: bool) -> None:
     """The conditions' table: after each checkpoint's tasks, held-out success and (where
     the reference ran) the reference's rollouts over the condition's on the same tasks."""
+    def interval(ci, digits):
+        return "" if ci is None else f" [{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]"
+
     def held(r, k):
         row = r["held_out_after"][k]
-        cell = f"{row['median']:.2f} [{row['ci90'][0]:.2f}, {row['ci90'][1]:.2f}]"
+        cell = f"{row['median']:.2f}" + interval(row["ci90"], 2)
         if scratch:
-            low, high = row["scratch_over_total_ci90"]
-            cell += f" at {row['scratch_over_total']:.1f}× [{low:.1f}, {high:.1f}]"
+            cell += (f" at {row['scratch_over_total']:.1f}×"
+                     + interval(row["scratch_over_total_ci90"], 1))
         return cell
 
     rows = [[name, r["total"], *(held(r, k) for k in marks), r["last_third_solved_by_ps"],

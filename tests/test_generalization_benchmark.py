@@ -34,6 +34,8 @@ def test_conditions_change_the_preset_as_named():
         changed.build()  # the parts exist with these options
     with pytest.raises(SystemExit):
         gb.parse(["--conditions", "preset", "margin+faster"])
+    with pytest.raises(SystemExit):  # two skills in place of the ELMs
+        gb.parse(["--conditions", "gcv+local"])
 
 
 def test_summary_of_made_up_histories(capsys):
@@ -73,3 +75,13 @@ def test_the_reference_is_compared_after_each_checkpoint():
     assert after_30["scratch_over_total"] == pytest.approx(np.median([300, 600])
                                                            / np.median([60, 275]))
     assert r["scratch_over_total"] == after_30["scratch_over_total"]
+
+
+def test_one_seed_has_no_intervals_and_its_table_prints(capsys):
+    gb = load()
+    hist = SimpleNamespace(eval_success_rate=np.array([[0.5, 0.75]]), rollouts=np.array([[3, 1]]),
+                           r_ps=np.array([[-1.0, 0.0]]))
+    r = gb.summarize(hist, -0.5, 2, wall=1.0, scratch=np.array([[30, 10]]))
+    assert r["held_out_after"][2]["ci90"] is None and r["scratch_over_total"] == 10.0
+    gb.print_table({"one": r}, [2], scratch=True)
+    assert "0.75 at 10.0×" in capsys.readouterr().out

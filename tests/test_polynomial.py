@@ -87,6 +87,19 @@ def test_polynomial_skill_rejects_bad_settings():
         skills.make("polynomial", TASK, dtype="float16")
     with pytest.raises(ValueError, match="monomials"):
         skills.make("polynomial", TASK, degree=100)
+    with pytest.raises(ValueError, match="ridge must be in"):
+        skills.make("polynomial", TASK, ridge=0.0)
+    with pytest.raises(ValueError, match="forgetting must be in"):
+        skills.make("polynomial", TASK, forgetting=2.0)
+
+
+@pytest.mark.parametrize("name", ["polynomial", "local"])
+def test_an_offset_of_the_wrong_shape_is_refused_by_name(name):
+    skill = skills.make(name, TASK)
+    state = skill.init(jax.random.key(0), skill.default_params)
+    for bad in (jnp.ones(1), jnp.ones(4), jnp.ones((3, 1))):
+        with pytest.raises(ValueError, match=r"offset must have shape \(3,\)"):
+            skill.update(state, jnp.zeros(2), bad, skill.default_params)
 
 
 def numpy_loess(taus, ys, query, degree, bandwidth, ridge):
@@ -131,6 +144,8 @@ def test_an_empty_local_skill_predicts_home_and_knows_nothing():
         skills.make("local", TASK, bandwidth=0.0)
     with pytest.raises(ValueError, match="capacity"):
         skills.make("local", TASK, capacity=0)
+    with pytest.raises(ValueError, match="bandwidth must be >= "):
+        skills.make("local", TASK, bandwidth=1e-21)  # 2h² would be 0 in float32
 
 
 @pytest.mark.parametrize("base, config", [("polynomial", {}), ("local", {"capacity": 10})])

@@ -4,14 +4,16 @@ Where the map τ → θ* bends (an inverse kinematics over a whole opening), one
 polynomial is biased and a high-degree one needs many pairs; a local fit is both: at a
 query τ, the pairs of a memory (the last ``capacity``) are weighted by their distance to
 τ in the scaled task space τ̂ ∈ [-1, 1]^E and a polynomial of ``degree`` (1: affine) in τ̂
-is fit by weighted ridge regression (Cleveland 1979):
+is fit by weighted ridge regression with a Gaussian kernel of fixed bandwidth (locally
+weighted regression, Atkeson, Moore & Schaal 1997; Cleveland's LOESS takes a
+nearest-neighbour span instead):
 
-    w_i = exp(−‖τ̂_i − τ̂‖² / (2 h²)),   A(τ) = Φᵀ W Φ + γ I,
+    w_i = exp(−‖τ̂_i − τ̂‖² / (2 h²)),   W = diag(w),   A(τ) = Φᵀ W Φ + γ I,
     PS(τ) = φ(τ̂)ᵀ A(τ)⁻¹ Φᵀ W Y,          u(τ) = φ(τ̂)ᵀ A(τ)⁻¹ φ(τ̂),
 
 Φ (n, P) the monomials of the remembered tasks (``jaxps.skills.polynomial``), Y (n, F)
 their offsets, h the ``bandwidth``. Near many pairs PS follows their local trend; where
-none are near, A → γI, u grows as 1/γ and PS falls back to home (offset 0). An update
+none are near, A → γI, u grows to ‖φ‖²/γ and PS falls back to home (offset 0). An update
 only stores the pair; predict solves one P × P system. Count is the pairs remembered.
 """
 
@@ -26,8 +28,11 @@ import jax.numpy as jnp
 from jaxps import validation
 from jaxps.elm import as_task, scale_to_unit
 from jaxps.skills.base import Skill
-from jaxps.skills.polynomial import MAX_FEATURES, monomial_features, monomials
+from jaxps.skills.polynomial import MAX_FEATURES, checked_offset, monomial_features, monomials
 from jaxps.tasks.base import Task
+
+MIN_BANDWIDTH = 1e-6
+MAX_ENTRIES = 2**24  # capacity × P: Φ (C, P) is built at every query
 
 
 class LocalState(NamedTuple):
@@ -47,9 +52,12 @@ def _checked(degree, bandwidth, ridge, capacity, task_dim) -> list[tuple[int, ..
     degree = validation.positive_int("local degree", degree)
     validation.positive_int("number of monomials", math.comb(task_dim + degree, degree),
                             maximum=MAX_FEATURES)
-    validation.positive_float("local bandwidth", bandwidth)
+    if validation.positive_float("local bandwidth", bandwidth) < MIN_BANDWIDTH:
+        raise ValueError(f"local bandwidth must be >= {MIN_BANDWIDTH} (2h² underflows "
+                         f"float32 below), got {bandwidth!r}")
     validation.positive_float("local ridge", ridge)
-    validation.positive_int("local capacity", capacity, maximum=100_000)
+    n_terms = math.comb(task_dim + degree, degree)
+    validation.positive_int("local capacity", capacity, maximum=MAX_ENTRIES // n_terms)
     return monomials(task_dim, degree)
 
 
@@ -75,6 +83,9 @@ def local_skill(task: Task, degree: int = 1, bandwidth: float = 0.3, ridge: floa
         bandwidth: h, the weights' length scale in τ̂ (the task box is 2 wide).
         ridge: γ > 0 of the weighted ridge regression.
         capacity: pairs kept; when full, the oldest is overwritten.
+
+    Returns:
+        Skill ``local``; ValueError naming a bad setting, a τ or offset of the wrong shape.
     """
     terms = _checked(degree, bandwidth, ridge, capacity, task.task_dim)
     low, high = jnp.asarray(task.task_low), jnp.asarray(task.task_high)
@@ -97,9 +108,10 @@ def local_skill(task: Task, degree: int = 1, bandwidth: float = 0.3, ridge: floa
 
     def update(state: LocalState, tau, offset, params) -> LocalState:
         del params
+        offset = checked_offset(offset, task.num_params)
         i = state.count % capacity
         return LocalState(state.taus.at[i].set(scaled(tau)),
-                          state.offsets.at[i].set(jnp.asarray(offset, jnp.float32)),
+                          state.offsets.at[i].set(offset.astype(jnp.float32)),
                           state.count + 1)
 
     def uncertainty(state: LocalState, tau):

@@ -48,6 +48,14 @@ def monomials(n_inputs: int, degree: int) -> list[tuple[int, ...]]:
             for combo in itertools.combinations_with_replacement(range(n_inputs), d)]
 
 
+def checked_offset(offset, n_params: int) -> jax.Array:
+    """``offset`` as an array of shape (F,) = (``n_params``,); ValueError otherwise."""
+    offset = jnp.asarray(offset)
+    if offset.shape != (n_params,):
+        raise ValueError(f"offset must have shape ({n_params},), got {offset.shape}")
+    return offset
+
+
 def monomial_features(t: jax.Array, terms: list[tuple[int, ...]]) -> jax.Array:
     """φ (P,): the products of ``t`` (E,) over each of ``terms`` (``monomials``)."""
     return jnp.stack([jnp.prod(t[jnp.asarray(c, jnp.int32)]) if c else jnp.ones((), t.dtype)
@@ -71,6 +79,10 @@ def polynomial_skill(task: Task, degree: int = 1, dtype: str = "float32",
         raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
     dt = validation.available_dtype("dtype", DTYPES[dtype])
     degree = validation.positive_int("degree", degree)
+    for name, value in (("ridge", ridge), ("forgetting", forgetting)):
+        low, high, why = param_ranges(dtype)[name]
+        if not low <= validation.finite_float(name, value) <= high:
+            raise ValueError(f"{name} must be in [{low}, {high}], got {value!r}: {why}")
     n_features = math.comb(task.task_dim + degree, degree)
     validation.positive_int("number of monomials", n_features, maximum=MAX_FEATURES)
     terms = monomials(task.task_dim, degree)
@@ -93,8 +105,9 @@ def polynomial_skill(task: Task, degree: int = 1, dtype: str = "float32",
         return state.w_out @ features(tau)
 
     def update(state: PolynomialState, tau, offset, params: ELMParams) -> PolynomialState:
-        return rls_update(state, features(tau), jnp.asarray(offset, dt), params.forgetting,
-                          params.ridge)
+        offset = checked_offset(offset, task.num_params).astype(dt)
+        return rls_update(state, features(tau), offset, jnp.asarray(params.forgetting, dt),
+                          jnp.asarray(params.ridge, dt))
 
     def uncertainty(state: PolynomialState, tau):
         phi = features(tau)
