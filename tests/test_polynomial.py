@@ -1,4 +1,4 @@
-"""The polynomial and the local (LOESS) skills against plain NumPy: the batch ridge
+"""The polynomial and the local (locally weighted) skills against plain NumPy: the batch ridge
 solution and φᵀ(ΦᵀΦ + γI)⁻¹φ after RLS updates; the weighted fit at each query."""
 
 import jax

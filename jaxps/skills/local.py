@@ -1,4 +1,4 @@
-"""Locally weighted regression (LOESS): a polynomial fit around each query task.
+"""Locally weighted regression: a polynomial fit around each query task.
 
 Where the map τ → θ* bends (an inverse kinematics over a whole opening), one low-degree
 polynomial is biased and a high-degree one needs many pairs; a local fit is both: at a
@@ -50,13 +50,12 @@ class LocalParams(NamedTuple):
 def _checked(degree, bandwidth, ridge, capacity, task_dim) -> list[tuple[int, ...]]:
     """``local_skill``'s settings validated (ValueError naming one); the monomials."""
     degree = validation.positive_int("local degree", degree)
-    validation.positive_int("number of monomials", math.comb(task_dim + degree, degree),
-                            maximum=MAX_FEATURES)
+    n_terms = validation.positive_int("number of monomials",
+                                      math.comb(task_dim + degree, degree), maximum=MAX_FEATURES)
     if validation.positive_float("local bandwidth", bandwidth) < MIN_BANDWIDTH:
         raise ValueError(f"local bandwidth must be >= {MIN_BANDWIDTH} (2h² underflows "
                          f"float32 below), got {bandwidth!r}")
     validation.positive_float("local ridge", ridge)
-    n_terms = math.comb(task_dim + degree, degree)
     validation.positive_int("local capacity", capacity, maximum=MAX_ENTRIES // n_terms)
     return monomials(task_dim, degree)
 
@@ -74,8 +73,8 @@ def local_system(state: LocalState, t, terms, bandwidth: float, ridge: float):
 
 def local_skill(task: Task, degree: int = 1, bandwidth: float = 0.3, ridge: float = 1e-3,
                 capacity: int = 500) -> Skill:
-    """LOESS over ``task``'s scaled task space (see the module doc): Skill ``local`` with
-    state ``LocalState`` and no params.
+    """Locally weighted regression over ``task``'s scaled task space (see the module doc):
+    Skill ``local`` with state ``LocalState`` and no params.
 
     Args:
         task: the Task (its bounds scale τ to [-1, 1]; F sizes the output).
