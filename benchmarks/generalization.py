@@ -104,11 +104,12 @@ def with_margin(exp, args):
     return dataclasses.replace(exp, plan=(*plan[:at], margin, *plan[at:]))
 
 
-# The skill bases a condition can put in place of the preset's ELMs, and the ELM settings
-# (of the skill spec and of the params) that the base does not take.
-BASES = {"gcv": ("ridge", "forgetting", "dtype"),
-         "linear": ("n_hidden", "input_scale", "bias_scale"),
-         "local": ("n_hidden", "input_scale", "bias_scale", "ridge", "forgetting", "dtype")}
+# The skill bases a condition can put in place of the preset's ELMs: the registered skill,
+# and the ELM settings (of the skill spec and of the params) that it does not take.
+BASES = {"gcv": ("gcv", ("ridge", "forgetting", "dtype")),
+         "linear": ("polynomial", ("n_hidden", "input_scale", "bias_scale")),
+         "local": ("local", ("n_hidden", "input_scale", "bias_scale", "ridge", "forgetting",
+                             "dtype"))}
 
 
 def with_base(exp, base: str):
@@ -117,8 +118,7 @@ def with_base(exp, base: str):
     ridge) and ``local`` by the local skill (its own ridge 1e-3), both with no ``sigma0``
     stage (chosen on seeds 0–7: with it, the linear fits' σ₀ settles at its floor and
     ``local+active`` spends 15,162 rollouts on 100 targets instead of 10,766)."""
-    skill, drop = dict(exp.skill), BASES[base]
-    name = {"gcv": "gcv", "linear": "polynomial", "local": "local"}[base]
+    skill, (name, drop) = dict(exp.skill), BASES[base]
     if skill["name"] == "tiled" and skill.get("base", "elm") == "elm":
         skill["base"] = name
     elif skill["name"] == "elm":

@@ -26,9 +26,14 @@ import jax
 import jax.numpy as jnp
 
 from jaxps import validation
-from jaxps.elm import as_task, scale_to_unit
 from jaxps.skills.base import Skill
-from jaxps.skills.polynomial import MAX_FEATURES, checked_offset, monomial_features, monomials
+from jaxps.skills.polynomial import (
+    MAX_FEATURES,
+    checked_offset,
+    monomial_features,
+    monomials,
+    scaled_task,
+)
 from jaxps.tasks.base import Task
 
 MIN_BANDWIDTH = 1e-6
@@ -87,14 +92,12 @@ def local_skill(task: Task, degree: int = 1, bandwidth: float = 0.3, ridge: floa
         Skill ``local``; ValueError naming a bad setting, a τ or offset of the wrong shape.
     """
     terms = _checked(degree, bandwidth, ridge, capacity, task.task_dim)
-    low, high = jnp.asarray(task.task_low), jnp.asarray(task.task_high)
+    low = jnp.asarray(task.task_low, jnp.float32)
+    high = jnp.asarray(task.task_high, jnp.float32)
     config = dict(degree=degree, bandwidth=bandwidth, ridge=ridge, capacity=capacity)
 
     def scaled(tau):
-        tau = as_task(tau)
-        if tau.shape != (task.task_dim,):
-            raise ValueError(f"tau must have shape ({task.task_dim},), got {tau.shape}")
-        return scale_to_unit(tau.astype(jnp.float32), low, high)
+        return scaled_task(tau, low, high)
 
     def init(key, params) -> LocalState:
         del key, params

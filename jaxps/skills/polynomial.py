@@ -56,6 +56,15 @@ def checked_offset(offset, n_params: int) -> jax.Array:
     return offset
 
 
+def scaled_task(tau, low: jax.Array, high: jax.Array) -> jax.Array:
+    """τ̂ (E,): a task of the box's shape, checked (``as_task``), scaled from [low, high]
+    to [-1, 1] in the bounds' dtype."""
+    tau = as_task(tau)
+    if tau.shape != low.shape:
+        raise ValueError(f"tau must have shape {low.shape}, got {tau.shape}")
+    return scale_to_unit(tau.astype(low.dtype), low, high)
+
+
 def monomial_features(t: jax.Array, terms: list[tuple[int, ...]]) -> jax.Array:
     """φ (P,): the products of ``t`` (E,) over each of ``terms`` (``monomials``)."""
     return jnp.stack([jnp.prod(t[jnp.asarray(c, jnp.int32)]) if c else jnp.ones((), t.dtype)
@@ -91,10 +100,7 @@ def polynomial_skill(task: Task, degree: int = 1, dtype: str = "float32",
 
     def features(tau):
         """φ(τ̂) (P,): the monomials of τ scaled to [-1, 1]."""
-        tau = as_task(tau)
-        if tau.shape != (task.task_dim,):
-            raise ValueError(f"tau must have shape ({task.task_dim},), got {tau.shape}")
-        return monomial_features(scale_to_unit(tau.astype(dt), low, high), terms)
+        return monomial_features(scaled_task(tau, low, high), terms)
 
     def init(key, params: ELMParams) -> PolynomialState:
         del key
