@@ -71,6 +71,22 @@ def monomial_features(t: jax.Array, terms: list[tuple[int, ...]]) -> jax.Array:
                       for c in terms])
 
 
+def _checked(task_dim: int, degree, dtype, ridge, forgetting):
+    """``polynomial_skill``'s settings validated (ValueError naming one): (the state's
+    dtype, the degree as an int, the monomials)."""
+    if dtype not in DTYPES:
+        raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
+    dt = validation.available_dtype("dtype", DTYPES[dtype])
+    degree = validation.positive_int("degree", degree)
+    for name, value in (("ridge", ridge), ("forgetting", forgetting)):
+        low, high, why = param_ranges(dtype)[name]
+        if not low <= validation.finite_float(name, value) <= high:
+            raise ValueError(f"{name} must be in [{low}, {high}], got {value!r}: {why}")
+    validation.positive_int("number of monomials", math.comb(task_dim + degree, degree),
+                            maximum=MAX_FEATURES)
+    return dt, degree, monomials(task_dim, degree)
+
+
 def polynomial_skill(task: Task, degree: int = 1, dtype: str = "float32",
                      ridge: float = 1e-5, forgetting: float = 1.0) -> Skill:
     """A polynomial of ``degree`` in τ̂ per policy parameter, F = ``task.num_params``.
@@ -84,17 +100,8 @@ def polynomial_skill(task: Task, degree: int = 1, dtype: str = "float32",
     Returns:
         Skill ``polynomial`` with state ``PolynomialState`` and params ``ELMParams``.
     """
-    if dtype not in DTYPES:
-        raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
-    dt = validation.available_dtype("dtype", DTYPES[dtype])
-    degree = validation.positive_int("degree", degree)
-    for name, value in (("ridge", ridge), ("forgetting", forgetting)):
-        low, high, why = param_ranges(dtype)[name]
-        if not low <= validation.finite_float(name, value) <= high:
-            raise ValueError(f"{name} must be in [{low}, {high}], got {value!r}: {why}")
-    n_features = math.comb(task.task_dim + degree, degree)
-    validation.positive_int("number of monomials", n_features, maximum=MAX_FEATURES)
-    terms = monomials(task.task_dim, degree)
+    dt, degree, terms = _checked(task.task_dim, degree, dtype, ridge, forgetting)
+    n_features = len(terms)
     low, high = jnp.asarray(task.task_low, dt), jnp.asarray(task.task_high, dt)
     config = dict(degree=degree, dtype=dtype, ridge=ridge, forgetting=forgetting)
 
