@@ -13,7 +13,8 @@ seed:
 * ``margin``: the plan with ``label_margin`` before a ``hindsight`` stage (else last):
   labels searched on to an error of ``--margin-fraction`` × the tolerance;
 * ``active``: each training task the most uncertain of ``--candidates`` K draws of the
-  task sampler (``jaxps.active``);
+  task sampler (``jaxps.active``'s score ``uncertainty``); ``reduction``: the draw whose
+  pair would lower the uncertainty summed over the K draws most (``variance_reduction``);
 * ``gcv``: the skill's ELMs (a tiled skill's cells too) replaced by the GCV ridge ELM
   (``jaxps.skills.gcv``: γ chosen from the data, not the preset's ``ridge``);
 * ``linear``: the ELMs replaced by affine maps of τ (``jaxps.skills.polynomial``, degree
@@ -55,7 +56,8 @@ from jaxps.app.report import ratio_interval, ratio_with_interval  # noqa: E402
 from jaxps.runner import run_scratch_tasks  # noqa: E402
 
 ALPHA = 1e-3
-CHANGES = ("margin", "active", "gcv", "linear", "local")
+CHANGES = ("margin", "active", "reduction", "gcv", "linear", "local")
+SCORES = {"active": "uncertainty", "reduction": "variance_reduction"}  # jaxps.active's
 CONDITIONS = ("preset", "margin", "active", "gcv", "gcv+margin+active")
 CHECKPOINTS = (25, 50, 60, 100, 200)
 
@@ -84,6 +86,8 @@ def parse(argv):
             p.error(f"condition {name!r}: preset or +-joined changes of {CHANGES}")
         if len(set(name.split("+")) & set(BASES)) > 1:
             p.error(f"condition {name!r}: at most one of {sorted(BASES)} replaces the ELMs")
+        if len(set(name.split("+")) & set(SCORES)) > 1:
+            p.error(f"condition {name!r}: at most one of {sorted(SCORES)} chooses the tasks")
     return args
 
 
@@ -136,15 +140,16 @@ def with_base(exp, base: str):
 
 
 def condition(exp, args, name: str):
-    """(experiment, K) of a condition."""
+    """(experiment, K, score) of a condition."""
     changes = set() if name == "preset" else set(name.split("+"))
     for base in BASES:
         exp = with_base(exp, base) if base in changes else exp
     exp = with_margin(exp, args) if "margin" in changes else exp
-    return exp, args.candidates if "active" in changes else 1
+    score = next((SCORES[c] for c in SCORES if c in changes), None)
+    return exp, args.candidates if score else 1, score or "uncertainty"
 
 
-def run_condition(exp, args, n_candidates: int, label: str):
+def run_condition(exp, args, n_candidates: int, score: str, label: str):
     """(history as NumPy (B, N, ...), wall s) of one condition's learners."""
     learner = exp.build()
     batch = make_batch(learner, args.seed, args.seeds,
@@ -153,7 +158,8 @@ def run_condition(exp, args, n_candidates: int, label: str):
     task_keys = jax.vmap(lambda k: jax.random.fold_in(k, 0))(seed_keys)  # make_batch's
     candidates, _ = jax.vmap(lambda k: sample_candidates(learner, k, n_candidates))(task_keys)
     state = jax.jit(jax.vmap(learner.init))(batch.keys, batch.params)
-    chunk_fn = jax.jit(jax.vmap(lambda st, c, e, p: run_active_tasks(learner, st, c, e, p)))
+    chunk_fn = jax.jit(jax.vmap(
+        lambda st, c, e, p: run_active_tasks(learner, st, c, e, p, score)))
     n, step, records = exp.config.n_train_tasks, exp.chunk_size, []
     t0 = time.perf_counter()
     for start in range(0, n, step):
@@ -282,8 +288,8 @@ def main(argv=None):
     threshold = exp.build().task.reward_threshold
     results, references = {}, {}
     for name in args.conditions:
-        cond, k = condition(exp, args, name)
-        hist, wall = run_condition(cond, args, k, name)
+        cond, k, score = condition(exp, args, name)
+        hist, wall = run_condition(cond, args, k, score, name)
         scratch = None
         if args.scratch:  # conditions on the same tasks share one reference run
             tasks = hist.tau.tobytes()

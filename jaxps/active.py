@@ -1,23 +1,35 @@
-"""Active task choice: the next training task is the candidate PS is least sure of.
+"""Active task choice: the next training task is the candidate a score ranks highest.
 
 Where the learner may pick its own training tasks (a simulation), it draws K candidates
 from the task sampler before every task and trains on
 
-    τ_i = argmax_k u(τ_ik),   k = 1..K,
+    τ_i = argmax_k s(τ_ik),   k = 1..K,
 
-with u the skill's uncertainty (OS-ELM: hᵀPh, the variance factor of its recursive least
-squares; high where PS has seen no task near τ). K = 1 is uniform sampling: the same
-tasks, keys and records as ``Learner.run``, bit for bit (da Silva, Konidaris & Barto
-2014 and Fabisch & Metzen 2014 choose tasks by expected gain; u is the cheap proxy PS
-already computes).
+with s a score of the skill's state. Two scores are built in (``SCORES``):
 
-``run_active(learner, key, params, n_candidates)`` is ``jax.jit(jax.vmap(...))``-able
-like ``Learner.run``; ``run_active_tasks`` runs a chunk of tasks from a state, so long
-runs can report progress between chunks. The chosen tasks are ``TaskRecord.tau``: a
-reference on the same tasks runs on those.
+* ``uncertainty``: s(τ_k) = u(τ_k), the skill's uncertainty (OS-ELM: hᵀPh, the variance
+  factor of its recursive least squares; high where PS has seen no task near τ);
+* ``variance_reduction``: s(τ_k) = Σ_j [u(τ_j) − u_k(τ_j)], j = 1..K, the expected gain
+  of a pair at τ_k: how much it lowers the uncertainty summed over the candidates (a
+  sample of the task distribution), u_k being u after the update with (τ_k, PS(τ_k))
+  (the built-in skills' u does not depend on the label). Cohn, Ghahramani & Jordan's
+  (1996) integrated variance criterion; it prefers tasks that stand for many others to
+  the outliers at the rim of the task box that u alone picks.
+
+A score is any function (learner, state, candidates (K, E), params) -> (K,); a NaN score
+counts lowest, the first of equals wins. K = 1 is uniform sampling: the same tasks, keys
+and records as ``Learner.run``, bit for bit, whatever the score (da Silva, Konidaris &
+Barto 2014 and Fabisch & Metzen 2014 choose tasks by expected gain).
+
+``run_active(learner, key, params, n_candidates, score=...)`` is
+``jax.jit(jax.vmap(...))``-able like ``Learner.run``; ``run_active_tasks`` runs a chunk
+of tasks from a state, so long runs can report progress between chunks. The chosen tasks
+are ``TaskRecord.tau``: a reference on the same tasks runs on those.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -25,12 +37,50 @@ import jax.numpy as jnp
 from jaxps import validation
 from jaxps.learner import Learner, LearnerParams, LearnerState, TaskRecord
 
+Score = Callable[[Learner, LearnerState, jax.Array, LearnerParams], jax.Array]
 
-def choose_task(learner: Learner, state: LearnerState, candidates):
-    """The candidate (K, E) -> (E,) of the highest skill uncertainty u(τ) (the first of
-    equals; a NaN uncertainty counts lowest)."""
-    u = jax.vmap(lambda tau: learner.skill.uncertainty(state.ps, tau))(candidates)
-    return candidates[jnp.argmax(jnp.where(jnp.isnan(u), -jnp.inf, u))]
+
+def uncertainty(learner: Learner, state: LearnerState, candidates, params) -> jax.Array:
+    """u(τ_k) of the candidates (K, E) -> (K,)."""
+    del params
+    return jax.vmap(lambda tau: learner.skill.uncertainty(state.ps, tau))(candidates)
+
+
+def variance_reduction(learner: Learner, state: LearnerState, candidates,
+                       params: LearnerParams) -> jax.Array:
+    """Σ_j [u(τ_j) − u_k(τ_j)] of the candidates (K, E) -> (K,): the summed uncertainty a
+    pair at τ_k removes (u_k: after ``skill.update(τ_k, PS(τ_k))``)."""
+    skill = learner.skill
+
+    def summed(ps):
+        return jnp.sum(jax.vmap(lambda tau: skill.uncertainty(ps, tau))(candidates))
+
+    def after(tau):
+        return summed(skill.update(state.ps, tau, skill.predict(state.ps, tau), params.skill))
+
+    return summed(state.ps) - jax.vmap(after)(candidates)
+
+
+SCORES: dict[str, Score] = {"uncertainty": uncertainty,
+                            "variance_reduction": variance_reduction}
+
+
+def score_function(score: str | Score) -> Score:
+    """A score by name (``SCORES``) or the function itself."""
+    if callable(score):
+        return score
+    if score not in SCORES:
+        raise ValueError(f"unknown score {score!r}; known: {', '.join(SCORES)} or a function "
+                         "(learner, state, candidates, params) -> (K,)")
+    return SCORES[score]
+
+
+def choose_task(learner: Learner, state: LearnerState, candidates, params: LearnerParams,
+                score: str | Score = "uncertainty"):
+    """The candidate (K, E) -> (E,) of the highest score (the first of equals; a NaN
+    score counts lowest)."""
+    s = score_function(score)(learner, state, candidates, params)
+    return candidates[jnp.argmax(jnp.where(jnp.isnan(s), -jnp.inf, s))]
 
 
 def sample_candidates(learner: Learner, key, n_candidates: int):
@@ -44,32 +94,36 @@ def sample_candidates(learner: Learner, key, n_candidates: int):
 
 
 def run_active_tasks(learner: Learner, state: LearnerState, candidates, eval_taus,
-                     params: LearnerParams) -> tuple[LearnerState, TaskRecord]:
+                     params: LearnerParams, score: str | Score = "uncertainty"
+                     ) -> tuple[LearnerState, TaskRecord]:
     """``Learner.run_tasks`` with a choice per task: candidates (n, K, E) -> records of
     the n chosen tasks (``TaskRecord.tau``)."""
     _check(learner)
+    score = score_function(score)
     e = learner.task.task_dim
     if len(candidates.shape) != 3 or candidates.shape[2] != e or candidates.shape[1] < 1:
         raise ValueError(f"candidates must have shape (n, K, {e}) with K >= 1, got "
                          f"{tuple(candidates.shape)}")
 
     def step(carry, cands):
-        return learner.step(carry, choose_task(learner, carry, cands), eval_taus, params)
+        tau = choose_task(learner, carry, cands, params, score)
+        return learner.step(carry, tau, eval_taus, params)
 
     return jax.lax.scan(step, state, candidates)
 
 
 def run_active(learner: Learner, key, params: LearnerParams, n_candidates: int,
-               task_key=None) -> tuple[LearnerState, TaskRecord]:
-    """The learner with active task choice among ``n_candidates`` (K) per task; keys as
-    in ``Learner.run`` (tasks from ``task_key``, else from ``key``)."""
+               task_key=None, score: str | Score = "uncertainty"
+               ) -> tuple[LearnerState, TaskRecord]:
+    """The learner with active task choice among ``n_candidates`` (K) per task by
+    ``score``; keys as in ``Learner.run`` (tasks from ``task_key``, else from ``key``)."""
     _check(learner)
     n_candidates = validation.positive_int("n_candidates", n_candidates, maximum=10_000)
     k_tasks, k_learner = jax.random.split(key)
     candidates, eval_taus = sample_candidates(
         learner, k_tasks if task_key is None else task_key, n_candidates)
     return run_active_tasks(learner, learner.init(k_learner, params), candidates, eval_taus,
-                            params)
+                            params, score)
 
 
 def _check(learner) -> None:

@@ -1,5 +1,6 @@
 """Active task choice: K = 1 is the uniform learner bit for bit; K > 1 trains on the
-candidate of the highest uncertainty hᵀPh, recomputed here in NumPy."""
+candidate of the highest score: the uncertainty hᵀPh, or the variance reduction
+Σ_j (h_jᵀPh_k)²/(λ + h_kᵀPh_k) (the RLS update's), both recomputed here in NumPy."""
 
 import jax
 import jax.numpy as jnp
@@ -8,16 +9,37 @@ import pytest
 from _tiny import LEARNER, PARAMS, TASK
 
 import jaxps
-from jaxps.active import choose_task, sample_candidates
+from jaxps import make_learner, make_params
+from jaxps.active import choose_task, sample_candidates, variance_reduction
+from jaxps.skills import local_skill
+
+
+def numpy_features(state, tau):
+    """h = σ(W_inp τ̂ + b) of the ELM state, τ̂ scaled to [-1, 1] by the task box."""
+    low, high = np.asarray(TASK.task_low, np.float64), np.asarray(TASK.task_high, np.float64)
+    tau_hat = 2 * (np.asarray(tau, np.float64) - low) / (high - low) - 1
+    return 1 / (1 + np.exp(-(np.asarray(state.w_inp, np.float64) @ tau_hat
+                             + np.asarray(state.b, np.float64))))
 
 
 def numpy_uncertainty(state, tau):
-    """hᵀPh of the ELM state, h = σ(W_inp τ̂ + b), τ̂ scaled to [-1, 1] by the task box."""
-    low, high = np.asarray(TASK.task_low, np.float64), np.asarray(TASK.task_high, np.float64)
-    tau_hat = 2 * (np.asarray(tau, np.float64) - low) / (high - low) - 1
-    h = 1 / (1 + np.exp(-(np.asarray(state.w_inp, np.float64) @ tau_hat
-                          + np.asarray(state.b, np.float64))))
+    """hᵀPh of the ELM state."""
+    h = numpy_features(state, tau)
     return h @ np.asarray(state.p, np.float64) @ h
+
+
+def numpy_variance_reduction(state, candidates, forgetting):
+    """Σ_j [h_jᵀPh_j − h_jᵀP_k h_j] with P_k = (P − Ph_kh_kᵀP/(λ + h_kᵀPh_k))/λ, the RLS
+    update at candidate k."""
+    p = np.asarray(state.p, np.float64)
+    hs = np.stack([numpy_features(state, c) for c in np.asarray(candidates)])
+    before = np.einsum("ji,il,jl->", hs, p, hs)
+    gains = []
+    for h in hs:
+        ph = p @ h
+        p_k = (p - np.outer(ph, ph) / (forgetting + h @ ph)) / forgetting
+        gains.append(before - np.einsum("ji,il,jl->", hs, p_k, hs))
+    return np.array(gains)
 
 
 def assert_same_records(a, b):
@@ -47,7 +69,8 @@ def test_the_chosen_task_is_the_most_uncertain_candidate(key):
         u = [numpy_uncertainty(state.ps, c) for c in np.asarray(cands)]
         new_state, record = step(state, cands)
         np.testing.assert_array_equal(record.tau[0], cands[int(np.argmax(u))])
-        np.testing.assert_array_equal(choose_task(LEARNER, state, cands), record.tau[0])
+        np.testing.assert_array_equal(choose_task(LEARNER, state, cands, PARAMS),
+                                      record.tau[0])
         state = new_state
     assert int(state.n_consolidated) > 0  # the choice was tested on a skill that learned
 
@@ -59,7 +82,50 @@ def test_a_nan_uncertainty_is_never_chosen():
 
     state = LEARNER.init(jax.random.key(0), PARAMS)
     cands = jnp.array([[0.9, 0.0], [0.2, 0.0], [0.4, 0.0]])
-    np.testing.assert_array_equal(choose_task(Fake, state, cands), cands[2])
+    np.testing.assert_array_equal(choose_task(Fake, state, cands, PARAMS), cands[2])
+
+
+@pytest.mark.slow
+def test_variance_reduction_is_the_rls_update_s_from_numpy(key):
+    candidates, eval_taus = sample_candidates(LEARNER, key, 6)
+    state = LEARNER.init(jax.random.key(1), PARAMS)
+    step = jax.jit(lambda st, c: jaxps.run_active_tasks(LEARNER, st, c[None], eval_taus,
+                                                          PARAMS, "variance_reduction"))
+    score = jax.jit(lambda st, c: variance_reduction(LEARNER, st, c, PARAMS))
+    forgetting = float(PARAMS.skill.forgetting)
+    for cands in candidates:
+        expected = numpy_variance_reduction(state.ps, cands, forgetting)
+        np.testing.assert_allclose(score(state, cands), expected, rtol=2e-3,
+                                   atol=1e-4 * np.abs(expected).max())
+        new_state, record = step(state, cands)
+        np.testing.assert_array_equal(record.tau[0], cands[int(np.argmax(expected))])
+        state = new_state
+    assert int(state.n_consolidated) > 0
+
+
+def test_variance_reduction_prefers_a_typical_task_to_the_outlier_uncertainty_picks():
+    """An empty local skill: u = ‖φ‖²/γ grows to the rim, so u picks the corner; a pair at
+    the centre of the cluster lowers the summed uncertainty most."""
+    learner = make_learner(TASK, local_skill(TASK, bandwidth=0.3), LEARNER.search,
+                           config=LEARNER.config)
+    params = make_params(learner, alpha=1e-3)
+    state = learner.init(jax.random.key(0), params)
+    low, high = np.asarray(TASK.task_low), np.asarray(TASK.task_high)
+    cands = jnp.asarray(low + (high - low) * np.array(
+        [[1.0, 1.0], [0.45, 0.5], [0.5, 0.5], [0.55, 0.5], [0.5, 0.45]]), jnp.float32)
+    np.testing.assert_array_equal(choose_task(learner, state, cands, params), cands[0])
+    np.testing.assert_array_equal(
+        choose_task(learner, state, cands, params, "variance_reduction"), cands[2])
+
+
+def test_a_score_is_a_name_or_a_function():
+    state = LEARNER.init(jax.random.key(0), PARAMS)
+    cands = jnp.array([[0.45, 0.2], [0.5, 0.15], [0.55, 0.25]])
+    last = lambda learner, st, c, params: jnp.arange(c.shape[0])  # noqa: E731
+    np.testing.assert_array_equal(choose_task(LEARNER, state, cands, PARAMS, last), cands[2])
+    with pytest.raises(ValueError, match="unknown score 'gain'; known: uncertainty, "
+                                         "variance_reduction"):
+        choose_task(LEARNER, state, cands, PARAMS, "gain")
 
 
 def test_run_active_rejects_bad_input(key):

@@ -15,12 +15,14 @@ def test_conditions_change_the_preset_as_named():
     gb = load()
     args = gb.parse(["--experiment", "planar-arm-efficient", "--candidates", "5"])
     exp = gb.base_experiment(args)
-    same, k = gb.condition(exp, args, "preset")
+    same, k, score = gb.condition(exp, args, "preset")
     assert same == exp and k == 1
-    changed, k = gb.condition(exp, args, "gcv+margin+active")
-    assert k == 5 and changed.skill == {"name": "gcv"} and "ridge" not in changed.params
+    changed, k, score = gb.condition(exp, args, "gcv+margin+active")
+    assert (k, score) == (5, "uncertainty") and changed.skill == {"name": "gcv"}
+    assert "ridge" not in changed.params
     names = [s["name"] for s in changed.plan]
     assert names[-2:] == ["margin", "hindsight"]  # the margin comes before the label
+    assert gb.condition(exp, args, "reduction")[1:] == (5, "variance_reduction")
     reaching = gb.base_experiment(gb.parse(["--experiment", "reaching"]))
     tiled = gb.with_base(reaching, "gcv")
     assert tiled.skill == {"name": "tiled", "cells": [2, 2], "n_hidden": 50, "base": "gcv"}
@@ -36,6 +38,8 @@ def test_conditions_change_the_preset_as_named():
         gb.parse(["--conditions", "preset", "margin+faster"])
     with pytest.raises(SystemExit):  # two skills in place of the ELMs
         gb.parse(["--conditions", "gcv+local"])
+    with pytest.raises(SystemExit):  # two ways to choose the tasks
+        gb.parse(["--conditions", "active+reduction"])
 
 
 def test_summary_of_made_up_histories(capsys):
