@@ -29,7 +29,7 @@ the conditions that share them). Per condition: total rollouts (median); after e
 checkpoint's number of tasks, held-out success of PS alone (median over seeds, its 90 %
 bootstrap interval) and the reference's rollouts on those tasks over the condition's
 (median over median, 90 % bootstrap interval over seeds); the fraction of the last third
-of its own training tasks (chosen ones for ``active``, so harder ones) that θ_PS solved
+of its own training tasks (chosen ones for ``active``, ``reduction``) that θ_PS solved
 before any search; and the held-out success per 1,000 training rollouts at the end.
 JSON (the curves per seed too), a printed table and a PNG: held-out success against
 training tasks and against cumulative training rollouts (median, quartiles).
@@ -57,7 +57,7 @@ from jaxps.runner import run_scratch_tasks  # noqa: E402
 
 ALPHA = 1e-3
 CHANGES = ("margin", "active", "reduction", "gcv", "linear", "local")
-SCORES = {"active": "uncertainty", "reduction": "variance_reduction"}  # jaxps.active's
+CHOICES = {"active": "uncertainty", "reduction": "variance_reduction"}  # change: score
 CONDITIONS = ("preset", "margin", "active", "gcv", "gcv+margin+active")
 CHECKPOINTS = (25, 50, 60, 100, 200)
 
@@ -86,8 +86,8 @@ def parse(argv):
             p.error(f"condition {name!r}: preset or +-joined changes of {CHANGES}")
         if len(set(name.split("+")) & set(BASES)) > 1:
             p.error(f"condition {name!r}: at most one of {sorted(BASES)} replaces the ELMs")
-        if len(set(name.split("+")) & set(SCORES)) > 1:
-            p.error(f"condition {name!r}: at most one of {sorted(SCORES)} chooses the tasks")
+        if len(set(name.split("+")) & set(CHOICES)) > 1:
+            p.error(f"condition {name!r}: at most one of {sorted(CHOICES)} chooses the tasks")
     return args
 
 
@@ -145,7 +145,7 @@ def condition(exp, args, name: str):
     for base in BASES:
         exp = with_base(exp, base) if base in changes else exp
     exp = with_margin(exp, args) if "margin" in changes else exp
-    score = next((SCORES[c] for c in SCORES if c in changes), None)
+    score = next((CHOICES[c] for c in CHOICES if c in changes), None)
     return exp, args.candidates if score else 1, score or "uncertainty"
 
 

@@ -13,13 +13,17 @@ with s a score of the skill's state. Two scores are built in (``SCORES``):
   of a pair at τ_k: how much it lowers the uncertainty summed over the candidates (a
   sample of the task distribution), u_k being u after the update with (τ_k, PS(τ_k))
   (the built-in skills' u does not depend on the label). Cohn, Ghahramani & Jordan's
-  (1996) integrated variance criterion; it prefers tasks that stand for many others to
-  the outliers at the rim of the task box that u alone picks.
+  (1996) integrated variance criterion on a sample of K (τ_k's own term included, so it
+  leans toward u where u is large); it prefers tasks that stand for many others to the
+  outliers at the rim of the task box that u alone picks. It costs K hypothetical
+  updates per task (a refit each for ``gcv``), and approximates where the pair that
+  enters is another (``hindsight`` labels) or displaces one (a full memory).
 
-A score is any function (learner, state, candidates (K, E), params) -> (K,); a NaN score
-counts lowest, the first of equals wins. K = 1 is uniform sampling: the same tasks, keys
-and records as ``Learner.run``, bit for bit, whatever the score (da Silva, Konidaris &
-Barto 2014 and Fabisch & Metzen 2014 choose tasks by expected gain).
+A score is any function (learner, state, candidates (K, E), params) -> (K,), closed over
+(not a traced argument) under ``jit``; a NaN score counts lowest, the first of equals
+wins. K = 1 is uniform sampling: the same tasks, keys and records as ``Learner.run``,
+bit for bit, whatever the score (da Silva, Konidaris & Barto 2014 and Fabisch & Metzen
+2014 choose tasks by expected gain).
 
 ``run_active(learner, key, params, n_candidates, score=...)`` is
 ``jax.jit(jax.vmap(...))``-able like ``Learner.run``; ``run_active_tasks`` runs a chunk
@@ -48,17 +52,22 @@ def uncertainty(learner: Learner, state: LearnerState, candidates, params) -> ja
 
 def variance_reduction(learner: Learner, state: LearnerState, candidates,
                        params: LearnerParams) -> jax.Array:
-    """Σ_j [u(τ_j) − u_k(τ_j)] of the candidates (K, E) -> (K,): the summed uncertainty a
-    pair at τ_k removes (u_k: after ``skill.update(τ_k, PS(τ_k))``)."""
+    """Σ_j [u(τ_j) − u_k(τ_j)] of the candidates (K, E) -> (K,): the uncertainty a pair
+    at τ_k removes (u_k: after ``skill.update(τ_k, PS(τ_k))``), term by term, so a term it
+    leaves alone (another cell of a tiled skill; an infinite one) adds exactly 0."""
     skill = learner.skill
 
-    def summed(ps):
-        return jnp.sum(jax.vmap(lambda tau: skill.uncertainty(ps, tau))(candidates))
+    def uncertainties(ps):
+        return jax.vmap(lambda tau: skill.uncertainty(ps, tau))(candidates)
 
-    def after(tau):
-        return summed(skill.update(state.ps, tau, skill.predict(state.ps, tau), params.skill))
+    before = uncertainties(state.ps)
 
-    return summed(state.ps) - jax.vmap(after)(candidates)
+    def gain(tau):
+        after = uncertainties(skill.update(state.ps, tau, skill.predict(state.ps, tau),
+                                           params.skill))
+        return jnp.sum(jnp.where(after == before, 0.0, before - after))
+
+    return jax.vmap(gain)(candidates)
 
 
 SCORES: dict[str, Score] = {"uncertainty": uncertainty,
@@ -80,6 +89,9 @@ def choose_task(learner: Learner, state: LearnerState, candidates, params: Learn
     """The candidate (K, E) -> (E,) of the highest score (the first of equals; a NaN
     score counts lowest)."""
     s = score_function(score)(learner, state, candidates, params)
+    if jnp.shape(s) != candidates.shape[:1]:
+        raise ValueError(f"a score gives one value per candidate, shape "
+                         f"{candidates.shape[:1]}, got {jnp.shape(s)}")
     return candidates[jnp.argmax(jnp.where(jnp.isnan(s), -jnp.inf, s))]
 
 

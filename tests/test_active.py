@@ -11,7 +11,7 @@ from _tiny import LEARNER, PARAMS, TASK
 import jaxps
 from jaxps import make_learner, make_params
 from jaxps.active import choose_task, sample_candidates, variance_reduction
-from jaxps.skills import local_skill
+from jaxps.skills import local_skill, tiled_skill
 
 
 def numpy_features(state, tau):
@@ -28,9 +28,9 @@ def numpy_uncertainty(state, tau):
     return h @ np.asarray(state.p, np.float64) @ h
 
 
-def numpy_variance_reduction(state, candidates, forgetting):
+def numpy_variance_reduction(state, candidates, forgetting, ridge):
     """Σ_j [h_jᵀPh_j − h_jᵀP_k h_j] with P_k = (P − Ph_kh_kᵀP/(λ + h_kᵀPh_k))/λ, the RLS
-    update at candidate k."""
+    update at candidate k (for λ < 1 scaled down to trace(P_k) <= N_H/γ)."""
     p = np.asarray(state.p, np.float64)
     hs = np.stack([numpy_features(state, c) for c in np.asarray(candidates)])
     before = np.einsum("ji,il,jl->", hs, p, hs)
@@ -38,6 +38,8 @@ def numpy_variance_reduction(state, candidates, forgetting):
     for h in hs:
         ph = p @ h
         p_k = (p - np.outer(ph, ph) / (forgetting + h @ ph)) / forgetting
+        if forgetting < 1:
+            p_k *= min(1.0, len(h) / ridge / np.trace(p_k))
         gains.append(before - np.einsum("ji,il,jl->", hs, p_k, hs))
     return np.array(gains)
 
@@ -48,8 +50,9 @@ def assert_same_records(a, b):
 
 
 @pytest.mark.slow
-def test_one_candidate_is_the_uniform_learner_bit_for_bit(key):
-    run = jax.jit(lambda k: jaxps.run_active(LEARNER, k, PARAMS, 1))
+@pytest.mark.parametrize("score", ["uncertainty", "variance_reduction"])
+def test_one_candidate_is_the_uniform_learner_bit_for_bit(key, score):
+    run = jax.jit(lambda k: jaxps.run_active(LEARNER, k, PARAMS, 1, score=score))
     state, records = run(key)
     state_u, records_u = jax.jit(lambda k: LEARNER.run(k, PARAMS))(key)
     assert_same_records(records, records_u)
@@ -92,15 +95,69 @@ def test_variance_reduction_is_the_rls_update_s_from_numpy(key):
     step = jax.jit(lambda st, c: jaxps.run_active_tasks(LEARNER, st, c[None], eval_taus,
                                                           PARAMS, "variance_reduction"))
     score = jax.jit(lambda st, c: variance_reduction(LEARNER, st, c, PARAMS))
-    forgetting = float(PARAMS.skill.forgetting)
+    forgetting, ridge = float(PARAMS.skill.forgetting), float(PARAMS.skill.ridge)
     for cands in candidates:
-        expected = numpy_variance_reduction(state.ps, cands, forgetting)
+        expected = numpy_variance_reduction(state.ps, cands, forgetting, ridge)
         np.testing.assert_allclose(score(state, cands), expected, rtol=2e-3,
                                    atol=1e-4 * np.abs(expected).max())
         new_state, record = step(state, cands)
         np.testing.assert_array_equal(record.tau[0], cands[int(np.argmax(expected))])
         state = new_state
     assert int(state.n_consolidated) > 0
+
+
+@pytest.mark.parametrize("forgetting", [1.0, 0.9])
+def test_variance_reduction_uses_the_skill_s_params(rng, forgetting):
+    params = make_params(LEARNER, alpha=1e-3, ridge=1e-4, sigma0=0.1, forgetting=forgetting)
+    skill, low, high = LEARNER.skill, np.asarray(TASK.task_low), np.asarray(TASK.task_high)
+    ps = skill.init(jax.random.key(2), params.skill)
+    update = jax.jit(skill.update)
+    for tau in rng.uniform(low, high, (12, 2)).astype(np.float32):
+        ps = update(ps, tau, jnp.asarray(rng.normal(size=TASK.num_params), jnp.float32),
+                    params.skill)
+    state = LEARNER.init(jax.random.key(0), params)._replace(ps=ps)
+    cands = jnp.asarray(rng.uniform(low, high, (6, 2)), jnp.float32)
+    expected = numpy_variance_reduction(ps, cands, forgetting, 1e-4)
+    got = variance_reduction(LEARNER, state, cands, params)
+    np.testing.assert_allclose(got, expected, rtol=2e-3, atol=5e-3 * np.abs(expected).max())
+
+
+def test_a_tiled_skill_s_other_cells_add_exactly_nothing(rng):
+    """Pairs in one cell of a 2 × 2 tiled local skill: a candidate's score over all
+    candidates equals its score over those of its own cell (the empty cells' u ~ 1e3
+    would swamp the learned cell's reduction in a difference of sums)."""
+    learner = make_learner(TASK, tiled_skill(TASK, (2, 2), base="local"), LEARNER.search,
+                           config=LEARNER.config)
+    params = make_params(learner, alpha=1e-3)
+    low, high = np.asarray(TASK.task_low), np.asarray(TASK.task_high)
+    mid = (low + high) / 2
+    ps = learner.skill.init(jax.random.key(0), params.skill)
+    for tau in rng.uniform(low, mid, (20, 2)).astype(np.float32):
+        ps = learner.skill.update(ps, tau, jnp.zeros(TASK.num_params), params.skill)
+    state = learner.init(jax.random.key(0), params)._replace(ps=ps)
+    own = jnp.asarray(rng.uniform(low, mid, (4, 2)), jnp.float32)
+    cands = jnp.concatenate([own, jnp.asarray(rng.uniform(mid, high, (4, 2)), jnp.float32)])
+    score = variance_reduction(learner, state, cands, params)
+    np.testing.assert_array_equal(score[:4], variance_reduction(learner, state, own, params))
+    assert np.all(np.asarray(score[:4]) > 0) and np.all(np.asarray(score[4:]) > score[:4].max())
+
+
+def test_an_infinite_uncertainty_scores_infinite_not_nan():
+    """A tiled nearest-neighbour skill: u = ∞ in an empty cell; a pair there removes it."""
+    learner = make_learner(TASK, tiled_skill(TASK, (2, 2), base="nearest", capacity=6),
+                           LEARNER.search, config=LEARNER.config)
+    params = make_params(learner, alpha=1e-3)
+    state = learner.init(jax.random.key(0), params)
+    low, high = np.asarray(TASK.task_low), np.asarray(TASK.task_high)
+    corner = jnp.asarray(low + 0.1 * (high - low), jnp.float32)
+    state = state._replace(ps=learner.skill.update(state.ps, corner, jnp.zeros(TASK.num_params),
+                                                   params.skill))
+    cands = jnp.asarray(low + (high - low) * np.array([[0.2, 0.2], [0.8, 0.8], [0.3, 0.1]]),
+                        jnp.float32)
+    score = np.asarray(variance_reduction(learner, state, cands, params))
+    assert not np.isnan(score).any() and np.isinf(score[1]) and np.isfinite(score[[0, 2]]).all()
+    np.testing.assert_array_equal(
+        choose_task(learner, state, cands, params, "variance_reduction"), cands[1])
 
 
 def test_variance_reduction_prefers_a_typical_task_to_the_outlier_uncertainty_picks():
@@ -121,8 +178,10 @@ def test_variance_reduction_prefers_a_typical_task_to_the_outlier_uncertainty_pi
 def test_a_score_is_a_name_or_a_function():
     state = LEARNER.init(jax.random.key(0), PARAMS)
     cands = jnp.array([[0.45, 0.2], [0.5, 0.15], [0.55, 0.25]])
-    last = lambda learner, st, c, params: jnp.arange(c.shape[0])  # noqa: E731
+    last = lambda learner, st, c, params: jnp.arange(c.shape[0])
     np.testing.assert_array_equal(choose_task(LEARNER, state, cands, PARAMS, last), cands[2])
+    with pytest.raises(ValueError, match=r"one value per candidate, shape \(3,\), got \(\)"):
+        choose_task(LEARNER, state, cands, PARAMS, lambda learner, st, c, params: 0.0)
     with pytest.raises(ValueError, match="unknown score 'gain'; known: uncertainty, "
                                          "variance_reduction"):
         choose_task(LEARNER, state, cands, PARAMS, "gain")
