@@ -89,6 +89,8 @@ def _part_entry_points(task):
     cases = [
         ("n_hidden", BAD_INTS, lambda v: elm_skill(task, n_hidden=v)),
         ("input_scale", BAD_FLOATS, lambda v: elm_skill(task, input_scale=v)),
+        ("ridge", BAD_FLOATS + [1e-7], lambda v: elm_skill(task, ridge=v)),
+        ("forgetting", BAD_FLOATS + [0.4, 1.01], lambda v: elm_skill(task, forgetting=v)),
         ("dtype", ["float16", None, 3, "f64"], lambda v: elm_skill(task, dtype=v)),
         ("capacity", BAD_INTS, lambda v: nearest_skill(task, capacity=v)),
         ("strategy", ["cma", None, 3, "CMA_ES", ""], lambda v: es_search(3, strategy=v)),

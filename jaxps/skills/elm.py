@@ -46,6 +46,7 @@ def elm_skill(task: Task, n_hidden: int = 30, input_scale: float = 2.0,
     if dtype not in DTYPES:
         raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
     validation.available_dtype("dtype", DTYPES[dtype])
+    check_defaults(dtype, ridge=ridge, forgetting=forgetting)
     elm = make_elm(task.task_low, task.task_high, n_hidden, task.num_params, input_scale,
                    bias_scale, dtype=DTYPES[dtype])
     config = dict(n_hidden=n_hidden, input_scale=input_scale, bias_scale=bias_scale,
@@ -64,6 +65,14 @@ def elm_skill(task: Task, n_hidden: int = 30, input_scale: float = 2.0,
     default = ELMParams(jnp.float32(ridge), jnp.float32(forgetting))
     return Skill("elm", config, default, init, elm.predict, update, uncertainty, readout_norm,
                  param_ranges=param_ranges(dtype), count=lambda state, tau: state.n_updates)
+
+
+def check_defaults(dtype: str, **params) -> None:
+    """ValueError (TypeError) naming a default param outside ``param_ranges(dtype)``."""
+    for name, value in params.items():
+        low, high, why = param_ranges(dtype)[name]
+        if not low <= validation.finite_float(name, value) <= high:
+            raise ValueError(f"{name} must be in [{low}, {high}], got {value!r}: {why}")
 
 
 MIN_RIDGE = {"float32": 1e-6, "float64": 1e-12}

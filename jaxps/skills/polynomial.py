@@ -27,7 +27,7 @@ import jax.numpy as jnp
 from jaxps import validation
 from jaxps.elm import as_task, rls_update, scale_to_unit
 from jaxps.skills.base import Skill
-from jaxps.skills.elm import DTYPES, ELMParams, param_ranges
+from jaxps.skills.elm import DTYPES, ELMParams, check_defaults, param_ranges
 from jaxps.tasks.base import Task
 
 MAX_FEATURES = 4096  # P is a (features × features) matrix
@@ -78,10 +78,7 @@ def _checked(task_dim: int, degree, dtype, ridge, forgetting):
         raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
     dt = validation.available_dtype("dtype", DTYPES[dtype])
     degree = validation.positive_int("degree", degree)
-    for name, value in (("ridge", ridge), ("forgetting", forgetting)):
-        low, high, why = param_ranges(dtype)[name]
-        if not low <= validation.finite_float(name, value) <= high:
-            raise ValueError(f"{name} must be in [{low}, {high}], got {value!r}: {why}")
+    check_defaults(dtype, ridge=ridge, forgetting=forgetting)
     validation.positive_int("number of monomials", math.comb(task_dim + degree, degree),
                             maximum=MAX_FEATURES)
     return dt, degree, monomials(task_dim, degree)
