@@ -106,17 +106,32 @@ def test_variance_reduction_is_the_rls_update_s_from_numpy(key):
     assert int(state.n_consolidated) > 0
 
 
+LOW, HIGH = np.asarray(TASK.task_low), np.asarray(TASK.task_high)
+
+
+def learner_with(skill, taus=()):
+    """(learner, params, state) of the tiny learner with ``skill``, the pairs (τ, 0) of
+    ``taus`` consolidated."""
+    learner = make_learner(TASK, skill, LEARNER.search, config=LEARNER.config)
+    params = make_params(learner, alpha=1e-3)
+    state = learner.init(jax.random.key(0), params)
+    ps = state.ps
+    for tau in np.asarray(taus, np.float32):
+        ps = skill.update(ps, jnp.asarray(tau), jnp.zeros(TASK.num_params), params.skill)
+    return learner, params, state._replace(ps=ps)
+
+
 @pytest.mark.parametrize("forgetting", [1.0, 0.9])
 def test_variance_reduction_uses_the_skill_s_params(rng, forgetting):
     params = make_params(LEARNER, alpha=1e-3, ridge=1e-4, sigma0=0.1, forgetting=forgetting)
-    skill, low, high = LEARNER.skill, np.asarray(TASK.task_low), np.asarray(TASK.task_high)
+    skill = LEARNER.skill
     ps = skill.init(jax.random.key(2), params.skill)
     update = jax.jit(skill.update)
-    for tau in rng.uniform(low, high, (12, 2)).astype(np.float32):
+    for tau in rng.uniform(LOW, HIGH, (12, 2)).astype(np.float32):
         ps = update(ps, tau, jnp.asarray(rng.normal(size=TASK.num_params), jnp.float32),
                     params.skill)
     state = LEARNER.init(jax.random.key(0), params)._replace(ps=ps)
-    cands = jnp.asarray(rng.uniform(low, high, (6, 2)), jnp.float32)
+    cands = jnp.asarray(rng.uniform(LOW, HIGH, (6, 2)), jnp.float32)
     expected = numpy_variance_reduction(ps, cands, forgetting, 1e-4)
     got = variance_reduction(LEARNER, state, cands, params)
     np.testing.assert_allclose(got, expected, rtol=2e-3, atol=5e-3 * np.abs(expected).max())
@@ -126,17 +141,11 @@ def test_a_tiled_skill_s_other_cells_add_exactly_nothing(rng):
     """Pairs in one cell of a 2 × 2 tiled local skill: a candidate's score over all
     candidates equals its score over those of its own cell (the empty cells' u ~ 1e3
     would swamp the learned cell's reduction in a difference of sums)."""
-    learner = make_learner(TASK, tiled_skill(TASK, (2, 2), base="local"), LEARNER.search,
-                           config=LEARNER.config)
-    params = make_params(learner, alpha=1e-3)
-    low, high = np.asarray(TASK.task_low), np.asarray(TASK.task_high)
-    mid = (low + high) / 2
-    ps = learner.skill.init(jax.random.key(0), params.skill)
-    for tau in rng.uniform(low, mid, (20, 2)).astype(np.float32):
-        ps = learner.skill.update(ps, tau, jnp.zeros(TASK.num_params), params.skill)
-    state = learner.init(jax.random.key(0), params)._replace(ps=ps)
-    own = jnp.asarray(rng.uniform(low, mid, (4, 2)), jnp.float32)
-    cands = jnp.concatenate([own, jnp.asarray(rng.uniform(mid, high, (4, 2)), jnp.float32)])
+    mid = (LOW + HIGH) / 2
+    learner, params, state = learner_with(tiled_skill(TASK, (2, 2), base="local"),
+                                          rng.uniform(LOW, mid, (20, 2)))
+    own = jnp.asarray(rng.uniform(LOW, mid, (4, 2)), jnp.float32)
+    cands = jnp.concatenate([own, jnp.asarray(rng.uniform(mid, HIGH, (4, 2)), jnp.float32)])
     score = variance_reduction(learner, state, cands, params)
     np.testing.assert_array_equal(score[:4], variance_reduction(learner, state, own, params))
     assert np.all(np.asarray(score[:4]) > 0) and np.all(np.asarray(score[4:]) > score[:4].max())
@@ -144,15 +153,9 @@ def test_a_tiled_skill_s_other_cells_add_exactly_nothing(rng):
 
 def test_an_infinite_uncertainty_scores_infinite_not_nan():
     """A tiled nearest-neighbour skill: u = ∞ in an empty cell; a pair there removes it."""
-    learner = make_learner(TASK, tiled_skill(TASK, (2, 2), base="nearest", capacity=6),
-                           LEARNER.search, config=LEARNER.config)
-    params = make_params(learner, alpha=1e-3)
-    state = learner.init(jax.random.key(0), params)
-    low, high = np.asarray(TASK.task_low), np.asarray(TASK.task_high)
-    corner = jnp.asarray(low + 0.1 * (high - low), jnp.float32)
-    state = state._replace(ps=learner.skill.update(state.ps, corner, jnp.zeros(TASK.num_params),
-                                                   params.skill))
-    cands = jnp.asarray(low + (high - low) * np.array([[0.2, 0.2], [0.8, 0.8], [0.3, 0.1]]),
+    learner, params, state = learner_with(
+        tiled_skill(TASK, (2, 2), base="nearest", capacity=6), [LOW + 0.1 * (HIGH - LOW)])
+    cands = jnp.asarray(LOW + (HIGH - LOW) * np.array([[0.2, 0.2], [0.8, 0.8], [0.3, 0.1]]),
                         jnp.float32)
     score = np.asarray(variance_reduction(learner, state, cands, params))
     assert not np.isnan(score).any() and np.isinf(score[1]) and np.isfinite(score[[0, 2]]).all()
@@ -163,12 +166,8 @@ def test_an_infinite_uncertainty_scores_infinite_not_nan():
 def test_variance_reduction_prefers_a_typical_task_to_the_outlier_uncertainty_picks():
     """An empty local skill: u = ‖φ‖²/γ grows to the rim, so u picks the corner; a pair at
     the centre of the cluster lowers the summed uncertainty most."""
-    learner = make_learner(TASK, local_skill(TASK, bandwidth=0.3), LEARNER.search,
-                           config=LEARNER.config)
-    params = make_params(learner, alpha=1e-3)
-    state = learner.init(jax.random.key(0), params)
-    low, high = np.asarray(TASK.task_low), np.asarray(TASK.task_high)
-    cands = jnp.asarray(low + (high - low) * np.array(
+    learner, params, state = learner_with(local_skill(TASK, bandwidth=0.3))
+    cands = jnp.asarray(LOW + (HIGH - LOW) * np.array(
         [[1.0, 1.0], [0.45, 0.5], [0.5, 0.5], [0.55, 0.5], [0.5, 0.45]]), jnp.float32)
     np.testing.assert_array_equal(choose_task(learner, state, cands, params), cands[0])
     np.testing.assert_array_equal(
