@@ -20,7 +20,10 @@ seed:
 * ``linear``: the ELMs replaced by affine maps of τ (``jaxps.skills.polynomial``, degree
   1, the preset's ``ridge``), ``local``: by local linear regression
   (``jaxps.skills.local``, bandwidth 0.3); both without the ``sigma0`` stage (see
-  ``with_base``).
+  ``with_base``);
+* an evolution strategy of ``jaxps.search.es`` (``snes``, ``cr_fm_nes``, ...): the
+  learner's Search part (its search, fallback and retry) with that strategy, the rest of
+  its spec kept; the stages' own searches and the reference stay CMA-ES.
 
 Every condition runs its learners as one vmapped call per chunk of tasks (K = 1 is
 uniform sampling, bit for bit ``run_batch``'s). With ``--scratch`` the reference, CMA-ES
@@ -54,9 +57,10 @@ from jaxps.active import sample_candidates  # noqa: E402
 from jaxps.app.presets import EXPERIMENTS, get_experiment  # noqa: E402
 from jaxps.app.report import ratio_interval, ratio_with_interval  # noqa: E402
 from jaxps.runner import run_scratch_tasks  # noqa: E402
+from jaxps.search.es import STRATEGIES  # noqa: E402
 
 ALPHA = 1e-3
-CHANGES = ("margin", "active", "reduction", "gcv", "linear", "local")
+CHANGES = ("margin", "active", "reduction", "gcv", "linear", "local", *STRATEGIES)
 CHOICES = {"active": "uncertainty", "reduction": "variance_reduction"}  # change: score
 CONDITIONS = ("preset", "margin", "active", "gcv", "gcv+margin+active")
 CHECKPOINTS = (25, 50, 60, 100, 200)
@@ -88,6 +92,8 @@ def parse(argv):
             p.error(f"condition {name!r}: at most one of {sorted(BASES)} replaces the ELMs")
         if len(set(name.split("+")) & set(CHOICES)) > 1:
             p.error(f"condition {name!r}: at most one of {sorted(CHOICES)} chooses the tasks")
+        if len(set(name.split("+")) & set(STRATEGIES)) > 1:
+            p.error(f"condition {name!r}: at most one strategy of {sorted(STRATEGIES)}")
     return args
 
 
@@ -145,6 +151,8 @@ def condition(exp, args, name: str):
     for base in BASES:
         exp = with_base(exp, base) if base in changes else exp
     exp = with_margin(exp, args) if "margin" in changes else exp
+    for strategy in changes & set(STRATEGIES):
+        exp = dataclasses.replace(exp, search={**exp.search, "name": strategy})
     score = next((CHOICES[c] for c in CHOICES if c in changes), None)
     return exp, args.candidates if score else 1, score or "uncertainty"
 

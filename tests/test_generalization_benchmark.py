@@ -40,6 +40,20 @@ def test_conditions_change_the_preset_as_named():
         gb.parse(["--conditions", "gcv+local"])
     with pytest.raises(SystemExit):  # two ways to choose the tasks
         gb.parse(["--conditions", "active+reduction"])
+    with pytest.raises(SystemExit):  # two strategies for one search
+        gb.parse(["--conditions", "snes+cr_fm_nes"])
+
+
+def test_a_strategy_replaces_the_learners_search_not_the_reference():
+    gb = load()
+    args = gb.parse(["--experiment", "reaching", "--conditions", "local+reduction+snes"])
+    exp = gb.base_experiment(args)
+    changed, k, score = gb.condition(exp, args, "local+reduction+snes")
+    assert changed.search == {**exp.search, "name": "snes"}
+    assert (k, score) == (8, "variance_reduction")
+    assert changed.reference == exp.reference and changed.reference["name"] == "cma_es"
+    assert changed.build().search.name == "snes"
+    assert changed.reference_learner().search.name == "cma_es"
 
 
 def test_summary_of_made_up_histories(capsys):
