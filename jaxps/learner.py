@@ -176,13 +176,16 @@ def search_task(task: Task, search: Search, key, tau, mean, params: LearnerParam
                 start_reward=None, start_done=False) -> SearchResult:
     """Search on R_α(θ) = R(θ; τ) − α‖θ − mean‖ from ``mean``.
 
-    ``start_reward`` is R(mean; τ) if the caller already paid that rollout.
+    ``start_reward`` is R(mean; τ) if the caller already paid that rollout; otherwise
+    ``mean`` is rolled out here and that rollout is counted in ``n_rollouts``.
     """
     objective_fn = stages.regularized_objective(task, tau, mean, params.alpha)
-    if start_reward is None:
+    rolled_out_here = start_reward is None
+    if rolled_out_here:
         start_reward = task.rollout_reward(mean[None], tau)[0][0]
-    return search.run(key, objective_fn, mean, params.search, params.reward_threshold,
-                      (start_reward, start_reward), start_done)
+    result = search.run(key, objective_fn, mean, params.search, params.reward_threshold,
+                        (start_reward, start_reward), start_done)
+    return result._replace(n_rollouts=result.n_rollouts + jnp.int32(rolled_out_here))
 
 
 def evaluate(task: Task, predict, state, eval_taus):
@@ -206,8 +209,8 @@ def _sample(task: Task, config: LearnerConfig, key):
 def scratch(learner: Learner, key, taus, params: LearnerParams) -> SearchResult:
     """The reference: the learner's search from the home θ, without skill and without
     regularization, on every task of ``taus`` (N, E), task i drawing from
-    ``split(key, N)[i]``. Returns a SearchResult with a leading axis N (its rollouts
-    include no PS check)."""
+    ``split(key, N)[i]``. Returns a SearchResult with a leading axis N; its rollouts are
+    the search's generations × Nλ and the one rollout of home that starts it."""
     return scratch_tasks(learner, jax.random.split(key, taus.shape[0]), taus, params)
 
 

@@ -20,6 +20,7 @@ from jaxps import (
     stages,
     tiled_skill,
 )
+from jaxps.learner import scratch
 from jaxps.stages import try_start
 from jaxps.stages.sigma0 import Corrections, averaged_in, sigma_from
 
@@ -269,8 +270,10 @@ def _check_accounting(learner, hist):
     generations = by.pop("search") // pop
     for name in ("home", "nearest"):
         assert set(np.unique(by.pop(name, 0))) <= {0, 1}
-    for name in ("alpha_once_learned", "sigma0", "hindsight"):
+    for name in ("alpha_once_learned", "sigma0"):
         np.testing.assert_array_equal(by.pop(name, 0), 0)
+    solved = np.asarray(hist.r_opt) >= learner.task.reward_threshold
+    np.testing.assert_array_equal(by.pop("hindsight", solved), solved)  # R(θ*; τ′) once
     assert np.all(by.pop("manifold", 0) % 4 == 0)
     subspace_pop = 4 + int(3 * np.log(7))  # reaching's 7 goal offsets
     assert np.all(by.pop("subspace", 0) % subspace_pop == 0)
@@ -297,6 +300,32 @@ def test_every_preset_counts_every_rollout_by_stage(key, name):
         exp = exp.with_task(n_steps=20)
     exp = dataclasses.replace(exp, config=LearnerConfig(n_train_tasks=3, n_eval_tasks=2))
     learner = exp.build()
-    _, hist = jax.jit(learner.run)(key, make_params(learner, alpha=exp.alphas[-1],
-                                                    **exp.params))
+    rows = []
+    counted = _counting(learner, rows)
+    params = make_params(learner, alpha=exp.alphas[-1], **exp.params)
+    _, hist = jax.jit(counted.run)(key, params)
     _check_accounting(learner, hist)
+    # an independent counter: the rows the simulator ran are the counted rollouts and the
+    # held-out evaluations (M = 2 after each of the 3 tasks)
+    assert sum(rows) == int(np.sum(hist.rollouts)) + 3 * 2
+    rows.clear()
+    reference = _counting(exp.reference_learner(), rows)
+    taus = jnp.asarray(hist.tau)
+    result = jax.jit(lambda k: scratch(reference, k, taus, params))(key)
+    assert sum(rows) == int(np.sum(result.n_rollouts))  # home's start rollout included
+
+
+def _counting(learner, rows):
+    """The learner with its task's rollouts counted row by row on the host: a row whose θ
+    is NaN is not due (``rollout_where``, a stopped search under vmap) and not run."""
+    task = learner.task
+    inner = task.rollout_reward
+
+    def rollout_reward(thetas, tau):
+        # (τ in it too: a θ that vmap does not batch, home, is still one row per learner)
+        due = jnp.all(jnp.isfinite(thetas), axis=-1) & jnp.all(jnp.isfinite(tau))
+        jax.debug.callback(lambda d: rows.append(int(np.sum(d))), due)
+        return inner(thetas, tau)
+
+    return make_learner(task._replace(rollout_reward=rollout_reward), learner.skill,
+                        learner.search, plan=learner.plan, config=learner.config)

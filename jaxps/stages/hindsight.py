@@ -4,8 +4,8 @@ A θ* that reaches r_th may miss its target τ by up to the tolerance; PS learni
 learns a target blurred by the tolerance. Where the task can say which task a rollout
 achieved (``Task.outcome(θ) -> τ′``: the planar arm's hand position), this stage sets the
 label to τ′ = outcome(θ*) where R(θ*; τ′) ≥ R(θ*; τ) (the reward confirms it), else τ.
-Finding τ′ and checking R there simulates θ* again: the record of a rollout already made
-(for a deterministic task), so no rollout is counted. Put it last.
+Checking R at τ′ rolls θ* out once more: one rollout, counted, on every solved task.
+Put it last.
 """
 
 from __future__ import annotations
@@ -33,7 +33,8 @@ def check_outcome(parts: Parts) -> None:
 
 
 def hindsight_label() -> Stage:
-    """The stage ``hindsight`` (see the module doc): it sets ``Job.label``, no rollout."""
+    """The stage ``hindsight`` (see the module doc): it sets ``Job.label``; 1 rollout
+    where the task is solved."""
 
     def run(key, job: Job, ctx: TaskContext, state):
         del key, state
@@ -41,6 +42,6 @@ def hindsight_label() -> Stage:
         theta = jnp.where(solved, job.theta, jnp.nan)
         achieved = jnp.asarray(task.outcome(theta)).astype(ctx.tau.dtype)
         confirmed = rollout_where(task, solved, job.theta, achieved) >= job.reward
-        return job._replace(label=jnp.where(confirmed, achieved, ctx.tau)), jnp.int32(0)
+        return job._replace(label=jnp.where(confirmed, achieved, ctx.tau)), jnp.int32(solved)
 
     return Stage("hindsight", run, check=check_outcome)
