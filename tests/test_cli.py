@@ -118,8 +118,14 @@ def test_a_run_identity_names_every_part():
     it was written is foreign."""
     exp = get_experiment("reaching").small()
     parts = _parts(exp)
-    assert set(parts) == {"task", "skill", "search", "plan", "config", "reference"}
+    assert set(parts) == {"task", "skill", "search", "plan", "config", "reference", "alphas",
+                          "params"}
     assert parts["plan"] == [dict(s) for s in exp.plan]
     assert parts["config"]["n_train_tasks"] == exp.config.n_train_tasks
     assert _parts(dataclasses.replace(exp, plan=exp.plan[:-1])) != parts
     assert _parts(exp.with_task(n_steps=20)) != parts
+    assert _parts(dataclasses.replace(exp, alphas=(0.0, 0.5))) != parts
+    assert _parts(dataclasses.replace(exp, params={**exp.params, "ridge": 1e-2})) != parts
+    options = [dict(s) for s in exp.plan]
+    options[-2] = {**options[-2], "subspace_generations": 30}  # one stage option
+    assert _parts(dataclasses.replace(exp, plan=tuple(options))) != parts

@@ -13,6 +13,8 @@ import dataclasses
 import fcntl
 import hashlib
 import json
+import math
+import os
 import signal
 import threading
 import time
@@ -64,10 +66,12 @@ def _check_arguments(exp, n_seeds, checkpoint_every, resume, out_dir, devices):
 
 
 def _parts(exp: Experiment) -> dict:
-    """The learner's parts as JSON data: a checkpoint keeps them, so that a preset changed
-    since it was written is not resumed silently."""
+    """The learner's parts, conditions and hyperparameters as JSON data: a checkpoint
+    keeps them, so that a preset changed since it was written (a stage option, an α, the
+    ridge) is not resumed silently."""
     parts = dict(task=exp.task, skill=exp.skill, search=exp.search, plan=list(exp.plan),
-                 config=exp.config._asdict(), reference=exp.reference)
+                 config=exp.config._asdict(), reference=exp.reference,
+                 alphas=[float(a) for a in exp.alphas], params=dict(exp.params))
     return json.loads(json.dumps(parts))
 
 
@@ -227,6 +231,7 @@ class _Run:
     kept: _Kept
     stops: _StopSignals
     writer: bool
+    clock: _Clock | None = None  # set by ``execute``
 
     def say(self, text: str) -> None:
         with _writing("stdout", self.kept):
@@ -244,11 +249,9 @@ class _Run:
                 return complete
         learner = self.exp.build()
         batch = make_batch(learner, rid["seed"], rid["n_seeds"], _params(learner, self.exp))
-        self.say(f"jaxps run {rid['experiment']}{' --quick' * rid['quick']}: "
-                 f"{rid['n_learners']} learners ({rid['n_seeds']} seeds x "
-                 f"{len(self.exp.alphas)} alphas), {n_tasks} tasks, plan "
-                 f"{' > '.join(learner.stage_names[1:])}, device "
-                 f"{report.device_description()}")
+        self.say(run_header(rid, len(self.exp.alphas), n_tasks, learner.stage_names[1:],
+                            report.device_description()))
+        self.clock = _Clock(t_start, folder.elapsed if resume else None)
         start = None
         if resume:
             start = io.load_checkpoint(folder.checkpoint, learner, batch, rid)
@@ -258,7 +261,7 @@ class _Run:
         if with_reference:
             self.say("  the reference, CMA-ES from home on the same tasks ...")
             scratch = self.reference(folder, batch, timing)
-        timing["total_wall_s"] = time.perf_counter() - t_start
+        timing.update(self.clock.totals(timing))
         summary = report.summarize(rid["experiment"], learner, batch.params, history, scratch,
                                    timing, rid["n_seeds"])
         summary.update(quick=rid["quick"])
@@ -274,12 +277,15 @@ class _Run:
         """``run_batch`` with a checkpoint, the progress and a stop check after each chunk."""
         save, chunk = folder.saver(self.run_id), self.run_id["chunk"]
         self.kept.learners = 0 if start is None else start[0]
+        t0 = time.perf_counter()
 
         def on_chunk(done, state, history):
             if save is not None:
                 with _writing(folder.checkpoint, self.kept):
                     save(done, state, history)
                 self.kept.learners = done
+                self.clock.learners_s = time.perf_counter() - t0
+                self.keep_elapsed(folder)
             with _writing("stdout", self.kept):
                 update(done, _chunk_postfix(history, chunk))
             self.stops.check(self.kept)
@@ -308,6 +314,8 @@ class _Run:
                     with _writing(path, self.kept):
                         io.save_reference(path, done, concat_tasks(parts), ref.identity)
                     self.kept.ref_done = done
+                    self.clock.reference_s = time.perf_counter() - t0
+                    self.keep_elapsed(folder)
                 median = np.median(parts[-1].n_rollouts)
                 with _writing("stdout", self.kept):
                     update(done, f"rollouts/task {median:.1f}")
@@ -318,6 +326,15 @@ class _Run:
                 self.stops.check(self.kept, collective=False)  # (each process's own)
         timing["scratch_wall_s"] = time.perf_counter() - t0
         return concat_tasks(parts)
+
+    def keep_elapsed(self, folder: OutputFolder) -> None:
+        """``OUT/elapsed.json``: the time this run has spent so far, for a later
+        ``--resume`` (after the checkpoint it belongs to)."""
+        if folder.out is not None and self.writer:
+            path = folder.out / OutputFolder.ELAPSED
+            text = json.dumps(self.clock.kept()).encode()
+            with _writing(path, self.kept):
+                io.write_atomically(path, lambda f: f.write(text))
 
     def _cached_reference(self, path, ref: Reference, n_tasks: int) -> tuple[int, list]:
         """(tasks done, [their results]) from ``path`` if it holds this reference's."""
@@ -330,6 +347,61 @@ class _Run:
             return 0, []
         self.say(f"  the reference's first {cached[0]} tasks from {path}")
         return cached[0], [ref.result_type(**cached[1])]
+
+
+def _counted(n: int, noun: str) -> str:
+    """E.g. "1 seed", "3 seeds"."""
+    return f"{n} {noun}{'s' * (n != 1)}"
+
+
+def run_header(run_id: dict, n_alphas: int, n_tasks: int, stages, device: str) -> str:
+    """The first line of ``jaxps run``, e.g. "jaxps run planar-arm --quick: 8 learners
+    (4 seeds × 2 α), 60 tasks, plan search, device cpu: cpu (2 cores) x1"."""
+    return (f"jaxps run {run_id['experiment']}{' --quick' * run_id['quick']}: "
+            f"{_counted(run_id['n_learners'], 'learner')} "
+            f"({_counted(run_id['n_seeds'], 'seed')} × {n_alphas} α), {n_tasks} tasks, "
+            f"plan {' > '.join(stages)}, device {device}")
+
+
+class _Clock:
+    """The time a run spends, over all its commands: this command's, and (after
+    ``--resume``) what ``OUT/elapsed.json`` kept of the earlier ones, each up to the last
+    chunk it kept (a chunk cut off by a stop runs again and counts once)."""
+
+    FIELDS = ("learners_s", "reference_s", "command_s", "commands")
+
+    def __init__(self, t_start: float, before: dict | None):
+        self.t_start = t_start
+        self.before = {k: 0 for k in self.FIELDS} | _elapsed_fields(before)
+        self.learners_s = self.reference_s = 0.0  # this command's, to its last kept chunk
+
+    def kept(self) -> dict:
+        """The run's times to now, as ``OUT/elapsed.json`` keeps them."""
+        b = self.before
+        return {"learners_s": b["learners_s"] + self.learners_s,
+                "reference_s": b["reference_s"] + self.reference_s,
+                "command_s": b["command_s"] + time.perf_counter() - self.t_start,
+                "commands": b["commands"] + 1}
+
+    def totals(self, timing: dict) -> dict:
+        """``timing`` (this command's ``wall_s``, ``scratch_wall_s``) as the whole run's,
+        with ``total_wall_s`` and ``commands``."""
+        b = self.before
+        totals = {"wall_s": b["learners_s"] + timing["wall_s"],
+                  "total_wall_s": b["command_s"] + time.perf_counter() - self.t_start,
+                  "commands": b["commands"] + 1}
+        if timing.get("scratch_wall_s") is not None:
+            totals["scratch_wall_s"] = b["reference_s"] + timing["scratch_wall_s"]
+        return totals
+
+
+def _elapsed_fields(data) -> dict:
+    """Of ``OUT/elapsed.json``'s data, the fields that are finite numbers >= 0 (a damaged
+    or missing file counts no earlier time; it never stops a resume)."""
+    if not isinstance(data, dict):
+        return {}
+    return {k: v for k, v in data.items() if k in _Clock.FIELDS and not isinstance(v, bool)
+            and isinstance(v, int | float) and math.isfinite(v) and v >= 0}
 
 
 def _write_outputs(out: Path, exp: Experiment, quick, learner, state, batch, history, scratch,
@@ -441,14 +513,19 @@ class OutputFolder:
 
     Entering checks that the folder can be written (before anything compiles) and takes
     ``OUT/.jaxps.lock`` with ``flock``: a second run on the same folder fails at once with a
-    ValueError (the lock dies with its process, so a killed run leaves none behind). Of
-    several processes only the writer (process 0) locks and writes. A folder that holds a
-    run (``summary.json`` or ``checkpoint.npz``) is refused unless the run resumes it or
-    ``overwrite`` (which removes that run's results and checkpoint first; the reference's
-    ``reference.npz`` stays, reused where it is this run's).
+    ValueError. Leaving removes the lock file while still holding its lock, where the file
+    is still the one locked; a killed run's lock dies with its process and its file stays,
+    to be taken by the next run. Of several processes only the writer (process 0) locks
+    and writes. A folder that holds a run (``summary.json`` or ``checkpoint.npz``) is
+    refused unless the run resumes it or ``overwrite`` (which removes that run's results,
+    checkpoint and ``elapsed.json`` first; the reference's ``reference.npz`` stays, reused
+    where it is this run's).
     """
 
-    RESULTS = ("summary.json", "checkpoint.npz", "history.npz", "skill.npz", "rollouts.png")
+    LOCK = ".jaxps.lock"
+    ELAPSED = "elapsed.json"  # the run's times so far (``_Clock``), for --resume
+    RESULTS = ("summary.json", "checkpoint.npz", "history.npz", "skill.npz", "rollouts.png",
+               ELAPSED)
 
     def __init__(self, out: Path | None, resume: bool, writer: bool = True,
                  overwrite: bool = False):
@@ -468,6 +545,7 @@ class OutputFolder:
             if multihost_utils.broadcast_one_to_all(np.int32(error is not None)) and not error:
                 raise ValueError("process 0 could not open the output folder (see its message)")
         if error is not None:
+            self.__exit__()  # a lock taken before the refusal is given back
             raise error
         return self
 
@@ -478,16 +556,11 @@ class OutputFolder:
             return
         try:
             self.out.mkdir(parents=True, exist_ok=True)
-            self._lock = open(self.out / ".jaxps.lock", "a+b")  # noqa: SIM115
-            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            self._take_lock()
         except BlockingIOError:
-            self._lock.close()
             raise ValueError(f"another jaxps run is writing to {self.out}; wait for it or "
                              "choose another --out") from None
         except OSError as err:
-            if self._lock is not None:
-                self._lock.close()
-                self._lock = None
             raise ValueError(f"--out {self.out} cannot be written or locked: "
                              f"{err.strerror or err}") from None
         for name in (*self.RESULTS, "reference.npz"):
@@ -495,6 +568,28 @@ class OutputFolder:
                 raise ValueError(f"--out {self.out}: {name} is a directory")
         if not self.resume:
             self._check_previous()
+
+    def _take_lock(self, tries: int = 10) -> None:
+        """Lock ``OUT/.jaxps.lock`` (``flock``, not waiting). A lock taken on a file that a
+        finishing run removed meanwhile is given up and taken again on the file now at
+        that name, so that two runs never hold the lock of two files.
+
+        Raises:
+            BlockingIOError: another run holds the lock. OSError: it cannot be taken.
+        """
+        path = self.out / self.LOCK
+        for _ in range(tries):
+            lock = open(path, "a+b")  # noqa: SIM115
+            try:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                if _same_file(lock, path):
+                    self._lock = lock
+                    return
+            except OSError:
+                lock.close()
+                raise
+            lock.close()
+        raise OSError(f"{path} kept being replaced while it was locked")
 
     def _check_previous(self) -> None:
         """Refuse a folder that holds a run; with ``overwrite``, remove that run's files."""
@@ -536,6 +631,36 @@ class OutputFolder:
             return json.loads(summary.read_text())
         return None
 
+    @property
+    def elapsed(self) -> dict | None:
+        """The data of ``OUT/elapsed.json`` (``_Clock``), None where it is missing or
+        unreadable (the run's earlier time is then unknown, counted as 0)."""
+        path = None if self.out is None else self.out / self.ELAPSED
+        if path is None or not path.exists():
+            return None
+        try:
+            with io.regular_file(path, "file of the run's times") as f:
+                return json.loads(f.read(1 << 16))
+        except (OSError, ValueError):
+            return None
+
     def __exit__(self, *exc) -> None:
-        if self._lock is not None:
-            self._lock.close()  # releases the flock
+        """Remove the lock file, while holding its lock, where it is still ours (never
+        another run's); closing it releases the lock."""
+        if self._lock is None:
+            return
+        path = self.out / self.LOCK
+        with contextlib.suppress(OSError):
+            if _same_file(self._lock, path):
+                os.unlink(path)
+        self._lock.close()
+        self._lock = None
+
+
+def _same_file(handle, path: Path) -> bool:
+    """Whether ``path`` names the file open as ``handle`` (the same inode)."""
+    try:
+        here, there = os.fstat(handle.fileno()), os.stat(path)
+    except FileNotFoundError:
+        return False
+    return (here.st_dev, here.st_ino) == (there.st_dev, there.st_ino)
