@@ -88,21 +88,32 @@ def test_json_holds_the_same_trajectory(reach_skill, tmp_path):
     np.testing.assert_allclose(data["velocity"], traj.velocity)
 
 
-def test_planar_arm_exports_its_one_posture(tmp_path, capsys):
+def test_planar_arm_exports_its_one_posture_without_a_rate(tmp_path, capsys):
+    """A static posture needs no --rate (none is demanded); one given is said unused."""
     learner, state = write_skill(tmp_path / "arm.npz", ARM)
     tau = (0.5, 0.2)
-    assert cli.main(["export", str(tmp_path / "arm.npz"), "--tau", *map(str, tau), "--rate",
-                     "50", "--out", str(tmp_path / "arm.json")]) == 0
-    assert "static posture (no DMP)" in capsys.readouterr().err
+    assert cli.main(["export", str(tmp_path / "arm.npz"), "--tau", *map(str, tau),
+                     "--out", str(tmp_path / "arm.json")]) == 0
+    err = capsys.readouterr().err
+    assert "static posture (no DMP)" in err and "--rate" not in err
     data = json.loads((tmp_path / "arm.json").read_text())
-    assert data["kind"] == "posture" and data["time"] == [0.0]
+    assert data["kind"] == "posture" and data["time"] == [0.0] and data["rate_hz"] is None
     np.testing.assert_allclose(data["position"][0], learner.predict(state, jnp.asarray(tau)),
                                atol=1e-7)
     assert data["velocity"] == [[0.0] * ARM.num_params]
+    assert cli.main(["export", str(tmp_path / "arm.npz"), "--tau", *map(str, tau), "--rate",
+                     "50", "--out", str(tmp_path / "rate.json")]) == 0
+    assert "--rate is not used" in capsys.readouterr().err
+    assert (tmp_path / "rate.json").read_text() == (tmp_path / "arm.json").read_text()
 
 
 def test_export_refuses_what_it_cannot_write(reach_skill, tmp_path, capsys):
     path = str(reach_skill[0])
+    assert cli.main(["export", path, "--tau", "0.1", "0.2", "--out",
+                     str(tmp_path / "t.csv")]) == 2  # a DMP trajectory needs its rate
+    assert "moves along a DMP trajectory: give its sample rate, --rate HZ" in (
+        capsys.readouterr().err)
+    assert not (tmp_path / "t.csv").exists()
     assert cli.main(["export", path, "--tau", "0.1", "--rate", "10"]) == 2
     assert "--tau needs 2 finite numbers" in capsys.readouterr().err
     assert cli.main(["export", path, "--tau", "0.1", "0.2", "--rate", "10", "--out",

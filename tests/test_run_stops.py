@@ -50,7 +50,8 @@ def test_sigint_then_a_full_disk_lose_nothing_and_resume_completes(tmp_path, uni
     a 60 kB file-size limit (EFBIG, as ENOSPC on a full disk): the learners and the
     reference finish and are checkpointed, rollouts.png does not fit: one line naming it
     and what was kept, exit 2. Resumed again: the history of an uninterrupted run, the
-    reference from its checkpoint. No temporary file is left at any point."""
+    reference from its checkpoint. No temporary file and no lock file is left at any point;
+    the summary's times are of all three commands."""
     out = tmp_path / "run"
     proc = tiny("--out", str(out), env={"JAXPS_TEST_SLEEP": "0.02"})  # ~1 s per chunk
     deadline = time.time() + 240
@@ -64,16 +65,20 @@ def test_sigint_then_a_full_disk_lose_nothing_and_resume_completes(tmp_path, uni
     assert f"interrupted after task {done} of 6" in err and 2 <= done < 6, err
     assert f"continue with: jaxps run tiny --out {out} --resume" in err
     assert not [p for p in os.listdir(out) if p.endswith(".tmp")]
+    assert not (out / ".jaxps.lock").exists()
+    first = json.loads((out / "elapsed.json").read_text())
+    assert first["commands"] == 1 and first["learners_s"] >= 0.5  # >= 2 tasks of sleeps
 
     status, stdout, err = finish(tiny("--out", str(out), "--resume",
                                       env={"JAXPS_TEST_FSIZE": "60000"}))
     assert status == 2, err[-3000:]
     assert f"resuming after task {done}" in stdout
+    assert "4 learners (2 seeds × 2 α), 6 tasks" in stdout.splitlines()[0]
     assert err.count("\n") == 1 and "Traceback" not in err, err
     assert f"cannot write {out / 'rollouts.png'}: File too large" in err
     assert "checkpoints of all 6 tasks kept; resume with: jaxps run tiny" in err
     assert not [p for p in os.listdir(out) if p.endswith(".tmp")]
-    assert not (out / "summary.json").exists()
+    assert not (out / "summary.json").exists() and not (out / ".jaxps.lock").exists()
 
     status, stdout, err = finish(tiny("--out", str(out), "--resume"))
     assert status == 0, err[-3000:]
@@ -82,6 +87,11 @@ def test_sigint_then_a_full_disk_lose_nothing_and_resume_completes(tmp_path, uni
     ours, theirs = (json.loads((d / "summary.json").read_text()) for d in (out, uninterrupted))
     assert ours["scratch_rollouts_per_task"] == theirs["scratch_rollouts_per_task"]
     assert ours["conditions"] == theirs["conditions"]
+    assert ours["commands"] == 3 and theirs["commands"] == 1
+    assert ours["wall_s"] >= first["learners_s"] and ours["scratch_wall_s"] > 0
+    assert ours["total_wall_s"] >= ours["wall_s"] + ours["scratch_wall_s"]
+    assert "whole run [s], 3 commands" in stdout
+    assert not (out / ".jaxps.lock").exists() and not (uninterrupted / ".jaxps.lock").exists()
 
 
 def test_a_used_folder_is_refused_without_resume_or_overwrite(tmp_path, uninterrupted):

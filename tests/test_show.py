@@ -81,3 +81,41 @@ def test_show_refuses_a_folder_without_a_skill_and_mp4_without_ffmpeg(tmp_path, 
         assert cli.main(["show", str(tmp_path), "--n", "1", "--format", "mp4"]) == 2
         assert "needs ffmpeg" in capsys.readouterr().err
         assert not (tmp_path / "motion.mp4").exists()
+
+
+def _linear_task(name):
+    """A task of one's own (the README's): 3 parameters reach a 2-D target linearly."""
+    import jax.numpy as jnp
+
+    from jaxps import make_task
+
+    a = jnp.array([[1.0, 0.5, 0.0], [0.0, 1.0, -0.5]])
+
+    def reward(theta, tau):
+        error = jnp.linalg.norm(a @ theta - tau)
+        return -(error**2), (error, error <= 0.02)
+
+    return make_task(name, task_low=[-1, -1], task_high=[1, 1], theta_home=jnp.zeros(3),
+                     reward_threshold=-(0.02**2), sigma0=0.3, reward=reward)
+
+
+def test_a_skill_of_ones_own_task_says_how_and_is_shown_from_python(tmp_path, capsys):
+    """``jaxps show`` on a skill of a task this process does not know: one line naming
+    the Python calls; ``show(OUT, task=...)`` and, once registered, ``show(OUT)`` draw
+    ``ps_alone.png`` (PS alone's task error over held-out targets)."""
+    from PIL import Image
+
+    from jaxps import tasks
+
+    task = _linear_task("linear-show-test")
+    write_skill(tmp_path / "skill.npz", task)
+    assert cli.main(["show", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "task 'linear-show-test', which is not registered" in err
+    assert "jaxps.tasks.register('linear-show-test', make_your_task)" in err
+    assert f"jaxps.app.show.show('{tmp_path}', task=your_task)" in err
+    assert show.show(tmp_path, taus=[0.2, 0.1], task=task) == [tmp_path / "ps_alone.png"]
+    assert Image.open(tmp_path / "ps_alone.png").size[0] > 400
+    (tmp_path / "ps_alone.png").unlink()
+    tasks.register("linear-show-test", lambda: _linear_task("linear-show-test"))
+    assert show.show(tmp_path, n=2) == [tmp_path / "ps_alone.png"]

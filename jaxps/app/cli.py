@@ -168,7 +168,9 @@ def _export_parser(sub) -> None:
     export.add_argument("--tau", type=_real("--tau"), nargs="+", required=True, metavar="X",
                         help="the task, E numbers (E = 2: --tau X Y)")
     export.add_argument("--rate", type=_real("--rate", 0.0, 1e5, open_low=True),
-                        required=True, metavar="HZ", help="samples per second")
+                        default=None, metavar="HZ",
+                        help="samples per second of a DMP trajectory (reaching); a static "
+                             "posture (planar arm) needs none")
     export.add_argument("--out", type=_out, default=None, metavar="FILE",
                         help="FILE.csv or FILE.json (default: CSV on stdout)")
 

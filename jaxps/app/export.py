@@ -3,8 +3,9 @@
 For a DMP task (reaching) the trajectory is the DMP rollout of θ = PS(τ), the desired
 joint positions that the task's servos track, sampled at a fixed rate from t = 0 (home, at
 rest) to the DMP's duration: the exact solution of the system ``jaxps.dmp`` integrates,
-so that at the DMP's own step times it is the rollout. For the planar arm the policy is a
-static posture (no DMP): the export is that one posture at t = 0 with zero velocities.
+so that at the DMP's own step times it is the rollout; it needs a rate. For the planar
+arm the policy is a static posture (no DMP): the export is that one posture at t = 0 with
+zero velocities, and no rate.
 
 Units: seconds, radians, radians per second. CSV columns: ``time``, ``pos_<joint>`` for
 every joint, then ``vel_<joint>``; JSON: an object with ``time`` (S,), ``position`` and
@@ -108,19 +109,21 @@ def check_tau(task, tau) -> np.ndarray:
     return tau
 
 
-def joint_trajectory(learner, state, tau, rate: float) -> JointTrajectory:
+def joint_trajectory(learner, state, tau, rate: float | None = None) -> JointTrajectory:
     """The trajectory of θ = PS(τ): the DMP rollout at ``rate`` Hz, or the posture.
 
     Args:
         learner, state: a loaded skill (``jaxps.load_skill``).
         tau: (E,) task.
-        rate: samples per second (> 0), for a DMP task.
+        rate: samples per second (> 0) of a DMP task's trajectory; a posture takes none
+            (a rate given is not used).
 
     Returns:
         JointTrajectory.
 
     Raises:
-        ValueError: τ of the wrong shape, or a task without joints (e.g. the sine tube).
+        ValueError: τ of the wrong shape, a DMP task without a rate, or a task without
+            joints (e.g. the sine tube).
     """
     import jax.numpy as jnp
 
@@ -135,6 +138,9 @@ def joint_trajectory(learner, state, tau, rate: float) -> JointTrajectory:
     if task.name != "reaching":
         raise ValueError(f"task {task.name} has no joint trajectory to export (planar-arm "
                          "and reaching have)")
+    if rate is None:
+        raise ValueError(f"task {task.name} moves along a DMP trajectory: give its sample "
+                         "rate, --rate HZ")
     from jaxps.tasks import reaching
 
     model = reaching.load_model()
@@ -190,15 +196,17 @@ def write_trajectory(traj: JointTrajectory, out=None) -> Path | None:
 
 
 def main(args) -> int:
-    """``jaxps export SKILL --tau X Y --rate HZ [--out FILE]`` (args from the CLI parser)."""
+    """``jaxps export SKILL --tau X Y [--rate HZ] [--out FILE]`` (args from the CLI parser;
+    ``--rate`` for a DMP trajectory)."""
     from jaxps import load_skill
 
     learner, state, _ = load_skill(args.skill)
     traj = joint_trajectory(learner, state, args.tau, args.rate)
     out = write_trajectory(traj, args.out)
     if traj.kind == "posture":
+        unused = "" if args.rate is None else "; --rate is not used"
         print(f"jaxps: {traj.task} holds a static posture (no DMP): exported the one posture "
-              "PS(τ) at t = 0", file=sys.stderr)
+              f"PS(τ) at t = 0{unused}", file=sys.stderr)
     where = "stdout" if out is None else f"{out} ({out.stat().st_size:,} bytes)"
     count = len(traj.time)
     print(f"jaxps: wrote {count} sample{'s' * (count != 1)} of {len(traj.joints)} joints to "

@@ -33,21 +33,46 @@ def rounded(x, digits: int = 4) -> float | None:
     return None if x is None else float(f"{float(x):.{digits}g}")
 
 
-def _median_curve(x: np.ndarray, digits: int | None = None) -> list[float]:
-    """Median over learners per task: exact (counts), or ``rounded`` to ``digits``."""
-    medians = np.median(x, axis=0)
-    return [f32(v) if digits is None else rounded(v, digits) for v in medians]
+def count(x) -> int:
+    """A count of rollouts for JSON and the table: the median over learners (or seeds) of
+    a per-learner count, rounded to an integer (of an even number of learners the median
+    is the mean of the two middle counts, which may end in .5)."""
+    return int(np.rint(np.median(x)))
 
 
-def tail_comparison(rollouts, scratch, n_tail=20) -> dict:
-    """Median rollouts per task over the last ``n_tail`` tasks, with PS and from scratch.
+def _median_curve(x: np.ndarray, digits: int | None = None) -> list:
+    """Median over learners per task: a count (``count``), or ``rounded`` to ``digits``."""
+    if digits is None:
+        return [count(column) for column in np.asarray(x).T]
+    return [rounded(v, digits) for v in np.median(x, axis=0)]
 
-    rollouts (B, N) of the learners, scratch (S, N) of the search from home on the same tasks.
+
+def task_blocks(n_tasks: int, n_edge: int = 10) -> list[tuple[int, int]]:
+    """The learning curve's blocks of tasks, numbered from 1: the first task, the first
+    ``n_edge``, the last ``n_edge`` and all, each range once (6 tasks: (1, 1), (1, 6))."""
+    blocks = [(1, 1), (1, min(n_edge, n_tasks)), (max(1, n_tasks - n_edge + 1), n_tasks),
+              (1, n_tasks)]
+    return list(dict.fromkeys(blocks))
+
+
+def rollout_blocks(rollouts, scratch=None, n_edge: int = 10) -> list[dict]:
+    """Rollouts spent on each of ``task_blocks``: per learner (per seed for the
+    reference) the sum over the block's tasks, then ``count`` over learners.
+
+    Args:
+        rollouts: (B, N) the learners' rollouts per task.
+        scratch: (S, N) CMA-ES from home's on the same tasks, or None.
+
+    Returns:
+        [{"tasks": [first, last], "with_ps": int, "from_home": int or None}, ...].
     """
-    n = min(n_tail, rollouts.shape[1])
-    ps, ref = float(np.median(rollouts[:, -n:])), float(np.median(scratch[:, -n:]))
-    return {"tail_tasks": n, "tail_median_rollouts": ps,
-            "scratch_tail_median_rollouts": ref, "tail_ratio_ps_over_scratch": ps / ref}
+    rollouts = np.asarray(rollouts)
+    out = []
+    for first, last in task_blocks(rollouts.shape[1], n_edge):
+        ours = count(rollouts[:, first - 1:last].sum(axis=1))
+        ref = None if scratch is None else count(np.asarray(scratch)[:, first - 1:last].sum(1))
+        out.append({"tasks": [first, last], "with_ps": ours, "from_home": ref})
+    return out
 
 
 MAX_DRAWS = 10_000_000  # seed draws per chunk of resamples (80 MB of int64 indices)
@@ -110,7 +135,7 @@ def _conditions(history, alphas, scratch_totals) -> dict:
         out[f"{f32(a):g}"] = {
             "alpha": f32(a),
             "n_learners": int(sel.sum()),
-            "total_rollouts": float(np.median(totals)),
+            "total_rollouts": count(totals),
             "scratch_over_ps": rounded(ratio),
             "scratch_over_ps_ci90": None if ci is None else [rounded(c) for c in ci],
             "final_eval_success_rate": rounded(np.median(history.eval_success_rate[sel, -1])),
@@ -120,43 +145,51 @@ def _conditions(history, alphas, scratch_totals) -> dict:
 
 
 def _stage_totals(learner, history) -> dict:
-    """Median over learners of each stage's rollouts over all tasks, by stage name."""
-    totals = np.median(np.asarray(history.rollouts_by_stage).sum(axis=1), axis=0)
-    return {name: float(t) for name, t in zip(learner.stage_names, totals, strict=True)}
+    """Each stage's rollouts over all tasks (``count`` over learners), by stage name."""
+    totals = np.asarray(history.rollouts_by_stage).sum(axis=1)  # (B, stages)
+    return {name: count(totals[:, i]) for i, name in enumerate(learner.stage_names)}
 
 
-def _scratch_fields(scratch, rollouts) -> dict:
-    """The reference's fields of a summary and the tail comparison (None where the run
-    has no reference: ``scratch`` None)."""
+def _scratch_fields(scratch) -> dict:
+    """The reference's fields of a summary (None where the run has no reference:
+    ``scratch`` None)."""
     if scratch is None:
-        n = min(20, rollouts.shape[1])
         return {"scratch_rollouts_per_task": None, "scratch_success_rate": None,
-                "scratch_total_rollouts": None, "tail_tasks": n,
-                "tail_median_rollouts": float(np.median(rollouts[:, -n:])),
-                "scratch_tail_median_rollouts": None, "tail_ratio_ps_over_scratch": None}
+                "scratch_total_rollouts": None}
     n_rollouts = np.asarray(scratch.n_rollouts)
-    tail = tail_comparison(rollouts, n_rollouts)
-    tail["tail_ratio_ps_over_scratch"] = rounded(tail["tail_ratio_ps_over_scratch"])
     return {"scratch_rollouts_per_task": _median_curve(n_rollouts),
             "scratch_success_rate": rounded(np.mean(scratch.solved)),
-            "scratch_total_rollouts": float(np.median(n_rollouts.sum(axis=1))), **tail}
+            "scratch_total_rollouts": count(n_rollouts.sum(axis=1))}
+
+
+TIMES = ("wall_s", "first_chunk_s", "compile_s", "scratch_wall_s", "total_wall_s")
 
 
 def summarize(exp_name, learner, params, history, scratch, timing, n_seeds) -> dict:
-    """The summary.json dictionary (fields documented in the README); ``scratch`` None: a
-    run without the reference (its fields and the ratios None). Measured values are
-    ``rounded``: rates, errors and ratios to 4 significant digits, times to 1 ms."""
+    """The summary.json dictionary; ``scratch`` None: a run without the reference (its
+    fields and the ratios None).
+
+    Counts of rollouts are integers, per learner (per seed for the reference) and then
+    ``count`` over learners: ``rollouts_per_task`` (N,), ``total_rollouts``,
+    ``rollouts_by_stage``, ``rollout_blocks`` (the first task, the first 10, the last 10,
+    all), the ``scratch_`` fields and each condition's (α) ``total_rollouts``. Measured
+    values are ``rounded``: rates, errors and ratios to 4 significant digits, times to
+    1 ms. The times (``timing``) are of the whole run, after ``--resume`` its earlier
+    ``commands`` included (the time to the last chunk each kept), but for ``compile_s``
+    and ``first_chunk_s``: this command's.
+    """
     rollouts = np.asarray(history.rollouts)  # (B, N)
     alphas = np.asarray(params.alpha)
     seconds = {k: None if timing.get(k) is None else round(float(timing[k]), 3)
-               for k in ("wall_s", "first_chunk_s", "compile_s", "scratch_wall_s",
-                         "total_wall_s")}
+               for k in TIMES}
+    scratch_rollouts = None if scratch is None else np.asarray(scratch.n_rollouts)
     return {
         "experiment": exp_name,
         "device": device_description(),
         "date": datetime.date.today().isoformat(),
         "jax_version": jax.__version__,
         **seconds,
+        "commands": int(timing.get("commands", 1)),
         "n_learners": int(rollouts.shape[0]),
         "n_seeds": int(n_seeds),
         "n_train_tasks": int(rollouts.shape[1]),
@@ -175,14 +208,15 @@ def summarize(exp_name, learner, params, history, scratch, timing, n_seeds) -> d
         "eval_success_rate": _median_curve(history.eval_success_rate, 4),
         "eval_error": _median_curve(history.eval_error, 4),
         "final_eval_success_rate": rounded(np.median(history.eval_success_rate[:, -1])),
-        "total_rollouts": float(np.median(rollouts.sum(axis=1))),
-        **_scratch_fields(scratch, rollouts),
+        "total_rollouts": count(rollouts.sum(axis=1)),
+        "rollout_blocks": rollout_blocks(rollouts, scratch_rollouts),
+        **_scratch_fields(scratch),
         "conditions": _conditions(history, alphas, None if scratch is None else
-                                  np.asarray(scratch.n_rollouts).sum(axis=1)),
+                                  scratch_rollouts.sum(axis=1)),
     }
 
 
-def _ratio_rows(summary: dict) -> list[tuple[str, str]]:
+def _ratio_rows(summary: dict) -> list[tuple[str, str, str]]:
     """CMA-ES from home's rollouts over PS's, per condition, with its 90 % bootstrap
     confidence interval over seeds."""
     rows = []
@@ -190,7 +224,7 @@ def _ratio_rows(summary: dict) -> list[tuple[str, str]]:
         ci, ratio = c["scratch_over_ps_ci90"], c["scratch_over_ps"]
         label = f"from home / with PS, α = {name}" + ("" if ci is None else " (90 % CI)")
         rows.append((label, UNKNOWN if ratio is None else f"{ratio:.1f}" + (
-            "" if ci is None else f" [{ci[0]:.1f}, {ci[1]:.1f}]")))
+            "" if ci is None else f" [{ci[0]:.1f}, {ci[1]:.1f}]"), ""))
     return rows
 
 
@@ -216,26 +250,32 @@ def _number(value, spec: str) -> str:
     return UNKNOWN if value is None else format(value, spec)
 
 
+def _block_label(first: int, last: int, n_tasks: int) -> str:
+    if first == last:
+        return f"rollouts of task {first}"
+    if (first, last) == (1, n_tasks):
+        return f"rollouts of all {n_tasks} tasks"
+    return f"rollouts of tasks {first}–{last}"
+
+
 def format_summary(summary: dict) -> str:
-    """A short table of the headline numbers and the verdict line."""
-    r = np.asarray(summary["rollouts_per_task"])
-    s = summary["scratch_rollouts_per_task"]
-    n3 = max(1, len(r) // 3)
-    tail = summary["tail_tasks"]
-    rows = [
-        (f"rollouts/task, first {n3} tasks", f"{np.median(r[:n3]):.1f} with PS"),
-        (f"rollouts/task, last {n3} tasks", f"{np.median(r[-n3:]):.1f} with PS"),
-        ("rollouts/task, CMA-ES from home", _number(None if s is None else np.median(s), ".1f")),
-        ("total rollouts, with PS", f"{summary['total_rollouts']:,.0f}"),
-        ("total rollouts, CMA-ES from home", _number(summary["scratch_total_rollouts"], ",.0f")),
-        (f"last {tail} tasks, rollouts/task", f"{summary['tail_median_rollouts']:g} with PS"),
-        ("   CMA-ES from home", _number(summary["scratch_tail_median_rollouts"], "g")),
+    """A table: the rollouts of the first task, the first 10, the last 10 and all (with PS
+    and CMA-ES from home), the ratios, what PS alone solves, the times; the verdict line."""
+    n = summary.get("commands", 1)
+    of_run = "" if n == 1 else f", {n} commands"
+    rows = [(_block_label(*b["tasks"], summary["n_train_tasks"]), f"{b['with_ps']:,}",
+             _number(b["from_home"], ",")) for b in summary["rollout_blocks"]]
+    rows += [
         *_ratio_rows(summary),
-        ("held-out success of PS alone", f"{summary['final_eval_success_rate']:.2f}"),
-        ("learners' wall time [s]", f"{summary['wall_s']:.1f}"),
-        ("  of which compile [s]", f"{summary['compile_s']:.1f}"),
-        ("reference [s]", _number(summary["scratch_wall_s"], ".1f")),
-        ("whole command [s]", f"{summary['total_wall_s'] or 0:.1f}"),
+        ("held-out success of PS alone", f"{summary['final_eval_success_rate']:.2f}", ""),
+        (f"learners' wall time [s]{of_run}", f"{summary['wall_s']:.1f}", ""),
+        (f"  of which compiling [s]{'' if n == 1 else ', this command'}",
+         f"{summary['compile_s']:.1f}", ""),
+        (f"reference's wall time [s]{of_run}", _number(summary["scratch_wall_s"], ".1f"), ""),
+        (f"whole run [s]{of_run}", f"{summary['total_wall_s'] or 0:.1f}", ""),
     ]
-    lines = [f"{'(medians over learners)':42s}{'value':>20s}"]
-    return "\n".join(lines + [f"{k:42s}{v:>20s}" for k, v in rows] + [verdict(summary)])
+    learners = summary["n_learners"]
+    head = f"(medians over {learners} learner{'s' * (learners != 1)})"
+    lines = [f"{head:42s}{'with PS':>18s}{'CMA-ES from home':>20s}"]
+    lines += [f"{k:42s}{v:>18s}{w:>20s}".rstrip() for k, v, w in rows]
+    return "\n".join(lines + [verdict(summary)])

@@ -11,6 +11,11 @@ targets), computes θ = PS(τ) (PS alone, no search) and writes into OUT:
 * ``paths.png`` (reaching: the hand paths, front and side, with the grid) or
   ``postures.png`` (planar arm: the postures PS(τ) and their targets), with legends.
 
+Any other task (one's own, registered with ``jaxps.tasks.register`` or passed as
+``task``) gets ``ps_alone.png`` alone: the task error of PS(τ) over ``FIELD_TARGETS``
+held-out targets, over τ's first two coordinates (τ and the error for E = 1), with the
+targets shown marked. From Python: ``jaxps.app.show.show(OUT, task=my_task)``.
+
 An animation holds ``FRAMES_PER_TARGET`` frames per target (the last ``HOLD`` of them the
 end pose) at ``FPS`` frames per second: a few hundred kB for four targets.
 """
@@ -31,6 +36,7 @@ RENDER_SIZE = (320, 240)  # reaching frames, pixels (width, height)
 TITLE_PX = 24  # a line of text above each reaching frame
 CAMERA_DISTANCE = 1.15  # metres: the robot and the grid fill a reaching frame
 CANDIDATES = 64  # held-out targets drawn per target shown, to spread them
+FIELD_TARGETS = 256  # held-out targets of ``ps_alone.png``
 
 
 def spread_targets(task, n: int, seed: int = 0, iterations: int = 10) -> np.ndarray:
@@ -276,7 +282,55 @@ def show_reaching(out, learner, state, taus, fmt: str = "gif") -> list[Path]:
             still]
 
 
-def show(out, taus=None, n: int = 4, fmt: str = "gif") -> list[Path]:
+def show_task(out, learner, state, taus, fmt: str = "gif") -> list[Path]:
+    """``ps_alone.png`` for any task: PS alone's task error at ``FIELD_TARGETS`` held-out
+    targets (colour; a ring: solved), over τ's first two coordinates (E = 1: τ and the
+    error), and ``taus`` marked and labelled. No animation (``fmt`` is not used)."""
+    import jax
+    import matplotlib.pyplot as plt
+
+    from jaxps import io
+
+    task = learner.task
+    field = np.asarray(task.sample_eval(jax.random.key(0), FIELD_TARGETS), np.float64)
+    _, errors, success = _scores(learner, state, field)
+    _, shown_errors, shown_success = _scores(learner, state, taus)
+    fig, ax = plt.subplots(figsize=(5.2, 4.2), layout="constrained")
+    x, y = (field[:, 0], errors) if task.task_dim == 1 else (field[:, 0], field[:, 1])
+    dots = ax.scatter(x, y, c=errors, s=14, cmap="viridis", label="held-out target")
+    ax.scatter(x[success], y[success], s=40, facecolors="none", edgecolors="k", lw=0.6,
+               label="solved by PS alone")
+    sx, sy = (taus[:, 0], shown_errors) if task.task_dim == 1 else (taus[:, 0], taus[:, 1])
+    for i, (tx, ty) in enumerate(zip(sx, sy, strict=True)):
+        ax.plot(tx, ty, "x", color=f"C{i + 1}", ms=9, mew=2, label=(
+            f"τ = ({', '.join(f'{v:.2f}' for v in taus[i])}): error {shown_errors[i]:.3g}, "
+            f"{'solved' if shown_success[i] else 'failed'}"))
+    fig.colorbar(dots, ax=ax, label="task error of PS(τ)")
+    ax.set(xlabel="τ₁", ylabel="task error" if task.task_dim == 1 else "τ₂",
+           title=f"{task.name}: PS alone, no search ({100 * np.mean(success):.0f} % solved)")
+    ax.legend(fontsize=6, loc="best")
+    path = Path(out) / "ps_alone.png"
+    io.write_atomically(path, lambda f: fig.savefig(f, dpi=110, format="png"))
+    plt.close(fig)
+    return [path]
+
+
+SHOWS = {"planar-arm": show_planar_arm, "reaching": show_reaching}
+
+
+def _unregistered_task(path: Path) -> str | None:
+    """The name of the skill file's task where no task of that name is registered."""
+    from jaxps import io, tasks
+
+    try:
+        meta, _ = io.read_archive(path, "meta", "skill file")
+        name = meta["task"]["name"]
+    except (KeyError, TypeError, ValueError):
+        return None  # load_skill names what is wrong with the file
+    return name if isinstance(name, str) and name not in tasks.names() else None
+
+
+def show(out, taus=None, n: int = 4, fmt: str = "gif", task=None) -> list[Path]:
     """Animate and plot what the skill in ``OUT/skill.npz`` does; files into ``out``.
 
     Args:
@@ -285,26 +339,34 @@ def show(out, taus=None, n: int = 4, fmt: str = "gif") -> list[Path]:
             ``spread_targets``.
         n: number of targets without ``taus``.
         fmt: "gif" or "mp4".
+        task: the Task to load the skill with (``jaxps.load_skill``); default the
+            registered task named in the file. A planar arm and reaching are animated,
+            any other task gets ``show_task``'s figure.
 
     Returns:
         The files written.
 
     Raises:
-        ValueError: no or a damaged skill file, bad targets, a task that cannot be shown.
+        ValueError: no or a damaged skill file, bad targets, a task neither registered
+            nor given.
     """
     from jaxps import load_skill
 
     out = Path(out)
-    if not (out / "skill.npz").is_file():
-        raise ValueError(f"no skill file at {out / 'skill.npz'} (jaxps run NAME --out {out} "
-                         "writes one)")
+    path = out / "skill.npz"
+    if not path.is_file():
+        raise ValueError(f"no skill file at {path} (jaxps run NAME --out {out} writes one)")
     animation_writer(fmt)  # refuse a format before any work
-    learner, state, _ = load_skill(out / "skill.npz")
-    shows = {"planar-arm": show_planar_arm, "reaching": show_reaching}
-    if learner.task.name not in shows:
-        raise ValueError(f"jaxps show draws {' and '.join(shows)}, not {learner.task.name}")
+    name = None if task is not None else _unregistered_task(path)
+    if name is not None:
+        raise ValueError(
+            f"{path} is a skill of the task {name!r}, which is not registered here; a task of "
+            f"your own is shown from Python: jaxps.tasks.register({name!r}, make_your_task) "
+            f"then jaxps.app.show.show({str(out)!r}), or "
+            f"jaxps.app.show.show({str(out)!r}, task=your_task)")
+    learner, state, _ = load_skill(path, task=task)
     targets = targets_from_flags(learner.task, taus, n)
-    return shows[learner.task.name](out, learner, state, targets, fmt)
+    return SHOWS.get(learner.task.name, show_task)(out, learner, state, targets, fmt)
 
 
 def main(args) -> int:
