@@ -2,9 +2,20 @@
 
 A skill file holds the skill's state (any skill: its pytree leaves), the learner's PRNG
 key, and the specs that rebuild the same learner (task, skill and search by registry name
-and config, the learner config), so that a loaded skill predicts bit for bit the same
-PS(τ) and can go on learning. Loading never unpickles: arrays are checked against the
-shapes and dtypes the rebuilt learner expects, and their values (``check_finite``).
+and config, the plan's stages with their options, the learner config), so that a loaded
+skill predicts bit for bit the same PS(τ) and can go on learning. Loading never
+unpickles: arrays are checked against the shapes and dtypes the rebuilt learner expects,
+and their values (``check_finite``).
+
+A skill file and a checkpoint record what they belong to: the task's identity
+(``task_identity``: name, sizes, bounds of τ, home θ by its SHA-256, σ₀, r_th, config,
+subspace, outcome) and, for a checkpoint, the whole learner's (``learner_identity``: the
+task's, skill, search, plan with every stage's options, sizes). A file loads only into a
+task and learner whose identity is the recorded one, also where a registry's name now
+builds another task; anything else is a ValueError naming each difference. What a task's
+reward computes is not recorded: two tasks alike in everything above but their reward
+are not told apart. Files of the formats before these records (``jaxps-skill-v3``,
+``jaxps-checkpoint-v3``) are refused by name.
 
 Only regular files are read or written over: a FIFO, device, directory or socket is
 refused before it is opened (``regular_file``), and a symlink or special file at the
@@ -16,6 +27,7 @@ are removed by the next write into the folder (``remove_stale_temporaries``).
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import json
 import math
 import os
@@ -31,7 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxps import tasks
+from jaxps import tasks, validation
 from jaxps.learner import (
     Learner,
     LearnerConfig,
@@ -41,10 +53,13 @@ from jaxps.learner import (
     make_params,
     part_spec,
 )
-from jaxps.stages import stage_spec
+from jaxps.stages import Stage, stage_spec
+from jaxps.tasks.base import Task
 
-SKILL_FORMAT = "jaxps-skill-v3"
-CHECKPOINT_FORMAT = "jaxps-checkpoint-v3"
+SKILL_FORMAT = "jaxps-skill-v4"
+CHECKPOINT_FORMAT = "jaxps-checkpoint-v4"
+# Formats that record no task or learner identity: refused by name, never guessed at.
+UNIDENTIFIED_FORMATS = ("jaxps-skill-v3", "jaxps-checkpoint-v3")
 HISTORY_FORMAT = "jaxps-history-v1"
 STALE_SECONDS = 60.0  # a temporary untouched this long, and not locked, is a dead writer's
 TEMPORARY = re.compile(r"\..+\.[a-z0-9_]{8}\.tmp")  # what write_atomically's mkstemp makes
@@ -77,9 +92,11 @@ def writable(path: Path) -> Path:
     return path
 
 
-def remove_stale_temporaries(folder: Path, now: float | None = None) -> list[Path]:
+def remove_stale_temporaries(folder: Path, now: float | None = None,
+                             min_age: float = STALE_SECONDS) -> list[Path]:
     """Remove the temporaries of ``write_atomically`` in ``folder`` that no writer holds:
-    regular files named like its temporaries, unchanged for ``STALE_SECONDS`` and not
+    regular files named like its temporaries, unchanged for ``min_age`` seconds (0: any,
+    for a folder whose writers are known to be gone, e.g. under its run's lock) and not
     locked (a live writer holds an ``flock`` on its own). Returns the paths removed."""
     now = time.time() if now is None else now
     removed = []
@@ -91,7 +108,7 @@ def remove_stale_temporaries(folder: Path, now: float | None = None) -> list[Pat
         try:
             info = entry.stat(follow_symlinks=False)
             if (not TEMPORARY.fullmatch(entry.name) or not stat.S_ISREG(info.st_mode)
-                    or now - info.st_mtime < STALE_SECONDS):
+                    or now - info.st_mtime < min_age):
                 continue
             fd = os.open(entry.path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
         except OSError:
@@ -260,6 +277,15 @@ def load_history(path) -> dict[str, np.ndarray]:
     return arrays
 
 
+def _width_hint(got, want) -> str:
+    """A hint where two dtypes differ only in width: a file of the other x64 mode."""
+    got, want = np.dtype(got), np.dtype(want)
+    if got.kind == want.kind and {got.itemsize, want.itemsize} == {4, 8}:
+        return (" (the file was written with 64-bit JAX on and is read with it off, or the "
+                "other way: read it in the x64 mode it was written in, JAX_ENABLE_X64)")
+    return ""
+
+
 def _leaves_matching(path, template, leaves) -> list:
     """Check arrays against a template's leaves (shape, dtype); ValueError naming the file."""
     want = jax.tree.leaves(template)
@@ -268,39 +294,222 @@ def _leaves_matching(path, template, leaves) -> list:
     for leaf, w in zip(leaves, want, strict=True):
         if leaf.shape != w.shape or leaf.dtype != w.dtype:
             raise ValueError(f"{path}: incompatible checkpoint or skill: array {leaf.shape} "
-                             f"{leaf.dtype} where {w.shape} {w.dtype} is expected")
+                             f"{leaf.dtype} where {w.shape} {w.dtype} is expected"
+                             f"{_width_hint(leaf.dtype, w.dtype)}")
     return [jnp.asarray(x) for x in leaves]
 
 
+def _json_default(value):
+    """NumPy and JAX scalars and arrays as the Python numbers and lists JSON holds."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (np.ndarray, jax.Array)):
+        return np.asarray(value).tolist()
+    raise TypeError(f"{type(value).__name__} {value!r:.60} is not JSON data")
+
+
+def jsonable(value):
+    """``value`` as the JSON data of a file's header: tuples as lists, NumPy scalars and
+    arrays as Python numbers and lists; TypeError for what JSON cannot hold."""
+    return json.loads(json.dumps(value, default=_json_default))
+
+
+def _sha256(array) -> str:
+    """SHA-256 of an array's shape, dtype and bytes."""
+    arr = np.ascontiguousarray(np.asarray(array))
+    digest = hashlib.sha256(f"{arr.shape}{arr.dtype}".encode())
+    digest.update(arr.tobytes())
+    return digest.hexdigest()
+
+
+def _shortest(array) -> list[float]:
+    """An array's values as the shortest decimals that give them back in its dtype."""
+    return [float(str(v)) for v in np.asarray(array).ravel()]
+
+
+def task_identity(task: Task) -> dict:
+    """What defines ``task``, as JSON data: name, F, E, the bounds of τ, home θ (SHA-256),
+    σ₀, r_th, config, subspace and whether it has an outcome (the module doc)."""
+    if not isinstance(task, Task):
+        raise TypeError(f"task must be a Task (jaxps.tasks), got {type(task).__name__} "
+                        f"{task!r:.60}")
+    return jsonable({
+        "name": task.name, "num_params": task.num_params, "task_dim": task.task_dim,
+        "task_low": _shortest(task.task_low), "task_high": _shortest(task.task_high),
+        "theta_home_sha256": _sha256(task.theta_home), "sigma0": float(task.sigma0),
+        "reward_threshold": float(task.reward_threshold), "config": task.config,
+        "subspace": None if task.subspace is None else list(task.subspace),
+        "outcome": task.outcome is not None})
+
+
 def learner_spec(learner: Learner) -> dict:
-    """The specs that rebuild ``learner`` (JSON-able): task, skill, search, plan, config."""
-    return {"task": {"name": learner.task.name, **learner.task.config},
-            "skill": part_spec(learner.skill), "search": part_spec(learner.search),
-            "plan": [stage_spec(stage) for stage in learner.plan],
-            "learner_config": learner.config._asdict()}
+    """The specs that rebuild ``learner`` (JSON data): task, skill, search, plan (every
+    stage's options), config."""
+    return jsonable({"task": {"name": learner.task.name, **learner.task.config},
+                     "skill": part_spec(learner.skill), "search": part_spec(learner.search),
+                     "plan": [stage_spec(stage) for stage in learner.plan],
+                     "learner_config": learner.config._asdict()})
+
+
+def learner_identity(learner: Learner) -> dict:
+    """What defines ``learner``, as JSON data: its task's identity (``task_identity``), its
+    skill, search and plan by their specs, its config."""
+    spec = learner_spec(learner)
+    return {**spec, "task": task_identity(learner.task)}
+
+
+def _short(value) -> str:
+    text = json.dumps(value)
+    return text if len(text) <= 70 else text[:67] + "..."
+
+
+def differences(saved, here, where: str = "") -> list[str]:
+    """Where two JSON records differ, one phrase each ("plan[1] 'search'.give_up_window: 80
+    in the file, 40 here"); [] where they are equal."""
+    if isinstance(saved, dict) and isinstance(here, dict):
+        found = []
+        for key in sorted(set(saved) | set(here), key=lambda k: (k != "name", str(k))):
+            at = f"{where}.{key}" if where else str(key)
+            if key not in here:
+                found.append(f"{at}: {_short(saved[key])} in the file, absent here")
+            elif key not in saved:
+                found.append(f"{at}: absent in the file, {_short(here[key])} here")
+            else:
+                found += differences(saved[key], here[key], at)
+        return found
+    if (isinstance(saved, list) and isinstance(here, list) and len(saved) == len(here)
+            and any(isinstance(x, dict) for x in saved)):
+        found = []
+        for i, (a, b) in enumerate(zip(saved, here, strict=True)):
+            name = a.get("name") if isinstance(a, dict) else None
+            found += differences(a, b, f"{where}[{i}]" + (f" {name!r}" if name else ""))
+        return found
+    if isinstance(saved, list) and isinstance(here, list) and len(saved) != len(here) and all(
+            isinstance(x, dict) for x in saved + here):
+        saved, here = [x.get("name") for x in saved], [x.get("name") for x in here]
+        return [f"{where}: {_short(saved)} in the file, {_short(here)} here"]
+    return [] if saved == here else [f"{where}: {_short(saved)} in the file, {_short(here)} here"]
+
+
+def _check_same(path, what: str, saved, here) -> None:
+    """ValueError naming every difference of two identity records."""
+    found = differences(saved, here)
+    if found:
+        more = f"; and {len(found) - 4} more" if len(found) > 4 else ""
+        raise ValueError(f"{path}: the file is of another {what}: " + "; ".join(found[:4])
+                         + more)
+
+
+def _checked_learner(learner) -> Learner:
+    if not isinstance(learner, Learner):
+        raise TypeError(f"learner must be a Learner (from make_learner), got "
+                        f"{type(learner).__name__} {learner!r:.60}")
+    return learner
+
+
+def _state_leaves(state) -> list:
+    """A LearnerState's leaves, its key as key data; TypeError for anything else."""
+    if not isinstance(state, LearnerState):
+        raise TypeError(f"state must be a LearnerState (from learner.init or run), got "
+                        f"{type(state).__name__}")
+    return jax.tree.leaves(state._replace(key=jax.random.key_data(state.key)))
+
+
+def state_batch(learner: Learner, state) -> int | None:
+    """How many learners ``state`` holds: None for one learner's state (the shapes of
+    ``learner.init``'s), B for a batch (every leaf with a leading axis B, as
+    ``jax.vmap(learner.init)`` makes); ValueError naming the first leaf that fits neither."""
+    want = jax.eval_shape(learner.init, jax.random.key(0), make_params(learner))
+    want = jax.tree.leaves(want._replace(key=jax.eval_shape(jax.random.key_data, want.key)))
+    leaves = _state_leaves(state)
+    if len(leaves) != len(want):
+        raise ValueError(f"state has {len(leaves)} arrays where this learner's has "
+                         f"{len(want)} (another learner's state)")
+    shapes = [(tuple(np.shape(x)), tuple(w.shape)) for x, w in zip(leaves, want, strict=True)]
+    if all(got == w for got, w in shapes):
+        return None
+    batched = [len(got) == len(w) + 1 and got[1:] == w for got, w in shapes]
+    sizes = {got[0] for (got, _), b in zip(shapes, batched, strict=True) if b}
+    if all(batched) and len(sizes) == 1:
+        return sizes.pop()
+    if all(batched):
+        raise ValueError(f"state's arrays have leading axes of sizes {sorted(sizes)}: not one "
+                         "batch of learners")
+    misfits = [j for j, ((got, w), b) in enumerate(zip(shapes, batched, strict=True))
+               if got != w and not b]
+    if not misfits:
+        raise ValueError(f"state does not fit this learner: it is partly batched (its array "
+                         f"{batched.index(False)} is one learner's, array "
+                         f"{batched.index(True)} a batch's)")
+    got, w = shapes[misfits[0]]
+    i = misfits[0]
+    raise ValueError(f"state does not fit this learner: its array {i} has shape {got} where "
+                     f"{w} (one learner) or (B, *{w}) (a batch) is expected")
 
 
 def save_skill(path, learner: Learner, state: LearnerState, extra=None) -> None:
-    """Save one learner's state and how to rebuild it.
+    """Save one learner's state, how to rebuild it and the identity of its task.
 
     Args:
         path: file to write (``.npz``).
         learner: the Learner the state belongs to.
-        state: an unbatched LearnerState.
+        state: one learner's LearnerState (a batch of them is refused: save one,
+            ``jax.tree.map(lambda x: x[i], states)``).
         extra: optional JSON-serialisable metadata (e.g. the experiment's name).
+
+    Raises:
+        TypeError, ValueError: a state that is not one of this learner's, or ``extra`` that
+            JSON cannot hold.
     """
+    learner = _checked_learner(learner)
+    batch = state_batch(learner, state)
+    if batch is not None:
+        raise ValueError(f"save_skill: state is a batch of {batch} learners' states "
+                         "(vmapped); save one learner's, jax.tree.map(lambda x: x[i], state)")
     meta = {"format": SKILL_FORMAT, **learner_spec(learner),
+            "task_identity": task_identity(learner.task),
             "num_params": learner.task.num_params, "task_dim": learner.task.task_dim,
-            "extra": extra or {}}
+            "extra": _header_data("extra", extra or {})}
     arrays = {f"state_{i}": x for i, x in enumerate(_flatten_state(state))}
     write_atomically(path, lambda f: np.savez(f, meta=np.asarray(json.dumps(meta)), **arrays))
 
 
+def _header_data(name: str, value):
+    """``value`` as JSON data (``jsonable``), else TypeError naming it."""
+    try:
+        return jsonable(value)
+    except (TypeError, ValueError) as err:
+        raise TypeError(f"{name} must be JSON data (dicts, lists, numbers, strings): "
+                        f"{err}") from None
+
+
+def _check_format(path, header: dict, want: str, kind: str) -> None:
+    """The header's format is ``want``; an older format of this module is named as one."""
+    got = header.get("format")
+    if got in UNIDENTIFIED_FORMATS:
+        raise ValueError(f"{path}: a {got} file, which records no task or learner identity, "
+                         f"is not read; write the {kind} again with this jaxps ({want})")
+    if got != want:
+        raise ValueError(f"{path}: not a {want} file (format {got!r:.80})")
+
+
 def _read_skill_file(path: Path) -> tuple[dict, dict]:
     meta, arrays = read_archive(path, "meta", "skill file")
-    if meta.get("format") != SKILL_FORMAT:
-        raise ValueError(f"{path}: not a {SKILL_FORMAT} file (format {meta.get('format')!r})")
+    _check_format(path, meta, SKILL_FORMAT, "skill")
     return meta, arrays
+
+
+def _check_load_arguments(task, plan) -> None:
+    """``task`` a Task or None, ``plan`` a sequence of Stage or None; else TypeError."""
+    if task is not None and not isinstance(task, Task):
+        hint = (f" (for the registered task, jaxps.tasks.make({task!r}), or leave task out "
+                "to rebuild the file's)" if isinstance(task, str) else "")
+        raise TypeError(f"load_skill: task must be a Task or None, got "
+                        f"{type(task).__name__} {task!r:.60}{hint}")
+    if plan is not None and (isinstance(plan, (Stage, str, dict)) or not all(
+            isinstance(s, Stage) for s in plan)):
+        raise TypeError(f"load_skill: plan must be a tuple of Stage (jaxps.stages) or None, "
+                        f"got {plan!r:.80}")
 
 
 def load_skill(path, task=None, plan=None) -> tuple[Learner, LearnerState, dict]:
@@ -309,44 +518,56 @@ def load_skill(path, task=None, plan=None) -> tuple[Learner, LearnerState, dict]
     Args:
         path: the ``.npz`` file.
         task: the Task to rebuild the learner with; default: the registered task named
-            in the file (a user's own, unregistered task must be passed).
-        plan: the stages to rebuild it with, named as in the file; default: the
-            registered stages named in the file (a stage of a user's own that is not
-            registered, ``jaxps.stages.register``, must be passed).
+            in the file (a user's own, unregistered task must be passed). Either way its
+            identity (``task_identity``) must be the file's.
+        plan: the stages to rebuild it with, named and with options as in the file;
+            default: the registered stages named in the file (a stage of a user's own
+            that is not registered, ``jaxps.stages.register``, must be passed).
 
     Returns:
         (learner, state, metadata).
 
     Raises:
-        ValueError: the file is missing, corrupt, of another format, or does not fit.
+        TypeError: ``task`` or ``plan`` of the wrong type.
+        ValueError: the file is missing, corrupt, of another format, or does not fit: a
+            task or plan other than the file's is named with each difference.
     """
     path = Path(path)
+    _check_load_arguments(task, plan)
     meta, arrays = _read_skill_file(path)
     try:
         for field in ("num_params", "task_dim"):
             if isinstance(meta.get(field), bool) or not isinstance(meta.get(field), int):
                 raise ValueError(f"{field} must be an integer, got {meta.get(field)!r}")
-        if task is None:
+        if not isinstance(meta.get("task_identity"), dict):
+            raise ValueError("the file records no task identity")
+        rebuilt = task is None
+        if rebuilt:
             task = tasks.make(**meta["task"])
-        if (task.num_params, task.task_dim) != (meta["num_params"], meta["task_dim"]):
-            raise ValueError(f"skill has F={meta['num_params']}, E={meta['task_dim']} but the "
-                             f"task has F={task.num_params}, E={task.task_dim}")
-        plan = meta["plan"] if plan is None else _same_stages(tuple(plan), meta["plan"])
-        learner = build_learner(task, meta["skill"], meta["search"], plan,
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"{path}: cannot rebuild the learner ({type(err).__name__}: {err})"
+                         ) from None
+    if (task.num_params, task.task_dim) != (meta["num_params"], meta["task_dim"]):
+        raise ValueError(f"{path}: skill has F={meta['num_params']}, E={meta['task_dim']} but "
+                         f"the task has F={task.num_params}, E={task.task_dim}")
+    whose = (f"task than the one the registry now builds as {task.name!r}" if rebuilt
+             else "task than the one passed")
+    _check_same(path, whose, meta["task_identity"], task_identity(task))
+    if plan is not None:
+        _check_same(path, "plan than the one passed", {"plan": meta.get("plan")},
+                    {"plan": jsonable([stage_spec(s) for s in plan])})
+    try:
+        learner = build_learner(task, meta["skill"], meta["search"],
+                                meta["plan"] if plan is None else tuple(plan),
                                 LearnerConfig(**meta["learner_config"]))
     except (KeyError, TypeError, ValueError) as err:
         raise ValueError(f"{path}: cannot rebuild the learner ({type(err).__name__}: {err})"
                          ) from None
+    _check_same(path, "skill or search than the registries now build",
+                {k: meta[k] for k in ("skill", "search")},
+                {k: v for k, v in learner_spec(learner).items() if k in ("skill", "search")})
     template = jax.eval_shape(learner.init, jax.random.key(0), make_params(learner))
     return learner, _state_from(path, arrays, template), meta
-
-
-def _same_stages(plan: tuple, specs: list) -> tuple:
-    """``plan`` if its stages are named as the file's ``specs``; else ValueError."""
-    names, saved = [getattr(s, "name", s) for s in plan], [s.get("name") for s in specs]
-    if names != saved:
-        raise ValueError(f"the plan's stages {names} are not the file's {saved}")
-    return plan
 
 
 def _state_from(path, arrays: dict, template: LearnerState) -> LearnerState:
@@ -369,27 +590,55 @@ def _flatten_state(state: LearnerState) -> list[np.ndarray]:
     return [np.asarray(x) for x in jax.tree.leaves(state)]
 
 
-def save_checkpoint(path, tasks_done: int, state: LearnerState, history: TaskRecord,
-                    meta: dict) -> None:
+def _x64() -> bool:
+    """Whether JAX computes in 64 bits now (``jax.enable_x64``)."""
+    return validation.default_float() == np.float64
+
+
+def save_checkpoint(path, learner: Learner, tasks_done: int, state: LearnerState,
+                    history: TaskRecord, meta: dict) -> None:
     """Atomically write a run's progress: tasks done, batched state, history so far.
 
-    ``meta`` identifies the run (experiment, setting, seeds); ``load_checkpoint`` refuses
-    a checkpoint whose meta differs.
+    Args:
+        path: file to write (``.npz``).
+        learner: the Learner the run's states belong to; its identity
+            (``learner_identity``) and the x64 mode are recorded.
+        tasks_done: the tasks the history holds.
+        state: the batch's LearnerState (leading axis B, as ``run_batch`` gives it).
+        history: TaskRecord with fields (B, tasks_done, ...).
+        meta: JSON data that identifies the run (experiment, setting, seeds);
+            ``load_checkpoint`` refuses a checkpoint whose meta differs.
     """
+    learner = _checked_learner(learner)
+    tasks_done = validation.positive_int("tasks_done", tasks_done)
+    batch = state_batch(learner, state)
+    if batch is None:
+        raise ValueError("save_checkpoint: state is one learner's; a checkpoint holds a "
+                         "batch's (leading axis B, as run_batch gives it)")
+    if not isinstance(history, TaskRecord) or np.shape(history.rollouts)[:2] != (batch,
+                                                                                 tasks_done):
+        got = (np.shape(history.rollouts) if isinstance(history, TaskRecord)
+               else type(history).__name__)
+        raise ValueError(f"save_checkpoint: history must be a TaskRecord with fields "
+                         f"(B, tasks_done, ...) = ({batch}, {tasks_done}, ...), got {got}")
     arrays = {f"state_{i}": x for i, x in enumerate(_flatten_state(state))}
     arrays.update({f"history_{f}": np.asarray(v) for f, v in history._asdict().items()})
-    header = {"format": CHECKPOINT_FORMAT, "tasks_done": int(tasks_done), "meta": meta}
+    header = {"format": CHECKPOINT_FORMAT, "tasks_done": tasks_done,
+              "meta": _header_data("meta", meta), "learner": learner_identity(learner),
+              "x64": _x64()}
     write_atomically(path, lambda f: np.savez(f, header=np.asarray(json.dumps(header)), **arrays))
 
 
 def read_checkpoint_header(path) -> dict:
-    """The header of a checkpoint (format, tasks_done, meta), read before anything is built."""
+    """The header of a checkpoint (format, tasks_done, meta, learner, x64), read before
+    anything is built."""
     path = Path(path)
     if not os.path.lexists(path):  # anything else there is refused by read_archive
         raise ValueError(f"no checkpoint to resume from at {path}")
     header, _ = read_archive(path, "header", "checkpoint")
-    if header.get("format") != CHECKPOINT_FORMAT or not isinstance(header.get("meta"), dict):
-        raise ValueError(f"{path}: not a {CHECKPOINT_FORMAT} file")
+    _check_format(path, header, CHECKPOINT_FORMAT, "checkpoint")
+    if not isinstance(header.get("meta"), dict) or not isinstance(header.get("learner"), dict):
+        raise ValueError(f"{path}: not a {CHECKPOINT_FORMAT} file (no meta or learner record)")
     return header
 
 
@@ -401,7 +650,9 @@ def _check_history(path, history: dict, record, tasks_done: int) -> TaskRecord:
         shape = (want.shape[0], tasks_done) + want.shape[1:]
         if arr is None or arr.shape != shape or arr.dtype != want.dtype:
             got = None if arr is None else (arr.shape, str(arr.dtype))
-            raise ValueError(f"{path}: history {name} is {got}, expected {shape} {want.dtype}")
+            hint = "" if arr is None else _width_hint(arr.dtype, want.dtype)
+            raise ValueError(f"{path}: history {name} is {got}, expected {shape} "
+                             f"{want.dtype}{hint}")
         if np.issubdtype(arr.dtype, np.floating) and np.any(np.isnan(arr)):
             raise ValueError(f"{path}: history {name} holds NaN")
         fields[name] = arr
@@ -411,20 +662,32 @@ def _check_history(path, history: dict, record, tasks_done: int) -> TaskRecord:
 def load_checkpoint(path, learner: Learner, batch, meta: dict):
     """Read a checkpoint written by ``save_checkpoint`` for this learner and batch.
 
-    Every field is checked before anything is returned: the identity (``meta``), tasks
-    done (a multiple of ``meta["chunk"]`` if given, at most the batch's tasks), the state's
-    arrays (shapes, dtypes, no NaN) and the history's ((B, tasks done, ...)).
+    Every field is checked before anything is returned: the x64 mode, the learner's
+    identity (``learner_identity``: task, skill, search, plan with its options, sizes),
+    the run's (``meta``), tasks done (a multiple of ``meta["chunk"]`` if given, at most
+    the batch's tasks), the state's arrays (shapes, dtypes, no NaN) and the history's
+    ((B, tasks done, ...)).
 
     Returns:
         (tasks_done, batched state, history as NumPy).
 
     Raises:
-        ValueError: missing, corrupt or incompatible checkpoint (never a silent restart).
+        ValueError: missing, corrupt or incompatible checkpoint, naming what differs
+            (never a silent restart).
     """
+    learner = _checked_learner(learner)
     header = read_checkpoint_header(path)
+    if header.get("x64") is not _x64():
+        modes = {True: "on", False: "off"}
+        written = modes.get(header.get("x64"), "in a mode it does not record")
+        raise ValueError(f"{path}: the checkpoint was written with 64-bit JAX (x64) "
+                         f"{written}, and x64 is {modes[_x64()]} now: resume it in the x64 "
+                         "mode it was written in (JAX_ENABLE_X64)")
+    _check_same(path, "learner", header["learner"], learner_identity(learner))
+    found = differences(header["meta"], _header_data("meta", meta))
+    if found:
+        raise ValueError(f"{path}: checkpoint is of another run: " + "; ".join(found))
     _, arrays = read_archive(path, "header", "checkpoint")
-    if header["meta"] != meta:
-        raise ValueError(f"{path}: checkpoint is of another run: {header['meta']} != {meta}")
     done, n_tasks, chunk = header.get("tasks_done"), batch.taus.shape[1], meta.get("chunk", 1)
     if (isinstance(done, bool) or not isinstance(done, int) or not 0 < done <= n_tasks
             or done % chunk):

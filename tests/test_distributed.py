@@ -33,7 +33,7 @@ CHILD = textwrap.dedent("""
 
     def on_chunk(done, state, history):
         if jax.process_index() == 0:
-            io.save_checkpoint(ckpt, done, state, history, {{"run": "mp"}})
+            io.save_checkpoint(ckpt, LEARNER, done, state, history, {{"run": "mp"}})
         if done == kill_after:
             os.kill(os.getpid(), signal.SIGKILL)
 

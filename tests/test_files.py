@@ -31,7 +31,7 @@ def files(tmp_path_factory):
 
     def on_chunk(done, state, history):
         if done == 3:
-            io.save_checkpoint(root / "checkpoint.npz", done, state, history, RUN)
+            io.save_checkpoint(root / "checkpoint.npz", LEARNER, done, state, history, RUN)
             saved["state"] = state
 
     run_batch(LEARNER, batch, 3, progress=None, on_chunk=on_chunk)

@@ -78,7 +78,7 @@ KILLED_RUN = textwrap.dedent("""
     from jaxps.runner import make_batch, run_batch
     batch = make_batch(LEARNER, 0, 2, PARAMS)
     def on_chunk(done, state, history):
-        io.save_checkpoint({ckpt!r}, done, state, history, {{"run": "test"}})
+        io.save_checkpoint({ckpt!r}, LEARNER, done, state, history, {{"run": "test"}})
         if done == 4:
             os.kill(os.getpid(), signal.SIGKILL)  # interrupted mid-run
     run_batch(LEARNER, batch, 2, progress=None, on_chunk=on_chunk)
@@ -96,7 +96,7 @@ def test_killed_run_resumes_to_the_same_history(tmp_path):
     assert start[0] == 4 and start[2].rollouts.shape == (2, 4)
     retrying = make_learner(TASK, LEARNER.skill, LEARNER.search, config=CONFIG,
                             plan=(stages.nearest_start(), stages.policy_search()))
-    with pytest.raises(ValueError, match="state arrays where"):  # another plan's state
+    with pytest.raises(ValueError, match="another learner: plan"):  # another plan
         io.load_checkpoint(ckpt, retrying, make_batch(retrying, 0, 2, PARAMS), {"run": "test"})
     _, resumed, _ = run_batch(LEARNER, batch, 2, progress=None, start=start)
     _, uninterrupted, _ = run_batch(LEARNER, batch, 2, progress=None)

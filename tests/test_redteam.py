@@ -371,7 +371,7 @@ def files(tmp_path_factory):
                             batch.params)[1]
     history = jax.tree.map(lambda s: np.zeros((s.shape[0], 3) + s.shape[1:], s.dtype), record)
     io.save_skill(root / "skill.npz", LEARNER, STATE)
-    io.save_checkpoint(root / "checkpoint.npz", 3, state, history, RUN)
+    io.save_checkpoint(root / "checkpoint.npz", LEARNER, 3, state, history, RUN)
     io.save_history(root / "history.npz", history, batch.params)
     return root, batch, state, history
 
@@ -423,7 +423,7 @@ def writers(files):
     root, batch, state, history = files
     return {"save_skill": lambda p: io.save_skill(p, LEARNER, STATE),
             "save_history": lambda p: io.save_history(p, history, batch.params),
-            "save_checkpoint": lambda p: io.save_checkpoint(p, 3, state, history, RUN),
+            "save_checkpoint": lambda p: io.save_checkpoint(p, LEARNER, 3, state, history, RUN),
             "write_atomically": lambda p: io.write_atomically(p, lambda f: f.write(b"x"))}
 
 

@@ -275,7 +275,7 @@ class _Run:
 
     def learners(self, folder: OutputFolder, learner, batch, start):
         """``run_batch`` with a checkpoint, the progress and a stop check after each chunk."""
-        save, chunk = folder.saver(self.run_id), self.run_id["chunk"]
+        save, chunk = folder.saver(self.run_id, learner), self.run_id["chunk"]
         self.kept.learners = 0 if start is None else start[0]
         t0 = time.perf_counter()
 
@@ -444,12 +444,16 @@ class _Kept:
         if self.out is None or not self.learners:
             why = "no output folder" if self.out is None else "no chunk had finished"
             return f"nothing kept ({why})", False
+        if not (self.out / "checkpoint.npz").is_file():  # the folder was removed meanwhile
+            return (f"nothing kept (the checkpoint of task {self.learners} of {n} is no longer "
+                    f"in {self.out})"), False
         if self.learners < n:
             return f"checkpoint of task {self.learners} of {n} kept", True
-        if not self.reference or self.ref_done == n:
+        ref_done = self.ref_done if (self.out / "reference.npz").is_file() else 0
+        if not self.reference or ref_done == n:
             return f"checkpoints of all {n} tasks kept", True
         return (f"the learners' checkpoint of all {n} tasks and the reference's of task "
-                f"{self.ref_done} kept"), True
+                f"{ref_done} kept"), True
 
     def interrupted(self) -> Interrupted:
         n = self.n_tasks
@@ -566,6 +570,7 @@ class OutputFolder:
         for name in (*self.RESULTS, "reference.npz"):
             if (self.out / name).is_dir():
                 raise ValueError(f"--out {self.out}: {name} is a directory")
+        io.remove_stale_temporaries(self.out, min_age=0.0)  # a killed run's (the lock is ours)
         if not self.resume:
             self._check_previous()
 
@@ -606,26 +611,25 @@ class OutputFolder:
                 raise ValueError(f"--overwrite: cannot remove {err.filename}: "
                                  f"{err.strerror or err}") from None
 
-    def saver(self, run_id: dict):
-        """``on_chunk`` for ``run_batch``: a checkpoint after every chunk (None: no folder)."""
+    def saver(self, run_id: dict, learner):
+        """``on_chunk`` for ``run_batch``: a checkpoint of ``learner``'s batch after every
+        chunk (None: no folder)."""
         if self.out is None:
             return None
 
         def save(done, state, history):  # every process gathers (run_batch); one writes
             if self.writer:
-                io.save_checkpoint(self.checkpoint, done, state, history, run_id)
+                io.save_checkpoint(self.checkpoint, learner, done, state, history, run_id)
 
         return save
 
     def check_resume(self, run_id: dict, n_tasks: int) -> dict | None:
         """Check the checkpoint's identity before anything is built; the summary if complete."""
         header = io.read_checkpoint_header(self.checkpoint)
-        if header["meta"] != run_id:
-            diff = {k: (header["meta"].get(k), v) for k, v in run_id.items()
-                    if header["meta"].get(k) != v}
-            raise ValueError(f"{self.checkpoint} is of another run: " + ", ".join(
-                f"{k} was {a!r}, now {b!r}" for k, (a, b) in diff.items())
-                + "; use another --out for a new run")
+        found = io.differences(header["meta"], io.jsonable(run_id))
+        if found:
+            raise ValueError(f"{self.checkpoint} is of another run: " + "; ".join(found)
+                             + "; use another --out for a new run")
         summary = self.out / "summary.json"
         if header.get("tasks_done") == n_tasks and summary.is_file():
             return json.loads(summary.read_text())
