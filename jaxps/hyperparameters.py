@@ -44,10 +44,16 @@ def error_slope(task: Task, key: jax.Array, n_tasks: int = 8, step: float = 1e-3
     thetas = jnp.concatenate([home + offsets, home - offsets])  # (2F, F)
 
     def slope(tau):
-        error = task.rollout_reward(thetas, tau)[1].error
-        return jnp.linalg.norm((error[:num_params] - error[num_params:]) / (2 * step))
+        reward, info = task.rollout_reward(thetas, tau)
+        error = info.error
+        return (jnp.linalg.norm((error[:num_params] - error[num_params:]) / (2 * step)),
+                jnp.any(jnp.isfinite(reward)))
 
-    slopes = np.asarray(jax.lax.map(slope, task.sample_train(key, n_tasks)))
+    slopes, finite_reward = map(np.asarray, jax.lax.map(slope, task.sample_train(key, n_tasks)))
+    if not finite_reward.any():
+        raise ValueError(f"task {task.name!r}: the reward is not finite (NaN or ±inf, which "
+                         f"ranks worst) at any of the {2 * num_params * n_tasks} rollouts "
+                         "around θ_home; fix the reward before choosing σ₀ and α")
     finite = slopes[np.isfinite(slopes)]
     if finite.size == 0:
         raise ValueError(f"task {task.name!r}: the error is not finite around θ_home on "

@@ -17,6 +17,7 @@ default), a Search (``jaxps.search``: CMA-ES by default) and a plan, a tuple of 
 from __future__ import annotations
 
 import functools
+import inspect
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -130,6 +131,7 @@ def make_params(learner: Learner, alpha=0.0, reward_threshold=None, **overrides)
     if not isinstance(learner, Learner):
         raise TypeError(f"make_params takes a Learner (from make_learner), got "
                         f"{type(learner).__name__}")
+    _host_values({"alpha": alpha, "reward_threshold": reward_threshold, **overrides})
     skill_p = learner.skill.default_params
     search_p = search_params(learner.search, learner.task)
     known = set(skill_p._fields) | set(search_p._fields)
@@ -161,12 +163,25 @@ def make_params(learner: Learner, alpha=0.0, reward_threshold=None, **overrides)
         search=type(search_p)(*[array(f) for f in search_p._fields]))
 
 
+def _host_values(values: dict) -> None:
+    """``make_params`` runs on the host: a traced value (inside ``jax.jit`` or
+    ``jax.vmap``) is a TypeError naming it."""
+    for name, value in values.items():
+        if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(value)):
+            raise TypeError(f"make_params: {name} is a traced value (make_params was called "
+                            "inside jax.jit or jax.vmap); call it outside and pass the "
+                            "LearnerParams in, e.g. jax.jit(learner.run)(key, params)")
+
+
 def _param_array(name: str, value) -> np.ndarray:
-    """A hyperparameter as a real NumPy array (a bool is not a number) whose nonzero
-    values stay nonzero in float32."""
+    """A hyperparameter as a real NumPy array (a bool is not a number, an empty array no
+    condition) whose nonzero values stay nonzero in float32."""
     if isinstance(value, (bool, np.bool_)) or np.asarray(value).dtype == bool:
         raise TypeError(f"{name} must be a number, got {value!r}")
     arr = validation.real_array(name, value)
+    if arr.size == 0:
+        raise ValueError(f"{name} must hold at least one value (one per learner), got "
+                         f"{value!r}")
     if np.any((arr != 0) & (np.asarray(arr, np.float32) == 0)):
         raise ValueError(f"{name} = {value!r} underflows float32 to 0")
     return arr
@@ -256,6 +271,7 @@ class _Static(NamedTuple):
 
 
 def _init(s: _Static, key, params: LearnerParams) -> LearnerState:
+    _check_one_learner_params(params)
     k_skill, k_run = jax.random.split(key)
     states = tuple(None if st.init is None else
                    st.init(jax.random.fold_in(k_skill, STAGE_SALT + i), s.parts)
@@ -264,7 +280,9 @@ def _init(s: _Static, key, params: LearnerParams) -> LearnerState:
 
 
 def _predict(s: _Static, state: LearnerState, tau):
-    """θ_PS = θ_home + PS(τ) for one task τ (E,) (an array, list or tuple)."""
+    """θ_PS = θ_home + PS(τ) for one task τ (E,) (an array, list or tuple), from one
+    learner's state (``_check_one_state``)."""
+    _check_one_state(s.parts.skill, state)
     home = s.parts.task.theta_home
     return home + s.parts.skill.predict(state.ps, as_task(tau)).astype(home.dtype)
 
@@ -286,14 +304,69 @@ def _begin(s: _Static, state: LearnerState, tau, params: LearnerParams):
 def _consolidate(s: _Static, state: LearnerState, job: Job, ctx: TaskContext,
                  params: LearnerParams):
     """The thesis's lines 11-12: (label, θ* − θ_home) into PS where θ* reaches r_th (and
-    the plan lets PS learn it); every stage learns. Returns (state, into_ps () bool)."""
+    the plan lets PS learn it) and θ*, its reward and its label are finite (``_finite``);
+    every stage learns. Returns (state, into_ps () bool)."""
     skill, home = s.parts.skill, s.parts.task.theta_home
-    solved = job.reward >= params.reward_threshold
+    solved = (job.reward >= params.reward_threshold) & _finite(job)
     into_ps = solved & (job.ps_learns | (not s.remembers))
     ps = masked(into_ps, skill.update(state.ps, job.label, job.theta - home, params.skill),
                 state.ps)
     return state._replace(ps=ps, stages=_learn(s.plan, state.stages, job, ctx, into_ps),
                           n_consolidated=state.n_consolidated + into_ps), into_ps
+
+
+def _finite(job: Job):
+    """() bool, θ*, its reward and its label are all finite: what a stage of a user's may
+    leave otherwise never reaches PS."""
+    return (jnp.isfinite(job.reward) & jnp.all(jnp.isfinite(job.theta))
+            & jnp.all(jnp.isfinite(job.label)))
+
+
+def _check_one_learner_params(params) -> None:
+    """``params`` are one learner's LearnerParams (every field ()); else TypeError or
+    ValueError saying how to run a batch (at trace time: shapes are static)."""
+    if not isinstance(params, LearnerParams):
+        raise TypeError(f"params must be LearnerParams (from make_params), got "
+                        f"{type(params).__name__} {params!r:.60}")
+    flat, _ = jax.tree_util.tree_flatten_with_path(params)
+    for path, leaf in flat:
+        if np.shape(leaf) != ():
+            raise ValueError(
+                f"params are a batch: {jax.tree_util.keystr(path, simple=True, separator='.')}"
+                f" has shape {np.shape(leaf)}, where one learner's is (); run a batch with "
+                "jax.vmap(learner.run)(keys, params), one key per learner")
+
+
+_PS_TEMPLATES: dict = {}  # id(skill.init) -> (skill.init, its state's leaves' shapes)
+
+
+def _ps_shapes(skill: Skill) -> list[tuple]:
+    """The shapes of one learner's skill state (``skill.init``'s), computed once per skill."""
+    cached = _PS_TEMPLATES.get(id(skill.init))
+    if cached is None or cached[0] is not skill.init:
+        ps = jax.eval_shape(skill.init, jax.random.key(0), skill.default_params)
+        cached = _PS_TEMPLATES[id(skill.init)] = (skill.init,
+                                                  [x.shape for x in jax.tree.leaves(ps)])
+    return cached[1]
+
+
+def _check_one_state(skill: Skill, state) -> None:
+    """``state`` is one learner's LearnerState (its skill state of ``skill.init``'s shapes);
+    a batch of states (vmapped) is a ValueError saying how to predict from one."""
+    if not isinstance(state, LearnerState):
+        raise TypeError(f"state must be a LearnerState (from learner.init or run), got "
+                        f"{type(state).__name__}")
+    want, leaves = _ps_shapes(skill), jax.tree.leaves(state.ps)
+    got = [np.shape(x) for x in leaves]
+    if got == want:
+        return
+    if len(got) == len(want) and all(len(g) == len(w) + 1 and g[1:] == w
+                                     for g, w in zip(got, want, strict=True)):
+        raise ValueError(f"state is a batch of {got[0][0]} learners' states (vmapped); "
+                         "predict with one learner's, jax.tree.map(lambda x: x[i], state), "
+                         "or jax.vmap(learner.predict, (0, None))(state, tau)")
+    raise ValueError(f"state is not one of this learner's: its skill state has shapes {got}, "
+                     f"this learner's {want}")
 
 
 def _step(s: _Static, state: LearnerState, tau, eval_taus, params: LearnerParams):
@@ -403,5 +476,107 @@ def _check_parts(parts: Parts, plan, config: LearnerConfig) -> None:
         raise ValueError(f"skill predicts offsets of shape {probe.shape} but the task has "
                          f"F={task.num_params}")
     for stage in plan:
+        stages.check_stage(stage)
         if stage.check is not None:
             stage.check(parts)
+    _check_stages(_Static(parts, plan, config, any(stage.remembers for stage in plan)))
+
+
+PROTOCOL = "(job: a Job like the one it was given, rollouts: an integer ())"
+
+
+def _check_stages(s: _Static) -> None:
+    """Trace the PS check and every stage's ``run`` (and ``learn``) once on abstract values
+    (``jax.eval_shape``: nothing runs), with a Job and TaskContext of this learner's shapes,
+    and check what each returns against the protocol: (a Job whose every field keeps its
+    shape and kind of dtype, ``_kind``; rollouts () of an integer dtype); ``learn``
+    returns a state like the stage's own. Errors name the stage and its position."""
+    params = LearnerParams(*(jax.tree.map(lambda _: jax.ShapeDtypeStruct((), jnp.float32), p)
+                             for p in (0.0, 0.0, s.parts.skill.default_params,
+                                       search_params(s.parts.search, s.parts.task))))
+    tau = jax.ShapeDtypeStruct((s.parts.task.task_dim,), s.parts.task.task_low.dtype)
+
+    def trace(key, tau, params):
+        state = _init(s, key, params)
+        ctx, job = _begin(s, state, tau, params)
+        for position, (stage, st) in enumerate(zip(s.plan, state.stages, strict=True),
+                                                start=1):
+            job = _traced_run(stage, position, key, job, ctx._replace(position=position), st)
+        for position, (stage, st) in enumerate(zip(s.plan, state.stages, strict=True),
+                                                start=1):
+            if stage.learn is not None:
+                _traced_learn(stage, position, st, job, ctx._replace(position=position))
+
+    jax.eval_shape(trace, jax.random.key(0), tau, params)
+
+
+def _calling(stage: Stage, position: int, what: str, fn, *args):
+    """``fn(*args)`` (a stage's run or learn, traced), its failures as a TypeError or
+    ValueError naming the stage."""
+    where = f"plan: stage {stage.name!r} (position {position})"
+    try:
+        inspect.signature(fn).bind(*args)
+    except TypeError as err:
+        raise TypeError(f"{where}: {what} must take {len(args)} arguments "
+                        f"{WHAT_ARGS[what]} ({err})") from None
+    except ValueError:
+        pass  # a callable without a signature: called as it is
+    try:
+        return fn(*args)
+    except (TypeError, ValueError) as err:
+        kind = TypeError if isinstance(err, TypeError) else ValueError
+        raise kind(f"{where}: {what} fails when traced on a Job and TaskContext of this "
+                   f"learner's shapes: {type(err).__name__}: {err}") from err
+    except Exception as err:
+        err.add_note(f"{where}: {what}, traced by make_learner")
+        raise
+
+
+WHAT_ARGS = {"run": "(key, job, ctx, state)", "learn": "(state, job, ctx, into_ps)"}
+
+
+def _traced_run(stage: Stage, position: int, key, job: Job, ctx: TaskContext, state) -> Job:
+    """The Job a stage's run returns (traced), checked against the protocol."""
+    where = f"plan: stage {stage.name!r} (position {position}): run must return {PROTOCOL}"
+    out = _calling(stage, position, "run",
+                   stage.run, stage_key(stage, key, position), job, ctx, state)
+    if isinstance(out, Job) or not (isinstance(out, tuple) and len(out) == 2):
+        got = ("a Job alone" if isinstance(out, Job) else
+               f"a tuple of {len(out)}" if isinstance(out, tuple) else type(out).__name__)
+        raise TypeError(f"{where}; it returned {got}")
+    new, rollouts = out
+    if not isinstance(new, Job):
+        raise TypeError(f"{where}; its job is a {type(new).__name__}")
+    for field, a, b in zip(Job._fields, job, new, strict=True):
+        if _kind(b) != _kind(a):
+            raise ValueError(f"{where}; its job.{field} is {np.shape(b)} "
+                             f"{jnp.result_type(b)}, where {np.shape(a)} {jnp.result_type(a)} "
+                             "is given")
+    if isinstance(rollouts, (bool, np.bool_)) or rollouts is None or np.shape(rollouts) != () \
+            or not jnp.issubdtype(jnp.result_type(rollouts), jnp.integer):
+        shown = (f"{np.shape(rollouts)} {jnp.result_type(rollouts)}"
+                 if hasattr(rollouts, "dtype") else f"{rollouts!r:.40}")
+        raise TypeError(f"{where}; its rollouts are {shown}, not an integer () (a count of "
+                        "rollouts is a whole number)")
+    return new
+
+
+def _kind(x) -> tuple:
+    """(shape, the kind of dtype: bool, integer, floating or complex) of an array: what a
+    stage keeps of a value it passes on (under ``jax.enable_x64`` a float32 may come back
+    as float64)."""
+    dtype = np.dtype(jnp.result_type(x))
+    return np.shape(x), {"u": "i"}.get(dtype.kind, dtype.kind)
+
+
+def _traced_learn(stage: Stage, position: int, state, job: Job, ctx: TaskContext) -> None:
+    """A stage's learn (traced) returns a state of its state's structure and shapes, each
+    leaf of its kind of dtype (``_kind``)."""
+    new = _calling(stage, position, "learn", stage.learn, state, job, ctx, jnp.bool_(True))
+
+    def kinds(tree):
+        return [_kind(x) for x in jax.tree.leaves(tree)]
+
+    if jax.tree.structure(state) != jax.tree.structure(new) or kinds(state) != kinds(new):
+        raise ValueError(f"plan: stage {stage.name!r} (position {position}): learn must return "
+                         f"a state like its init's, {kinds(state)}; it returned {kinds(new)}")

@@ -54,8 +54,15 @@ def make_batch(learner: Learner, seed: int, n_seeds: int, params: LearnerParams)
     """
     n_seeds = validation.positive_int("n_seeds", n_seeds, maximum=validation.MAX_LEARNERS)
     seed = validation.positive_int("seed", seed, minimum=0, maximum=2**31 - 1)
+    if not isinstance(params, LearnerParams):
+        raise TypeError(f"params must be LearnerParams (from make_params), got "
+                        f"{type(params).__name__}")
     params = jax.tree.map(jnp.atleast_1d, params)
     n_cond = params.alpha.shape[0]
+    shapes = {tuple(p.shape) for p in jax.tree.leaves(params)}
+    if shapes != {(n_cond,)} or n_cond == 0:
+        raise ValueError(f"params must hold one or more conditions, every field of one shape "
+                         f"(C,) (or ()), got shapes {sorted(shapes)}")
     root = jax.random.key(seed)
     seed_keys = jax.random.split(root, n_seeds)
     task_keys = jax.vmap(lambda k: jax.random.fold_in(k, 0))(seed_keys)
@@ -230,6 +237,7 @@ def run_batch(learner: Learner, batch: Batch, chunk_size: int | None = None,
     chunk = n_tasks if chunk_size is None else validation.positive_int("chunk_size", chunk_size)
     if n_tasks % chunk:
         raise ValueError(f"chunk_size must divide the {n_tasks} training tasks, got {chunk_size}")
+    _check_start(learner, batch, start, chunk)
     batch, n_real, sharding = _placed(batch, devices)
     t0 = time.perf_counter()
     done, state, parts = _starting_point(learner, batch, start, sharding)
@@ -250,6 +258,55 @@ def run_batch(learner: Learner, batch: Batch, chunk_size: int | None = None,
     timing = {"wall_s": time.perf_counter() - t0, "first_chunk_s": first_chunk_s,
               "compile_s": compile_s}
     return _real(state, n_real), concat_tasks(parts), timing
+
+
+def _check_start(learner: Learner, batch: Batch, start, chunk: int) -> None:
+    """``start`` = (tasks done, state, history) fits the batch: tasks done a multiple of
+    the chunk in [0, N], the state of ``vmap(learner.init)``'s shapes and dtypes for this
+    batch, the history a TaskRecord of (B, tasks done, ...) (None only before any task);
+    else TypeError/ValueError naming the part of ``start``."""
+    if start is None:
+        return
+    if not isinstance(start, (tuple, list)) or len(start) != 3:
+        raise TypeError(f"start must be (tasks done, state, history) as on_chunk receives "
+                        f"them, got {type(start).__name__} {start!r:.60}")
+    done, state, history = start
+    n_learners, n_tasks = batch.keys.shape[0], batch.taus.shape[1]
+    done = validation.positive_int("start's tasks done", done, minimum=0, maximum=n_tasks)
+    if done % chunk:
+        raise ValueError(f"start's tasks done must be a multiple of chunk_size {chunk}, got "
+                         f"{done}")
+    if not isinstance(state, LearnerState):
+        raise TypeError(f"start's state must be a LearnerState, got {type(state).__name__}")
+    want = jax.eval_shape(jax.vmap(learner.init), batch.keys, batch.params)
+    _check_like("start's state", state, want)
+    if history is None:
+        if done:
+            raise ValueError(f"start's history is None after {done} tasks; pass the history "
+                             "so far, as on_chunk receives it")
+        return
+    if not isinstance(history, TaskRecord) or np.shape(history.rollouts) != (n_learners, done):
+        got = (np.shape(history.rollouts) if isinstance(history, TaskRecord)
+               else type(history).__name__)
+        raise ValueError(f"start's history must be a TaskRecord with fields (B, tasks done, "
+                         f"...) = ({n_learners}, {done}, ...), got {got}")
+
+
+def _check_like(name: str, state: LearnerState, want: LearnerState) -> None:
+    """``state``'s arrays have ``want``'s shapes and dtypes (keys as their key data)."""
+    def described(tree):
+        tree = tree._replace(key=jax.eval_shape(jax.random.key_data, tree.key))
+        return [(tuple(x.shape), np.dtype(x.dtype)) for x in jax.tree.leaves(tree)]
+
+    got, expected = described(state), described(want)
+    if len(got) != len(expected):
+        raise ValueError(f"{name} has {len(got)} arrays where this learner's has "
+                         f"{len(expected)} (another learner's state)")
+    for i, (g, w) in enumerate(zip(got, expected, strict=True)):
+        if g != w:
+            raise ValueError(f"{name} does not fit this learner and batch: its array {i} is "
+                             f"{g[0]} {g[1]} where {w[0]} {w[1]} is expected (a state of "
+                             "another learner or batch)")
 
 
 def _placed(batch: Batch, devices):

@@ -238,12 +238,17 @@ def adapt(state: ContextualCMAESState, y: jax.Array, w: jax.Array, y_w: jax.Arra
                           p_c=p_c, generation=state.generation + 1)
 
 
-def _check(name: str, value, shape: tuple[int, ...], finite: bool = True):
-    """``value`` as an array of ``shape``: JAX arrays (and tracers) are checked for shape
-    only; anything else must be real numbers (finite unless ``finite=False``)."""
+def _check(name: str, value, shape: tuple[int, ...], finite: bool = True,
+           concrete: bool = False):
+    """``value`` as an array of ``shape``: tracers are checked for shape only, JAX arrays
+    for shape (and with ``concrete`` for finite values too: a host check, for what is
+    checked once); anything else must be real numbers (finite unless ``finite=False``)."""
     if isinstance(value, jax.Array):
         if value.shape != shape:
             raise ValueError(f"{name} must have shape {shape}, got {value.shape}")
+        if (concrete and finite and not isinstance(value, jax.core.Tracer)
+                and not bool(jnp.all(jnp.isfinite(value)))):
+            raise ValueError(f"{name} must be finite, got {np.asarray(value).tolist()}")
         return value
     if finite:
         return validation.array_shape(name, value, shape)
@@ -324,9 +329,9 @@ def _sampling_functions(n, n_s, lam, n_phi, phi, defaults):
                              f"got {shape}")
         if shape == (n,):
             a = jnp.zeros((n_phi, n), dtype).at[0].set(jnp.asarray(
-                _check("mean", mean, (n,)), dtype))
+                _check("mean", mean, (n,), concrete=True), dtype))
         else:
-            a = jnp.asarray(_check("mean", mean, (n_phi, n)), dtype)
+            a = jnp.asarray(_check("mean", mean, (n_phi, n), concrete=True), dtype)
         if not isinstance(sigma0, jax.Array):
             sigma0 = validation.positive_float("sigma0", sigma0, dtype=dtype)
         eye = jnp.eye(n, dtype=dtype)

@@ -111,6 +111,11 @@ def pg_search(num_dims: int, pop_size: int = 16, max_generations: int = 100,
     if optimizer is None:
         optimizer = optax.adam(validation.positive_float("learning_rate", learning_rate))
         config["learning_rate"] = learning_rate
+    elif not (callable(getattr(optimizer, "init", None))
+              and callable(getattr(optimizer, "update", None))):
+        raise TypeError(f"optimizer must be an optax.GradientTransformation (e.g. "
+                        f"optax.adam(0.2)) or None, got {type(optimizer).__name__} "
+                        f"{optimizer!r:.60}")
     else:
         config["optimizer"] = "custom"  # not rebuildable from the config alone
     core = pg_optimizer(num_dims, pop_size, optimizer, std_learning_rate, antithetic)

@@ -29,7 +29,15 @@ from collections.abc import Callable
 
 from jaxps.registry import Registry
 from jaxps.stages.alpha import alpha_once_learned
-from jaxps.stages.base import Job, Parts, Stage, TaskContext, regularized_objective, try_start
+from jaxps.stages.base import (
+    Job,
+    Parts,
+    Stage,
+    TaskContext,
+    check_stage,
+    regularized_objective,
+    try_start,
+)
 from jaxps.stages.fallback import fallback_from_home
 from jaxps.stages.hindsight import hindsight_label
 from jaxps.stages.home import home_start
@@ -79,7 +87,7 @@ def build_plan(specs) -> tuple[Stage, ...]:
 
 
 __all__ = ["THESIS", "Job", "Parts", "Stage", "TaskContext", "alpha_once_learned",
-           "build_plan", "fallback_from_home", "hindsight_label", "home_start", "label_margin",
-           "make", "manifold_search", "names", "nearest_start", "policy_search", "register",
-           "regularized_objective", "retry_from_home", "stage_spec", "subspace_search",
-           "try_start", "uncertainty_sigma0"]
+           "build_plan", "check_stage", "fallback_from_home", "hindsight_label", "home_start",
+           "label_margin", "make", "manifold_search", "names", "nearest_start",
+           "policy_search", "register", "regularized_objective", "retry_from_home",
+           "stage_spec", "subspace_search", "try_start", "uncertainty_sigma0"]

@@ -22,6 +22,7 @@ it leaves its samples unchanged wherever the new stage does not act.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -72,13 +73,26 @@ class Job(NamedTuple):
     label: jax.Array  # (E,) the task θ* is consolidated at (τ; ``hindsight_label``)
 
 
-class Stage(NamedTuple):
-    """One step of a task's plan.
+class _StageFields(NamedTuple):
+    name: str
+    run: Callable[..., tuple[Job, jax.Array]]
+    options: dict = {}
+    init: Callable | None = None
+    learn: Callable | None = None
+    check: Callable | None = None
+    remembers: bool = False
+    task_key: bool = False
+
+
+class Stage(_StageFields):
+    """One step of a task's plan; its fields are checked when it is made (``check_stage``).
 
     Attributes:
-        name: the stage's name (``jaxps.stages.make(name, **options)`` rebuilds it).
-        run: (key, job, ctx, state) -> (job, rollouts () int32): the stage on one task.
-        options: JSON-able settings of the factory (they rebuild it).
+        name: the stage's name, a non-empty string (``jaxps.stages.make(name, **options)``
+            rebuilds it).
+        run: (key, job, ctx, state) -> (job, rollouts () integer): the stage on one task
+            (``make_learner`` traces it once on abstract values and checks what it returns).
+        options: JSON-able settings of the factory, by name (they rebuild it).
         init: optional (key, parts) -> state kept across tasks (None: stateless).
         learn: optional (state, job, ctx, into_ps () bool) -> state, after the task
             (``into_ps``: θ* = ``job.theta`` went into PS).
@@ -89,14 +103,44 @@ class Stage(NamedTuple):
         task_key: draw from the task's key itself (the plan's Search part).
     """
 
-    name: str
-    run: Callable[..., tuple[Job, jax.Array]]
-    options: dict = {}
-    init: Callable | None = None
-    learn: Callable | None = None
-    check: Callable | None = None
-    remembers: bool = False
-    task_key: bool = False
+    __slots__ = ()
+
+    def __new__(cls, *args, **kwargs):
+        return check_stage(super().__new__(cls, *args, **kwargs))
+
+
+def check_stage(stage: Stage) -> Stage:
+    """``stage`` if its fields are of the protocol's types: a non-empty str name, a
+    callable run, a dict of JSON-able options with str keys, callables or None for init,
+    learn and check, bools for remembers and task_key; else TypeError/ValueError naming
+    the field (and the stage)."""
+    if not isinstance(stage.name, str):
+        raise TypeError(f"Stage name must be a non-empty str, got {type(stage.name).__name__} "
+                        f"{stage.name!r:.60}")
+    if not stage.name:
+        raise ValueError("Stage name must be a non-empty str, got ''")
+    where = f"stage {stage.name!r}"
+    if not callable(stage.run):
+        raise TypeError(f"{where}: run must be callable (key, job, ctx, state) -> (job, "
+                        f"rollouts), got {type(stage.run).__name__}")
+    for field in ("init", "learn", "check"):
+        value = getattr(stage, field)
+        if value is not None and not callable(value):
+            raise TypeError(f"{where}: {field} must be callable or None, got "
+                            f"{type(value).__name__}")
+    for field in ("remembers", "task_key"):
+        if not isinstance(getattr(stage, field), bool):
+            raise TypeError(f"{where}: {field} must be True or False, got "
+                            f"{getattr(stage, field)!r:.60}")
+    if not isinstance(stage.options, dict) or not all(isinstance(k, str) for k in stage.options):
+        raise TypeError(f"{where}: options must be a dict of settings by name, got "
+                        f"{stage.options!r:.80}")
+    try:
+        json.dumps(stage.options)
+    except (TypeError, ValueError) as err:
+        raise TypeError(f"{where}: options must be JSON data (they rebuild the stage and are "
+                        f"saved with it): {err}") from None
+    return stage
 
 
 def unsolved(job: Job, ctx: TaskContext):

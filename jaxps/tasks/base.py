@@ -264,6 +264,13 @@ def make_task(name: str, task_low, task_high, theta_home, reward_threshold: floa
     sigma0 = validation.positive_float("sigma0", sigma0)
     if (reward is None) == (batch_reward is None):
         raise ValueError("give exactly one of reward (one θ) and batch_reward (a batch)")
+    for arg, fn, returns in (("reward", reward, "(theta (F,), tau (E,)) -> reward"),
+                             ("batch_reward", batch_reward,
+                              "(thetas (N, F), tau (E,)) -> (reward, RolloutInfo)"),
+                             ("simulate", simulate, "(theta (F,)) -> a trace")):
+        if fn is not None and not callable(fn):
+            raise TypeError(f"{arg} must be a function {returns}, got {type(fn).__name__} "
+                            f"{fn!r:.60}")
     batched = batch_reward if reward is None else _per_theta(reward, threshold)
     sampler = uniform_box_sampler(low, high)
     return probe(Task(
