@@ -58,6 +58,9 @@ def _from_environment(env) -> tuple[str, int, int]:
     except (KeyError, ValueError):
         raise ValueError("--distributed: JAX_COORDINATOR_ADDRESS needs integer "
                          "JAX_NUM_PROCESSES and JAX_PROCESS_ID") from None
+    if n < 1:
+        raise ValueError(f"--distributed: JAX_NUM_PROCESSES must be a positive integer (the "
+                         f"job's processes), got {n}")
     if not 0 <= i < n:
         raise ValueError(f"--distributed: JAX_PROCESS_ID must be in [0, JAX_NUM_PROCESSES), "
                          f"got {i} of {n}")

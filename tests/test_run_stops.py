@@ -107,7 +107,8 @@ def test_a_used_folder_is_refused_without_resume_or_overwrite(tmp_path, uninterr
     ({"MUJOCO_GL": "bogus"}, "MUJOCO_GL='bogus' is not a renderer MuJoCo knows"),
 ])
 def test_an_environment_jax_or_mujoco_cannot_start_in_is_one_line(tmp_path, env, needle):
-    proc = subprocess.run([sys.executable, "-m", "jaxps", "run", "planar-arm", "--quick",
+    name = "reaching" if "MUJOCO_GL" in env else "planar-arm"  # MuJoCo's task reads it
+    proc = subprocess.run([sys.executable, "-m", "jaxps", "run", name, "--quick",
                            "--out", str(tmp_path / "run")], capture_output=True, text=True,
                           env={**os.environ, **env}, timeout=300)
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr

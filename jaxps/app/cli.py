@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 
 VERSION = "0.2.0"
@@ -31,7 +32,7 @@ def _positive(flag: str, limit: int):
 
 
 def _seed(text: str) -> int:
-    if not text.isascii() or not text.lstrip("-").isdigit() or not 0 <= int(text) < 2**31:
+    if not re.fullmatch(r"-?[0-9]+", text) or not 0 <= int(text) < 2**31:
         raise argparse.ArgumentTypeError(f"--seed must be an integer in [0, 2^31), got {text!r}")
     return int(text)
 
@@ -95,21 +96,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-# Messages of the library that speak in Python names, in the CLI's flags.
-FLAG_NAMES = {"checkpoint_every": "--checkpoint-every", "seeds": "--seeds",
-              "devices=": "--devices ", "resume needs out_dir": "--resume needs --out"}
+# Messages of the library that speak in Python names, in the CLI's flags: an argument's
+# name as a whole word (not inside another name such as n_seeds), or a phrase.
+FLAG_NAMES = {r"\bcheckpoint_every\b": "--checkpoint-every", r"\bseeds\b": "--seeds",
+              r"\bdevices=": "--devices ", r"\bresume needs out_dir\b": "--resume needs --out"}
 
 
 def _flags(message: str) -> str:
     for name, flag in FLAG_NAMES.items():
-        message = message.replace(name, flag)
+        message = re.sub(rf"(?<![-\w.]){name}", flag, message)
     return message
 
 
 def _run(args) -> int:
     from jaxps.app import environment
 
-    environment.check_mujoco_gl()
     environment.start_jax()
     if args.distributed:
         from jaxps import distributed
@@ -123,6 +124,8 @@ def _run(args) -> int:
     if args.name not in experiments.EXPERIMENTS:
         known = ", ".join(sorted(experiments.EXPERIMENTS))
         raise ValueError(f"unknown experiment {args.name!r}; known: {known}")
+    if experiments.EXPERIMENTS[args.name].task["name"] in environment.MUJOCO_TASKS:
+        environment.check_mujoco_gl()
     out = args.out or f"results/{args.name}{'-quick' if args.quick else ''}"
     workflow.run_experiment(args.name, quick=args.quick, n_seeds=args.seeds, out_dir=out,
                             seed=args.seed, progress=not args.quiet,

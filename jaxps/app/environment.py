@@ -1,7 +1,7 @@
 """Checks of the environment a run depends on, each a ValueError naming the variable:
-MUJOCO_GL (MuJoCo's renderer), XLA_FLAGS and JAX_PLATFORMS (JAX's backend). XLA ends a
-process on a flag it does not know (a C++ fatal error, no Python exception), so the
-backend is first started in a forked child."""
+MUJOCO_GL (MuJoCo's renderer, for a task of ``MUJOCO_TASKS``), XLA_FLAGS and
+JAX_PLATFORMS (JAX's backend). XLA ends a process on a flag it does not know (a C++
+fatal error, no Python exception), so the backend is first started in a forked child."""
 
 from __future__ import annotations
 
@@ -13,6 +13,10 @@ import re
 MUJOCO_GL = {"": None, "glfw": None, "glx": None, "egl": "EGL", "osmesa": "OSMesa",
              "enable": None, "enabled": None, "on": None, "true": None, "1": None,
              "disable": None, "disabled": None, "off": None, "false": None, "0": None}
+
+
+# The registered tasks that run on MuJoCo: only their runs read MUJOCO_GL.
+MUJOCO_TASKS = ("reaching",)
 
 
 def check_mujoco_gl(environ=os.environ) -> None:
