@@ -72,3 +72,14 @@ def table(rows: list[list], header: list[str], markdown: bool | None = None) -> 
     lines = ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in cells]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)
+
+
+def median_interval(values) -> list[float] | None:
+    """The 90 % percentile-bootstrap interval of the median over seeds (``ratio_interval``
+    of the values over ones); None for one seed."""
+    import numpy as np
+
+    from jaxps.app.report import ratio_interval
+
+    values = np.asarray(values, float)
+    return list(ratio_interval(values, np.ones_like(values))) if values.size > 1 else None

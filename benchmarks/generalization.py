@@ -8,8 +8,8 @@ A condition is ``preset`` or a ``+``-joined set of changes to the experiment (e.
 ``gcv+margin``), all at α = 1e-3 (``rollout_counts.py``'s) on the same held-out tasks per
 seed:
 
-* ``preset``: the experiment's parts and plan, uniform training tasks (make_batch's, so
-  the tasks of ``jaxps run EXPERIMENT --seed S --seeds N``);
+* ``preset``: the experiment's parts, plan and choice of tasks (``LearnerConfig``'s
+  ``n_candidates``, ``score``: the tasks of ``jaxps run EXPERIMENT --seed S --seeds N``);
 * ``margin``: the plan with ``label_margin`` before a ``hindsight`` stage (else last):
   labels searched on to an error of ``--margin-fraction`` × the tolerance;
 * ``active``: each training task the most uncertain of ``--candidates`` K draws of the
@@ -154,7 +154,9 @@ def condition(exp, args, name: str):
     for strategy in changes & set(STRATEGIES):
         exp = dataclasses.replace(exp, search={**exp.search, "name": strategy})
     score = next((CHOICES[c] for c in CHOICES if c in changes), None)
-    return exp, args.candidates if score else 1, score or "uncertainty"
+    if score is None:  # the experiment's own choice (K = 1: uniform)
+        return exp, exp.config.n_candidates, exp.config.score
+    return exp, args.candidates, score
 
 
 def run_condition(exp, args, n_candidates: int, score: str, label: str):
@@ -197,13 +199,6 @@ def run_reference(exp, args, taus) -> np.ndarray:
     return np.concatenate(counts, axis=1)
 
 
-def median_interval(values) -> list[float] | None:
-    """The 90 % percentile-bootstrap interval of the median over seeds (``ratio_interval``
-    of the values over ones); None for one seed."""
-    values = np.asarray(values, float)
-    return list(ratio_interval(values, np.ones_like(values))) if values.size > 1 else None
-
-
 def checkpoints(n_tasks: int) -> list[int]:
     """The numbers of training tasks after which held-out success is reported."""
     return sorted({k for k in CHECKPOINTS if k < n_tasks} | {n_tasks})
@@ -216,7 +211,7 @@ def summarize(hist, threshold, n_tasks: int, wall: float, scratch=None) -> dict:
     last_third = slice(n_tasks - max(1, n_tasks // 3), n_tasks)  # at least the last task
     ps_solved = (hist.r_ps >= threshold)[:, last_third].mean(axis=1)
     at = {k: {"median": float(np.median(success[:, k - 1])),
-              "ci90": median_interval(success[:, k - 1]),
+              "ci90": _common.median_interval(success[:, k - 1]),
               "total": float(np.median(cumulative[:, k - 1]))}
           for k in checkpoints(n_tasks)}
     if scratch is not None:

@@ -25,6 +25,8 @@ wins. K = 1 is uniform sampling: the same tasks, keys and records as ``Learner.r
 bit for bit, whatever the score (da Silva, Konidaris & Barto 2014 and Fabisch & Metzen
 2014 choose tasks by expected gain).
 
+A learner whose ``LearnerConfig`` sets ``n_candidates`` K > 1 chooses this way in its
+own ``run`` and ``run_tasks`` (``choosing``), so ``jaxps run`` and ``run_batch`` choose too.
 ``run_active(learner, key, params, n_candidates, score=...)`` is
 ``jax.jit(jax.vmap(...))``-able like ``Learner.run``; ``run_active_tasks`` runs a chunk
 of tasks from a state, so long runs can report progress between chunks. The chosen tasks
@@ -136,6 +138,22 @@ def run_active(learner: Learner, key, params: LearnerParams, n_candidates: int,
         learner, k_tasks if task_key is None else task_key, n_candidates)
     return run_active_tasks(learner, learner.init(k_learner, params), candidates, eval_taus,
                             params, score)
+
+
+def choosing(learner: Learner) -> Learner:
+    """The learner with its config's task choice (``LearnerConfig.n_candidates`` K,
+    ``score``): ``run_tasks(state, candidates (n, K, E), eval_taus, params)`` trains on
+    each step's highest-scoring candidate, and ``run(key, params, task_key=None)`` draws
+    the candidates (``run_active``). ``make_learner`` applies it where K > 1."""
+    k, score = learner.config.n_candidates, learner.config.score
+
+    def run_tasks(state, candidates, eval_taus, params):
+        return run_active_tasks(learner, state, candidates, eval_taus, params, score)
+
+    def run(key, params, task_key=None):
+        return run_active(learner, key, params, k, task_key, score)
+
+    return learner._replace(run_tasks=run_tasks, run=run)
 
 
 def _check(learner) -> None:

@@ -8,16 +8,19 @@ For each training task τ_i (a ``lax.scan`` over tasks):
     if r* ≥ r_th: skill ← skill.update(τ_i, θ* − θ_home)              lines 11-12
     evaluate the skill alone on the held-out tasks (vmapped)         lines 14-18
 
-A learner is made of parts: a Task (``jaxps.tasks``), a Skill (``jaxps.skills``: ELM by
-default), a Search (``jaxps.search``: CMA-ES by default) and a plan, a tuple of stages
+A learner is made of parts: a Task (``jaxps.tasks``), a Skill (``jaxps.skills``: by
+default ``select_skill``, which predicts with whichever of its fits has erred least), a
+Search (``jaxps.search``: CMA-ES by default) and a plan, a tuple of stages
 (``jaxps.stages``: the thesis's is ``THESIS``, one search). ``run(key, params)`` is
 ``jax.jit(jax.vmap(run))``-able, so many seeds × conditions run in one call.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import inspect
+import weakref
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -29,21 +32,27 @@ from jaxps import search as searches
 from jaxps import skills, stages, validation
 from jaxps.elm import as_task
 from jaxps.search import Search, SearchParams, SearchResult, es_search, search_params
-from jaxps.skills import Skill, elm_skill
+from jaxps.skills import Skill, select_skill
 from jaxps.stages.base import STAGE_SALT, Job, Parts, Stage, TaskContext, masked, stage_key
 from jaxps.tasks.base import Task, finite_or_worst
 
 
 class LearnerConfig(NamedTuple):
-    """Static sizes of a learner's run.
+    """Static sizes of a learner's run, and how it picks its training tasks.
 
     Attributes:
         n_train_tasks: training tasks per run (scan length of ``run``).
         n_eval_tasks: held-out tasks evaluated after every training task.
+        n_candidates: K, tasks drawn from the sampler per training task; the learner trains
+            on the one ``score`` ranks highest (``jaxps.active``). 1: each task as drawn.
+        score: with K > 1, a score of ``jaxps.active.SCORES`` ("uncertainty",
+            "variance_reduction").
     """
 
     n_train_tasks: int = 30
     n_eval_tasks: int = 32
+    n_candidates: int = 1
+    score: str = "uncertainty"
 
 
 class LearnerParams(NamedTuple):
@@ -86,6 +95,7 @@ class TaskRecord(NamedTuple):
     r_opt: jax.Array  # () task reward of θ*
     consolidated: jax.Array  # () bool, θ* went into the skill
     w_out_norm: jax.Array  # () skill complexity after the task (‖W_out‖ for the ELM)
+    skill_form: jax.Array  # () int32, the skill's form after the task (``Skill.form``; -1)
     eval_success_rate: jax.Array  # () fraction of held-out tasks the skill alone solves
     eval_error: jax.Array  # () mean task error of the skill alone on held-out tasks
     theta_opt: jax.Array  # (F,) θ*
@@ -211,13 +221,16 @@ def evaluate(task: Task, predict, state, eval_taus):
 
 
 def sample_tasks(learner: Learner, key):
-    """The task sequence of one seed: (train (N, E), eval (M, E))."""
+    """The task sequence of one seed: (train (N, E), eval (M, E)); with K =
+    ``config.n_candidates`` > 1 the training candidates (N, K, E)."""
     return _sample(learner.task, learner.config, key)
 
 
 def _sample(task: Task, config: LearnerConfig, key):
     k_train, k_eval = jax.random.split(key)
-    return (task.sample_train(k_train, config.n_train_tasks),
+    n, k = config.n_train_tasks, config.n_candidates
+    train = task.sample_train(k_train, n * k)
+    return (train if k == 1 else train.reshape(n, k, task.task_dim),
             task.sample_eval(k_eval, config.n_eval_tasks))
 
 
@@ -337,17 +350,21 @@ def _check_one_learner_params(params) -> None:
                 "jax.vmap(learner.run)(keys, params), one key per learner")
 
 
-_PS_TEMPLATES: dict = {}  # id(skill.init) -> (skill.init, its state's leaves' shapes)
+_PS_SHAPES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # skill.init -> shapes
 
 
 def _ps_shapes(skill: Skill) -> list[tuple]:
-    """The shapes of one learner's skill state (``skill.init``'s), computed once per skill."""
-    cached = _PS_TEMPLATES.get(id(skill.init))
-    if cached is None or cached[0] is not skill.init:
-        ps = jax.eval_shape(skill.init, jax.random.key(0), skill.default_params)
-        cached = _PS_TEMPLATES[id(skill.init)] = (skill.init,
-                                                  [x.shape for x in jax.tree.leaves(ps)])
-    return cached[1]
+    """The shapes of one learner's skill state (``skill.init``'s), computed once per skill
+    (kept while its ``init`` lives)."""
+    try:
+        return _PS_SHAPES[skill.init]
+    except (KeyError, TypeError):  # not yet, or an init that takes no weak reference
+        pass
+    ps = jax.eval_shape(skill.init, jax.random.key(0), skill.default_params)
+    shapes = [x.shape for x in jax.tree.leaves(ps)]
+    with contextlib.suppress(TypeError):
+        _PS_SHAPES[skill.init] = shapes
+    return shapes
 
 
 def _check_one_state(skill: Skill, state) -> None:
@@ -380,7 +397,13 @@ def _step(s: _Static, state: LearnerState, tau, eval_taus, params: LearnerParams
         tau=tau, label=job.label, rollouts=by_stage.sum(), rollouts_by_stage=by_stage,
         generations=job.generations, sigma0=job.sigma0, source=job.source, r_ps=ctx.r_ps,
         r_opt=job.reward, consolidated=into_ps, w_out_norm=s.parts.skill.complexity(state.ps),
+        skill_form=_form(s.parts.skill, state.ps),
         eval_success_rate=success, eval_error=error, theta_opt=job.theta)
+
+
+def _form(skill: Skill, ps) -> jax.Array:
+    """() int32, the skill's form (``Skill.form``), -1 for a skill of one form."""
+    return jnp.int32(-1) if skill.form is None else jnp.asarray(skill.form(ps), jnp.int32)
 
 
 def _run_tasks(s: _Static, state: LearnerState, taus, eval_taus, params: LearnerParams):
@@ -401,12 +424,15 @@ def make_learner(task: Task, skill: Skill | None = None, search: Search | None =
 
     Args:
         task: a Task (``jaxps.tasks``).
-        skill: a Skill for ``task``; default ``elm_skill(task)`` (N_H = 30).
+        skill: a Skill for ``task``; default ``select_skill(task)``: affine, quadratic,
+            local and ELM fits side by side, PS the one of least prequential error.
         search: a Search with F = ``task.num_params``; default CMA-ES (``es_search(F)``:
             Nλ = 4 + floor(3 ln F), 100 generations, the task's σ₀).
         plan: a tuple of stages (``jaxps.stages``); default ``THESIS``, the thesis's
             search from θ_PS.
-        config: LearnerConfig (the run's sizes).
+        config: LearnerConfig (the run's sizes; with ``n_candidates`` K > 1, ``run`` and
+            ``run_tasks`` take K candidates per task and train on the one of the highest
+            score, ``jaxps.active``).
 
     Returns:
         Learner with ``init(key, params) -> LearnerState``, ``predict(state, tau) -> θ``,
@@ -416,14 +442,19 @@ def make_learner(task: Task, skill: Skill | None = None, search: Search | None =
     """
     config = LearnerConfig() if config is None else config
     _check_types(task, skill, search, plan, config)
-    skill = elm_skill(task) if skill is None else skill
+    skill = select_skill(task) if skill is None else skill
     search = es_search(task.num_params) if search is None else search
     plan = stages.THESIS if plan is None else tuple(plan)
     parts = Parts(task, skill, search, config.n_train_tasks)
     _check_parts(parts, plan, config)
     s = _Static(parts, plan, config, any(stage.remembers for stage in plan))
     fns = (functools.partial(f, s) for f in (_init, _predict, _step, _run_tasks, _run))
-    return Learner(task, skill, search, plan, config, *fns)
+    learner = Learner(task, skill, search, plan, config, *fns)
+    if config.n_candidates == 1:
+        return learner
+    from jaxps.active import choosing  # (jaxps.active builds on this module)
+
+    return choosing(learner)
 
 
 def part_spec(part: Skill | Search) -> dict:
@@ -459,6 +490,11 @@ def _check_types(task, skill, search, plan, config) -> None:
 def _check_parts(parts: Parts, plan, config: LearnerConfig) -> None:
     validation.positive_int("n_train_tasks", config.n_train_tasks)
     validation.positive_int("n_eval_tasks", config.n_eval_tasks, maximum=100_000)
+    validation.positive_int("n_candidates", config.n_candidates, maximum=10_000)
+    from jaxps.active import SCORES
+
+    if config.score not in SCORES:
+        raise ValueError(f"score must be one of {sorted(SCORES)}, got {config.score!r}")
     names = [stage.name for stage in plan]
     if "ps" in names or len(set(names)) != len(names):
         raise ValueError(f"plan: stage names must be distinct and not 'ps' (the PS check), "

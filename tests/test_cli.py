@@ -36,14 +36,22 @@ def test_presets_are_data_and_quick_is_derived_from_full():
         assert "sigma0" not in (exp.reference or exp.search)
         if name.endswith("thesis") or name == "planar-arm":
             assert exp.plan == ({"name": "search"},)
-        else:
-            assert tuple(s for s in exp.plan if s in EFFICIENT) == EFFICIENT
+        else:  # EFFICIENT's stages in order (a local fit's σ₀ has no uncertainty stage)
+            local = exp.skill.get("base") == "local"
+            want = tuple(s for s in EFFICIENT if not (local and s["name"] == "sigma0"))
+            assert tuple(s for s in exp.plan if s in EFFICIENT) == want
     assert get_experiment("planar-arm", efficient=True).name == "planar-arm-efficient"
     assert get_experiment("reaching-thesis", efficient=True).name == "reaching"
     reaching = get_experiment("reaching")
-    assert reaching.skill["name"] == "tiled" and reaching.search["sigma0"] == 0.07
+    assert reaching.skill == {"name": "tiled", "cells": [2, 2], "base": "local"}
+    assert reaching.search["name"] == "snes" and reaching.search["sigma0"] == 0.07
+    assert (reaching.config.n_candidates, reaching.config.score) == (4, "variance_reduction")
+    assert reaching.small().config.n_candidates == 4  # --quick chooses its targets too
     assert [s["name"] for s in reaching.plan][-4:] == ["subspace", "search", "fallback", "retry"]
     assert reaching.build().plan[-1].name == "retry"
+    elm = get_experiment("reaching-elm")  # the ELM cells, uniform targets, CMA-ES
+    assert elm.skill["name"] == "tiled" and elm.search["name"] == "cma_es"
+    assert elm.config.n_candidates == 1 and elm.plan[:2] == reaching.plan[:2]
 
 
 def test_the_reference_searches_with_its_own_sigma0():
@@ -129,3 +137,62 @@ def test_a_run_identity_names_every_part():
     options = [dict(s) for s in exp.plan]
     options[-2] = {**options[-2], "subspace_generations": 30}  # one stage option
     assert _parts(dataclasses.replace(exp, plan=tuple(options))) != parts
+
+
+def test_the_run_header_counts_in_words():
+    """"1 seed", "3 seeds", "× 1 α": singular and plural right, the multiplication sign."""
+    def header(n_seeds, n_alphas):
+        rid = dict(experiment="planar-arm", quick=True, n_seeds=n_seeds,
+                   n_learners=n_seeds * n_alphas)
+        return workflow.run_header(rid, n_alphas, 60, ("search",), "cpu")
+
+    assert header(3, 1) == ("jaxps run planar-arm --quick: 3 learners (3 seeds × 1 α), "
+                            "60 tasks, plan search, device cpu")
+    assert "1 learner (1 seed × 1 α)" in header(1, 1)
+    assert "8 learners (4 seeds × 2 α)" in header(4, 2)
+
+
+def test_the_lock_file_goes_with_a_clean_exit_and_only_if_it_is_ours(tmp_path):
+    """``OUT/.jaxps.lock``: held while the folder is open, removed on leaving (while still
+    locked); a stale one (a killed run's) is taken; one that replaced ours meanwhile is
+    another's and stays; a refused folder keeps no lock."""
+    import fcntl
+
+    lock = tmp_path / ".jaxps.lock"
+    with workflow.OutputFolder(tmp_path, resume=False):
+        assert lock.is_file()
+        with open(lock, "a+b") as other, pytest.raises(BlockingIOError):
+            fcntl.flock(other, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(ValueError, match="another jaxps run is writing"):
+            workflow.OutputFolder(tmp_path, resume=False).__enter__()
+    assert not lock.exists()
+    lock.write_bytes(b"")  # a killed run's file: no lock on it
+    with workflow.OutputFolder(tmp_path, resume=False):
+        pass
+    assert not lock.exists()
+    with workflow.OutputFolder(tmp_path, resume=False):
+        lock.unlink()
+        lock.write_bytes(b"another run's")
+    assert lock.read_bytes() == b"another run's"
+    lock.unlink()
+    (tmp_path / "summary.json").write_text("{}")
+    with pytest.raises(ValueError, match="holds a finished run"):
+        workflow.OutputFolder(tmp_path, resume=False).__enter__()
+    assert not lock.exists()
+
+
+def test_a_lock_taken_on_a_file_removed_meanwhile_is_taken_again(tmp_path, monkeypatch):
+    """A run that opened the lock file just before a finishing run removed it locks a
+    file no longer at its name: it gives that up and locks the file now there."""
+    folder = workflow.OutputFolder(tmp_path, resume=False)
+    calls = []
+
+    def same_file(handle, path):
+        calls.append(path)
+        return len(calls) > 1 and workflow_same_file(handle, path)
+
+    workflow_same_file = workflow._same_file
+    monkeypatch.setattr(workflow, "_same_file", same_file)
+    with folder:
+        assert len(calls) == 2
+    assert not (tmp_path / ".jaxps.lock").exists()

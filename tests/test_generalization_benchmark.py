@@ -23,7 +23,7 @@ def test_conditions_change_the_preset_as_named():
     names = [s["name"] for s in changed.plan]
     assert names[-2:] == ["margin", "hindsight"]  # the margin comes before the label
     assert gb.condition(exp, args, "reduction")[1:] == (5, "variance_reduction")
-    reaching = gb.base_experiment(gb.parse(["--experiment", "reaching"]))
+    reaching = gb.base_experiment(gb.parse(["--experiment", "reaching-elm"]))
     tiled = gb.with_base(reaching, "gcv")
     assert tiled.skill == {"name": "tiled", "cells": [2, 2], "n_hidden": 50, "base": "gcv"}
     assert tiled.plan == reaching.plan
@@ -46,7 +46,7 @@ def test_conditions_change_the_preset_as_named():
 
 def test_a_strategy_replaces_the_learners_search_not_the_reference():
     gb = load()
-    args = gb.parse(["--experiment", "reaching", "--conditions", "local+reduction+snes"])
+    args = gb.parse(["--experiment", "reaching-elm", "--conditions", "local+reduction+snes"])
     exp = gb.base_experiment(args)
     changed, k, score = gb.condition(exp, args, "local+reduction+snes")
     assert changed.search == {**exp.search, "name": "snes"}
@@ -54,6 +54,8 @@ def test_a_strategy_replaces_the_learners_search_not_the_reference():
     assert changed.reference == exp.reference and changed.reference["name"] == "cma_es"
     assert changed.build().search.name == "snes"
     assert changed.reference_learner().search.name == "cma_es"
+    shipped = gb.base_experiment(gb.parse(["--experiment", "reaching"]))
+    assert gb.condition(shipped, args, "preset")[1:] == (4, "variance_reduction")  # its own
 
 
 def test_summary_of_made_up_histories(capsys):

@@ -7,8 +7,12 @@ the thesis's search from home (``Experiment.reference``) on the same tasks.
 
 * ``planar-arm``: the thesis's plan, a search from θ_PS;
 * ``planar-arm-efficient``: ``EFFICIENT``, the search (Nλ = 4), hindsight labels;
-* ``reaching``: ``EFFICIENT`` with the nearest start, the subspace search, a search that
-  may give up, a fallback and a retry from home; one ELM per opening of the grid;
+* ``reaching``: ``EFFICIENT`` (without ``sigma0``) with the nearest start, the subspace
+  search, a search that may give up, a fallback and a retry from home; a local linear fit
+  per opening of the grid, SNES searches, each target chosen among 4 candidates by
+  variance reduction (``jaxps.active``);
+* ``reaching-elm``: the same plan with ``sigma0``, one ELM per opening, CMA-ES searches
+  and uniform targets;
 * ``reaching-thesis``: the thesis's plan.
 """
 
@@ -106,6 +110,10 @@ def register(experiment: Experiment, replace: bool = False) -> None:
     if experiment.name in EXPERIMENTS and replace is not True:
         raise ValueError(f"experiment {experiment.name!r} is already registered; pass "
                          "replace=True to replace it")
+    if experiment.config.n_candidates > 1 and len(experiment.alphas) > 1:
+        raise ValueError(f"experiment {experiment.name!r}: a learner that chooses its "
+                         "tasks (n_candidates > 1) trains each α on other tasks; give one α "
+                         "(the reference runs on the chosen tasks)")
     for setting in (experiment, experiment.small()):
         if setting.config.n_train_tasks % experiment.chunk_size:
             raise ValueError(f"experiment {experiment.name!r}: chunk_size "
@@ -142,16 +150,28 @@ _REACHING = dict(task={"name": "reaching", "n_kernels": 3, "n_steps": 60},
                  quick={"n_train_tasks": 40, "n_eval_tasks": 10, "seeds": 3}, alphas=(1e-3,),
                  params={"ridge": 1e-5}, reference={"name": "cma_es", "max_generations": 200},
                  efficient="reaching", figures=_reaching_figures)
+_REACHING_SEARCH = {"max_generations": 200, "polish_generations": 1, "sigma0": 0.07,
+                    "solved_first": True}
+_REACHING_TAIL = ({"name": "subspace", "generations": 60},
+                  {"name": "search", "give_up_window": 80},
+                  {"name": "fallback", "subspace_generations": 60}, {"name": "retry"})
 register(Experiment(
     name="reaching",
-    description="humanoid upper body reaching through a 2 x 2 grid (the thesis's Fig. 3.2), "
-                "the efficient plan; MuJoCo C or MJX",
+    description="humanoid upper body reaching through a 2 x 2 grid (the thesis's Fig. 3.2): "
+                "a local linear fit per opening, each target the one of 4 candidates whose "
+                "pair lowers PS's uncertainty most, SNES searches; MuJoCo C or MJX",
+    skill={"name": "tiled", "cells": [2, 2], "base": "local"},
+    search={"name": "snes", **_REACHING_SEARCH},
+    plan=(*EFFICIENT[:2], {"name": "nearest"}, EFFICIENT[2], *_REACHING_TAIL),
+    **{**_REACHING, "params": {},
+       "config": _REACHING["config"]._replace(n_candidates=4, score="variance_reduction")}))
+register(Experiment(
+    name="reaching-elm",
+    description="reaching with one ELM per opening of the grid, uniform targets and CMA-ES "
+                "searches (the efficient plan with sigma0)",
     skill={"name": "tiled", "cells": [2, 2], "n_hidden": 50},
-    search={"name": "cma_es", "max_generations": 200, "polish_generations": 1,
-            "sigma0": 0.07, "solved_first": True},
-    plan=(*EFFICIENT[:2], {"name": "nearest"}, *EFFICIENT[2:],
-          {"name": "subspace", "generations": 60}, {"name": "search", "give_up_window": 80},
-          {"name": "fallback", "subspace_generations": 60}, {"name": "retry"}),
+    search={"name": "cma_es", **_REACHING_SEARCH},
+    plan=(*EFFICIENT[:2], {"name": "nearest"}, *EFFICIENT[2:], *_REACHING_TAIL),
     **_REACHING))
 register(Experiment(
     name="reaching-thesis",

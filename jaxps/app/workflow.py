@@ -126,6 +126,15 @@ def make_reference(exp: Experiment, batch, seed: int, chunk: int) -> Reference:
     return Reference(run, json.loads(json.dumps(identity)), SearchResult)
 
 
+def _trained_on(batch, history):
+    """The batch with the tasks its learners trained on: a learner that chooses among K
+    candidates (``LearnerConfig.n_candidates``) trained on ``history.tau``, so the
+    reference runs on those."""
+    if batch.taus.ndim == 3:
+        return batch
+    return batch._replace(taus=jnp.asarray(history.tau))
+
+
 def _digest(tree) -> str:
     """SHA-256 over the shapes, dtypes and bytes of a pytree's arrays."""
     digest = hashlib.sha256()
@@ -260,7 +269,7 @@ class _Run:
         scratch = None
         if with_reference:
             self.say("  the reference, CMA-ES from home on the same tasks ...")
-            scratch = self.reference(folder, batch, timing)
+            scratch = self.reference(folder, _trained_on(batch, history), timing)
         timing.update(self.clock.totals(timing))
         summary = report.summarize(rid["experiment"], learner, batch.params, history, scratch,
                                    timing, rid["n_seeds"])

@@ -15,11 +15,12 @@ from jaxps.skills.gcv import GCVState, gcv_skill
 from jaxps.skills.local import LocalState, local_skill
 from jaxps.skills.nearest import NearestState, nearest_skill
 from jaxps.skills.polynomial import PolynomialState, polynomial_skill
+from jaxps.skills.select import SelectState, select_skill
 from jaxps.skills.tiled import tiled_skill
 
 _REGISTRY = Registry("skill", {"elm": elm_skill, "gcv": gcv_skill, "local": local_skill,
                                 "nearest": nearest_skill, "polynomial": polynomial_skill,
-                                "tiled": tiled_skill})
+                                "select": select_skill, "tiled": tiled_skill})
 
 
 def register(name: str, factory: Callable[..., Skill], replace: bool = False) -> None:
@@ -40,6 +41,6 @@ def make(name: str, task, **config) -> Skill:
     return _REGISTRY.make(name, task, **config)
 
 
-__all__ = ["ELMParams", "GCVState", "LocalState", "NearestState", "PolynomialState", "Skill",
-           "elm_skill", "gcv_skill", "local_skill", "make", "names", "nearest_skill",
-           "polynomial_skill", "register", "tiled_skill"]
+__all__ = ["ELMParams", "GCVState", "LocalState", "NearestState", "PolynomialState",
+           "SelectState", "Skill", "elm_skill", "gcv_skill", "local_skill", "make", "names",
+           "nearest_skill", "polynomial_skill", "register", "select_skill", "tiled_skill"]

@@ -35,6 +35,8 @@ class Skill(NamedTuple):
         count: optional (state, tau (E,)) -> () int32, the consolidated pairs that the
             prediction at τ rests on (0: PS predicts home there); a tiled skill counts τ's
             cell. None: the learner counts its consolidated searches instead.
+        form: optional (state) -> () int32, which of its forms the skill predicts with
+            (``select_skill``'s base), recorded as ``TaskRecord.skill_form`` (None: -1).
     """
 
     name: str
@@ -47,3 +49,4 @@ class Skill(NamedTuple):
     complexity: Callable[[Any], jax.Array]
     param_ranges: dict = {}
     count: Callable[[Any, jax.Array], jax.Array] | None = None
+    form: Callable[[Any], jax.Array] | None = None
