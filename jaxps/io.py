@@ -327,9 +327,16 @@ def _shortest(array) -> list[float]:
     return [float(str(v)) for v in np.asarray(array).ravel()]
 
 
+# Task settings that choose how a rollout is computed, not what: MuJoCo's C engine and
+# MJX agree to µm, whatever the C engine's thread count, so a skill learned on one loads
+# into the other.
+SIMULATOR_SETTINGS = ("backend", "threads")
+
+
 def task_identity(task: Task) -> dict:
     """What defines ``task``, as JSON data: name, F, E, the bounds of τ, home θ (SHA-256),
-    σ₀, r_th, config, subspace and whether it has an outcome (the module doc)."""
+    σ₀, r_th, config (less ``SIMULATOR_SETTINGS``), subspace and whether it has an outcome
+    (the module doc)."""
     if not isinstance(task, Task):
         raise TypeError(f"task must be a Task (jaxps.tasks), got {type(task).__name__} "
                         f"{task!r:.60}")
@@ -337,7 +344,8 @@ def task_identity(task: Task) -> dict:
         "name": task.name, "num_params": task.num_params, "task_dim": task.task_dim,
         "task_low": _shortest(task.task_low), "task_high": _shortest(task.task_high),
         "theta_home_sha256": _sha256(task.theta_home), "sigma0": float(task.sigma0),
-        "reward_threshold": float(task.reward_threshold), "config": task.config,
+        "reward_threshold": float(task.reward_threshold),
+        "config": {k: v for k, v in task.config.items() if k not in SIMULATOR_SETTINGS},
         "subspace": None if task.subspace is None else list(task.subspace),
         "outcome": task.outcome is not None})
 
@@ -701,7 +709,7 @@ def load_checkpoint(path, learner: Learner, batch, meta: dict):
     return done, state, _check_history(path, arrays, record, done)
 
 
-REFERENCE_FORMAT = "jaxps-reference-v1"
+REFERENCE_FORMAT = "jaxps-reference-v2"  # v2: n_rollouts counts home's start
 
 
 def save_reference(path, tasks_done: int, result, identity: dict) -> None:
@@ -733,4 +741,33 @@ def load_reference(path, identity: dict, n_tasks: int) -> tuple[int, dict] | Non
             or len({v.shape[0] for v in fields.values()}) != 1):
         raise ValueError(f"{path}: reference file whose arrays do not fit its "
                          f"{done!r} tasks done")
+    _check_reference_values(path, fields)
     return done, fields
+
+
+def _check_reference_values(path, fields: dict) -> None:
+    """A reference's results as a search makes them: counts are non-negative integers,
+    rollouts at least the generations, θ finite, rewards and objectives not NaN (−inf is
+    a search that found nothing finite); else ValueError naming the file and field."""
+    def bad(field, why):
+        return ValueError(f"{path}: reference file whose {field} {why}")
+
+    for field in ("n_rollouts", "n_generations"):
+        v = fields.get(field)
+        if v is None or v.dtype.kind not in "iu" or np.any(v < 0):
+            raise bad(field, "are not non-negative integers")
+    if np.any(fields["n_rollouts"] < fields["n_generations"]):
+        raise bad("n_rollouts", "are fewer than its generations")
+    for field, finite in (("theta", True), ("reward", False), ("objective", False),
+                          ("best_reward_history", False)):
+        v = fields.get(field)
+        if v is None:
+            continue
+        if v.dtype.kind != "f":
+            raise bad(field, "are not floats")
+        if finite and not np.all(np.isfinite(v)):
+            raise bad(field, "are not finite")
+        if np.any(np.isnan(v)):
+            raise bad(field, "are NaN")
+    if "solved" in fields and fields["solved"].dtype != bool:
+        raise bad("solved", "is not boolean")
