@@ -55,7 +55,7 @@ import _common  # noqa: E402
 from jaxps import make_batch, make_params, run_active_tasks  # noqa: E402
 from jaxps.active import sample_candidates  # noqa: E402
 from jaxps.app.presets import EXPERIMENTS, get_experiment  # noqa: E402
-from jaxps.app.report import ratio_interval, ratio_with_interval  # noqa: E402
+from jaxps.app.report import ratio_with_interval  # noqa: E402
 from jaxps.runner import run_scratch_tasks  # noqa: E402
 from jaxps.search.es import STRATEGIES  # noqa: E402
 

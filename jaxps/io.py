@@ -350,6 +350,14 @@ def task_identity(task: Task) -> dict:
         "outcome": task.outcome is not None})
 
 
+def _simulator_free(identity):
+    """A recorded task identity without ``SIMULATOR_SETTINGS`` in its config."""
+    if not isinstance(identity, dict) or not isinstance(identity.get("config"), dict):
+        return identity
+    config = {k: v for k, v in identity["config"].items() if k not in SIMULATOR_SETTINGS}
+    return {**identity, "config": config}
+
+
 def learner_spec(learner: Learner) -> dict:
     """The specs that rebuild ``learner`` (JSON data): task, skill, search, plan (every
     stage's options), config."""
@@ -560,7 +568,7 @@ def load_skill(path, task=None, plan=None) -> tuple[Learner, LearnerState, dict]
                          f"the task has F={task.num_params}, E={task.task_dim}")
     whose = (f"task than the one the registry now builds as {task.name!r}" if rebuilt
              else "task than the one passed")
-    _check_same(path, whose, meta["task_identity"], task_identity(task))
+    _check_same(path, whose, _simulator_free(meta["task_identity"]), task_identity(task))
     if plan is not None:
         _check_same(path, "plan than the one passed", {"plan": meta.get("plan")},
                     {"plan": jsonable([stage_spec(s) for s in plan])})

@@ -36,17 +36,17 @@ def reference_rule(taus, offsets, decay):
     bases = [skills.make(spec["name"], TASK, **{k: v for k, v in spec.items() if k != "name"})
              for spec in DEFAULT_BASES]
     states = [b.init(k, b.default_params) for b, k in
-              zip(bases, jax.random.split(jax.random.key(0), len(bases)))]
+              zip(bases, jax.random.split(jax.random.key(0), len(bases)), strict=True)]
     errors, out_e, out_f = np.zeros(len(bases)), [], []
-    for i, (tau, y) in enumerate(zip(taus, offsets)):
+    for i, (tau, y) in enumerate(zip(taus, offsets, strict=True)):
         t = jnp.asarray(tau, jnp.float32)
         preds = np.array([np.asarray(b.predict(s, t), np.float64)
-                          for b, s in zip(bases, states)])
+                          for b, s in zip(bases, states, strict=True)])
         e = np.mean((preds - y) ** 2, axis=1)
         errors = e if i == 0 else decay * errors + (1 - decay) * e
         form = int(np.argmin(errors))
         states = [b.update(s, t, jnp.asarray(y, jnp.float32), b.default_params)
-                  for b, s in zip(bases, states)]
+                  for b, s in zip(bases, states, strict=True)]
         out_e.append(errors)
         out_f.append(form)
     return np.array(out_e), np.array(out_f)
@@ -111,7 +111,8 @@ def test_bad_settings_are_refused_by_name(options, needle):
 
 
 def test_the_default_learner_selects_and_records_its_form():
-    from _tiny import CONFIG, TASK as ARM
+    from _tiny import CONFIG
+    from _tiny import TASK as ARM
 
     from jaxps import make_learner, make_params
 

@@ -91,7 +91,9 @@ def select_skill(task: Task, bases=DEFAULT_BASES, error_decay: float = 0.7,
 
     def init(key, params: ELMParams) -> SelectState:
         keys = jax.random.split(key, len(built))
-        return SelectState(tuple(b.init(k, params_of(b, params)) for b, k in zip(built, keys)),
+        fits = tuple(b.init(k, params_of(b, params))
+                     for b, k in zip(built, keys, strict=True))
+        return SelectState(fits,
                            jnp.zeros((len(built),), jnp.float32), jnp.int32(0))
 
     def form(state: SelectState) -> jax.Array:
@@ -100,7 +102,7 @@ def select_skill(task: Task, bases=DEFAULT_BASES, error_decay: float = 0.7,
 
     def each(state: SelectState, fn) -> jax.Array:
         return jnp.stack([jnp.asarray(fn(b, s), jnp.float32)
-                          for b, s in zip(built, state.bases)])
+                          for b, s in zip(built, state.bases, strict=True)])
 
     def predict(state: SelectState, tau):
         return each(state, lambda b, s: b.predict(s, tau))[form(state)]
@@ -113,7 +115,7 @@ def select_skill(task: Task, bases=DEFAULT_BASES, error_decay: float = 0.7,
         errors = jnp.where(state.n_updates == 0, error, decay * state.errors
                            + (1 - decay) * error)
         new = tuple(b.update(s, tau, offset, params_of(b, params))
-                    for b, s in zip(built, state.bases))
+                    for b, s in zip(built, state.bases, strict=True))
         return SelectState(new, errors, state.n_updates + 1)
 
     def uncertainty(state: SelectState, tau):

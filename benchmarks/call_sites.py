@@ -1,0 +1,121 @@
+"""How many times does a compiled chunk hold the task's rollout? Call sites and compile time.
+
+    python benchmarks/call_sites.py [--quick] [--presets NAME ...] [--backend c|mjx] \
+        [--learners B] [--chunk N] --out X.json
+
+XLA compiles a simulator once per place in the program that calls it: a chunk of tasks
+whose plan calls the rollout from five stages holds five copies of MJX's step (minutes
+to compile on a GPU). Per preset, the chunk ``run_batch`` compiles (``jit(vmap(
+run_tasks))`` over B learners and N tasks) is traced with the task's ``rollout_reward``
+wrapped in a call of its own (a nested ``jit``), and the call sites are counted in its
+jaxpr (every nested jaxpr: loops, conditionals, inner calls), split into training
+rollouts and the held-out evaluation; then the chunk is lowered and compiled on the
+device at hand (seconds: ``lower_s``, ``compile_s``). Reaching runs on ``--backend``
+(default: MuJoCo's C engine on a CPU). JSON per preset and a printed table.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common  # noqa: E402
+
+from jaxps import make_batch, make_learner  # noqa: E402
+from jaxps.app.presets import EXPERIMENTS, get_experiment  # noqa: E402
+from jaxps.app.workflow import _params  # noqa: E402
+
+MARK = "jaxps_rollout"
+
+
+def marked(learner):
+    """The learner with its task's rollout as a call named ``MARK`` in every jaxpr."""
+    task = learner.task
+
+    def jaxps_rollout(thetas, tau):  # a nested jit: one ``pjit`` equation of this name
+        return task.rollout_reward(thetas, tau)
+
+    rollout = jax.jit(jaxps_rollout)
+    return make_learner(task._replace(rollout_reward=rollout), learner.skill, learner.search,
+                        plan=learner.plan, config=learner.config)
+
+
+def call_sites(jaxpr) -> int:
+    """Equations named ``MARK`` in a (closed) jaxpr and all the jaxprs nested in it."""
+    jaxpr = getattr(jaxpr, "jaxpr", jaxpr)
+    count = 0
+    for eqn in jaxpr.eqns:
+        if str(eqn.params.get("name", "")) == MARK:
+            count += 1
+            continue
+        for value in eqn.params.values():
+            for sub in (value if isinstance(value, (tuple, list)) else (value,)):
+                if hasattr(sub, "eqns") or hasattr(getattr(sub, "jaxpr", None), "eqns"):
+                    count += call_sites(sub)
+    return count
+
+
+def measure(name: str, args) -> dict:
+    exp = get_experiment(name).setting(True)
+    if exp.task["name"] == "reaching":
+        exp = exp.with_task(backend=args.backend)
+    exp = dataclasses.replace(exp, config=exp.config._replace(n_train_tasks=args.chunk))
+    learner = marked(exp.build())
+    n_seeds = max(1, args.learners // len(exp.alphas))
+    batch = make_batch(learner, 0, n_seeds, _params(learner, exp))
+    state = jax.jit(jax.vmap(learner.init))(batch.keys, batch.params)
+    chunk = jax.vmap(learner.run_tasks)
+    inputs = (state, batch.taus, batch.eval_taus, batch.params)
+    total = call_sites(jax.make_jaxpr(chunk)(*inputs))
+    evaluation = call_sites(jax.make_jaxpr(jax.vmap(
+        lambda s, e: _evaluate(learner, s, e)))(state, batch.eval_taus))
+    t0 = time.perf_counter()
+    lowered = jax.jit(chunk).lower(*inputs)
+    lower_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    lowered.compile()
+    return {"preset": name, "plan": list(learner.stage_names[1:]),
+            "learners": int(batch.keys.shape[0]), "chunk_tasks": args.chunk,
+            "training_call_sites": total - evaluation, "evaluation_call_sites": evaluation,
+            "lower_s": lower_s, "compile_s": time.perf_counter() - t0}
+
+
+def _evaluate(learner, state, eval_taus):
+    from jaxps.learner import evaluate
+
+    return evaluate(learner.task, learner.predict, state, eval_taus)
+
+
+def main(argv=None) -> dict:
+    p = _common.parser(__doc__.splitlines()[0], "results/call_sites.json")
+    p.add_argument("--presets", nargs="*", default=sorted(EXPERIMENTS),
+                   choices=sorted(EXPERIMENTS))
+    p.add_argument("--backend", choices=["c", "mjx"], default="c")
+    p.add_argument("--learners", type=int, default=8)
+    p.add_argument("--chunk", type=int, default=10, help="tasks per chunk")
+    args = p.parse_args(argv)
+    if args.quick:
+        args.learners, args.chunk = min(args.learners, 2), min(args.chunk, 2)
+    rows = []
+    for name in args.presets:
+        rows.append(measure(name, args))
+        r = rows[-1]
+        print(f"  {name}: {r['training_call_sites']} training call sites, compile "
+              f"{r['compile_s']:.1f} s", flush=True)
+    payload = {**_common.provenance(args), "backend": args.backend, "rows": rows}
+    _common.write_json(args.out, payload)
+    print(_common.table([[r["preset"], len(r["plan"]), r["training_call_sites"],
+                          r["evaluation_call_sites"], r["lower_s"], r["compile_s"]]
+                         for r in rows],
+                        ["preset", "stages", "training call sites", "evaluation call sites",
+                         "lower [s]", "compile [s]"]))
+    return payload
+
+
+if __name__ == "__main__":
+    main()
