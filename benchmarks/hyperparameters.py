@@ -1,7 +1,7 @@
 """The σ₀/α rule of thumb (``jaxps.suggest_hyperparameters``) against a preset's choice.
 
     python benchmarks/hyperparameters.py --experiment planar-arm [--quick] [--seeds 8] \
-        [--seed 1000] --out X.json
+        [--seed 1000] [--tasks N] --out X.json
 
 For the experiment's learner the rule gives σ₀ = 3 tol/‖J‖ and α = 0.2 tol ‖J‖ from the
 task error's slope ‖J‖ at home (``jaxps/hyperparameters.py``). Three conditions run as
@@ -14,6 +14,7 @@ with its 90 % bootstrap interval over seeds, and held-out success of PS alone at
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -45,15 +46,19 @@ def main(argv=None):
     p = _common.parser(__doc__.splitlines()[0], "results/hyperparameters.json")
     p.add_argument("--experiment", choices=sorted(EXPERIMENTS), default="planar-arm")
     p.add_argument("--seeds", type=int, default=8)
+    p.add_argument("--tasks", type=int, default=None, help="training tasks (default: preset)")
     args = p.parse_args(argv)
     exp = get_experiment(args.experiment).setting(args.quick)
+    if args.tasks:
+        exp = dataclasses.replace(exp, config=exp.config._replace(n_train_tasks=args.tasks))
     learner = exp.build()
     chosen = conditions(learner)
     sigma0s, alphas = (jnp.array(v, jnp.float32) for v in zip(*chosen.values(), strict=True))
     params = make_params(learner, alpha=alphas, **{**exp.params, "sigma0": sigma0s})
     batch = make_batch(learner, args.seed, args.seeds, params)
     t0 = time.perf_counter()
-    _, hist, _ = run_batch(learner, batch, exp.chunk_size, progress=None)
+    chunk = exp.chunk_size if exp.config.n_train_tasks % exp.chunk_size == 0 else None
+    _, hist, _ = run_batch(learner, batch, chunk, progress=None)
     wall = time.perf_counter() - t0
     n = len(chosen)
     totals = np.asarray(hist.rollouts).sum(axis=1).reshape(args.seeds, n)

@@ -1,7 +1,7 @@
 """The thesis's Fig. 3.6, 3.7 and Table 3.1: regularization of reward on the 10-DOF planar arm.
 
     python benchmarks/planar_arm_regularization.py [--quick] --out results/arm_reg.json \
-        [--reward-scaling NAME | --all-scalings]
+        [--reward-scaling NAME | --all-scalings] [--seeds N] [--generations G]
 
 Writes the JSON (``table[alpha] = {solution_variance, optimization_error,
 generalization_error, w_out_norm}`` for N_tr = 8, plus the full (α, N_tr) grids), a PNG
@@ -141,7 +141,8 @@ def print_ranking(rows: list[dict]):
 
 def run_scaling(args, name: str, n_seeds: int):
     """One scaling's grid: (config, result, summary, wall s); prints its Table 3.1."""
-    config = study.ArmStudyConfig(generations=100 if args.quick else 200, reward_scaling=name)
+    generations = args.generations or (100 if args.quick else 200)
+    config = study.ArmStudyConfig(generations=generations, reward_scaling=name)
     t0 = time.perf_counter()
     res = study.run_grid(args.seed, n_seeds, study.ALPHAS, config)
     wall = time.perf_counter() - t0
@@ -158,8 +159,11 @@ def main(argv=None):
                    help="how the two terms of Eq. 3.3 meet (top-level JSON keys and PNGs)")
     p.add_argument("--all-scalings", action="store_true",
                    help="run every reward scaling; print a Table 3.1 each and a ranking")
+    p.add_argument("--seeds", type=int, default=None, help="default 10 (quick: 3)")
+    p.add_argument("--generations", type=int, default=None,
+                   help="CMA-ES generations per optimization (default 200; quick: 100)")
     args = p.parse_args(argv)
-    n_seeds = 3 if args.quick else 10
+    n_seeds = args.seeds or (3 if args.quick else 10)
     alphas = study.ALPHAS
     config, res, summary, wall = run_scaling(args, args.reward_scaling, n_seeds)
     n_tr = np.arange(1, config.n_train_max + 1)

@@ -1,6 +1,6 @@
 """The thesis's Fig. 3.5: ‖W_out‖ and tube MAE of an OS-ELM fed random or closest solutions.
 
-    python benchmarks/sine_tube.py [--quick] --out results/sine_tube.json
+    python benchmarks/sine_tube.py [--quick] [--seeds N] --out results/sine_tube.json
 
 Writes the JSON (medians over seeds: ``w_out_norm[condition][omega][gamma]``,
 ``mae[condition][omega][gamma]``), a PNG with the four heatmaps next to it, and prints
@@ -24,8 +24,10 @@ from jaxps.studies import sine_tube  # noqa: E402
 
 
 def main(argv=None):
-    args = _common.parser(__doc__.splitlines()[0], "results/sine_tube.json").parse_args(argv)
-    n_seeds = 3 if args.quick else 10
+    p = _common.parser(__doc__.splitlines()[0], "results/sine_tube.json")
+    p.add_argument("--seeds", type=int, default=None, help="default 10 (quick: 3)")
+    args = p.parse_args(argv)
+    n_seeds = args.seeds or (3 if args.quick else 10)
     gammas, omegas = sine_tube.GAMMAS, sine_tube.OMEGAS
     t0 = time.perf_counter()
     res = sine_tube.run_grid(args.seed, n_seeds, gammas, omegas)

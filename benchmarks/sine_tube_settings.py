@@ -1,6 +1,6 @@
 """Search the sine tube's open settings for one that meets all of the thesis's statements.
 
-    python benchmarks/sine_tube_settings.py [--quick] --out X.json
+    python benchmarks/sine_tube_settings.py [--quick] [--seeds N] --out X.json
 
 The thesis (Sec. 3.3, Fig. 3.5) gives N_H = 300, N_train = 100 and sin(40τ), but not the
 range of τ nor the scale of the ELM's random projection (W_inp, b ~ U(−s, s) on τ scaled
@@ -64,8 +64,9 @@ def main(argv=None) -> int:
                    help="τ ranges [0, x] (default 1 0.5 0.25; quick 1 0.5)")
     p.add_argument("--scales", type=float, nargs="*", default=None,
                    help="projection scales s (default 2 4 10 20 30 60 120; quick 30 60)")
+    p.add_argument("--seeds", type=int, default=None, help="default 5 (quick: 3)")
     args = p.parse_args(argv)
-    n_seeds = 3 if args.quick else 5
+    n_seeds = args.seeds or (3 if args.quick else 5)
     tau_highs = args.tau_highs or ((1.0, 0.5) if args.quick else (1.0, 0.5, 0.25))
     scales = args.scales or ((30.0, 60.0) if args.quick else (2.0, 4.0, 10.0, 20.0, 30.0, 60.0,
                                                                  120.0))

@@ -38,7 +38,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common  # noqa: E402
 
-from jaxps import DMPConfig, SearchParams, es_search, make_dmp, regularized_objective  # noqa: E402
+from jaxps import DMPConfig, SearchParams, es_search, make_dmp  # noqa: E402
+from jaxps.stages import regularized_objective  # noqa: E402
 from jaxps.tasks import mujoco_sim, reaching  # noqa: E402
 
 TAU = (-0.3, 0.45)

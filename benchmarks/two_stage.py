@@ -1,17 +1,20 @@
 """Searches from home on reaching: CMA-ES over all of θ against the two-stage search.
 
-    python benchmarks/two_stage.py [--targets 96] [--generations 30 60 100] --out X.json
+    python benchmarks/two_stage.py [--quick] [--targets 96] [--generations 30 60 100] \
+        [--max-generations 200] --out X.json
 
 The search the ``reaching`` preset runs where PS knows nothing (the first task of each
 opening of the grid), without a skill: on the same ``--targets`` targets (the task's own
 sampler, all four openings), from home, α = 0, the task's σ₀ (0.1; the preset's searches
 start with 0.07),
 
-* ``full``: CMA-ES over all F = 28 parameters (Nλ = 13, cap 200 generations), what
-  scratch and the thesis's algorithm run from home;
+* ``full``: CMA-ES over all F = 28 parameters (Nλ = 13, at most ``--max-generations``
+  generations, default 200), what scratch and the thesis's algorithm run from home;
 * ``two_stage_G``: CMA-ES over the DMP's 7 goal offsets alone (``Task.subspace``, Nλ = 9)
   for up to G generations, then ``full`` from its best if that misses r_th
-  (``jaxps.stages.subspace``; the full stage keeps its own cap of 200 generations).
+  (``jaxps.stages.subspace``; the full stage keeps its own cap).
+
+``--quick``: 12 targets (``--targets`` sets another number).
 
 Per variant and opening: median and mean rollouts, and the searches that end unsolved
 (capped). Every variant's searches run in one jitted, vmapped call. Writes the JSON and
@@ -74,13 +77,15 @@ def searches_from_home(task, full, first_stage, keys, targets):
 
 def main(argv=None):
     p = _common.parser(__doc__.splitlines()[0], "results/two_stage.json")
-    p.add_argument("--targets", type=int, default=96)
+    p.add_argument("--targets", type=int, default=None, help="default 96 (quick: 12)")
     p.add_argument("--generations", type=int, nargs="*", default=[30, 60, 100],
                    help="first-stage caps G to compare")
+    p.add_argument("--max-generations", type=int, default=200,
+                   help="generation cap of the full-space search")
     args = p.parse_args(argv)
-    n = 12 if args.quick else args.targets
+    n = args.targets or (12 if args.quick else 96)
     task = tasks.make("reaching", n_kernels=3, n_steps=60)
-    full = es_search(task.num_params, max_generations=200)
+    full = es_search(task.num_params, max_generations=args.max_generations)
     targets = task.sample_train(jax.random.key(args.seed), n)
     which = opening_of(np.asarray(targets))
     keys = jax.random.split(jax.random.key(args.seed + 1), n)
@@ -104,7 +109,7 @@ def main(argv=None):
         print(f"  {name}: median {results[name]['median']:.0f}, mean {results[name]['mean']:.0f}"
               f", capped {results[name]['capped']} ({wall:.0f} s)", flush=True)
     payload = {**_common.provenance(args), "n_targets": n, "sigma0": task.sigma0,
-               "max_generations": 200, "results": results}
+               "max_generations": args.max_generations, "results": results}
     out = _common.write_json(args.out, payload)
     print(_common.table(rows, ["variant", "opening", "targets", "median rollouts",
                                "mean rollouts", "capped"], args.markdown))

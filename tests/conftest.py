@@ -28,9 +28,10 @@ SLOW_FILES = {
     "test_distributed.py", "test_fallback.py", "test_files.py", "test_io.py",
     "test_learner.py", "test_reaching.py", "test_readme.py", "test_reliability.py",
     "test_run_stops.py", "test_sharding.py", "test_show.py", "test_stages.py",
-    "test_studies.py", "test_subspace.py",
+    "test_studies.py", "test_subspace.py", "test_compiled_once.py",
 }
 SLOW = {
+    "test_benchmark_scripts.py": ("test_script_runs_and_writes_its_json",),
     "test_contextual.py": (
         "test_bad_inputs_raise_naming_the_argument",
         "test_ill_conditioned_covariance_keeps_sigma_finite",
@@ -54,6 +55,10 @@ SLOW = {
     "test_skills.py": (
         "test_manifold_stage_finds_the_task_a_biased_skill_solves",
         "test_tiled_skill_equals_one_sub_skill_per_cell",
+    ),
+    "test_stop_signals.py": (
+        "test_a_second_signal_stops_a_run_that_waits_on_a_chunk",
+        "test_sigint_to_the_main_job_says_at_once_and_a_second_stops_it",
     ),
 }
 

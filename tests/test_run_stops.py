@@ -60,7 +60,8 @@ def test_sigint_then_a_full_disk_lose_nothing_and_resume_completes(tmp_path, uni
     proc.send_signal(signal.SIGINT)  # a later chunk is in flight
     status, _, err = finish(proc)
     assert status == 130, err[-3000:]
-    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert err.count("\n") == 2 and "Traceback" not in err, err  # the stop's notice, its line
+    assert err.startswith("jaxps: stopping after ") and "; Ctrl-C again stops now (" in err
     done = io.read_checkpoint_header(out / "checkpoint.npz")["tasks_done"]
     assert f"interrupted after task {done} of 6" in err and 2 <= done < 6, err
     assert f"continue with: jaxps run tiny --out {out} --resume" in err

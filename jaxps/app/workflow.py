@@ -8,6 +8,7 @@ the experiment's own figures) are written.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import dataclasses
 import fcntl
@@ -16,6 +17,7 @@ import json
 import math
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -486,22 +488,47 @@ def _writing(path, kept: _Kept):
 
 class _StopSignals:
     """Within ``with`` (main thread): SIGINT and SIGTERM ask the run to stop after the
-    chunk in flight, its checkpoint written; a second one raises KeyboardInterrupt."""
+    chunk in flight, its checkpoint written. The first one says so at once on stderr, with
+    the time that chunk has left as the last chunk took (chunks are timed between
+    ``check`` calls; the first one's time holds the compile). A second one raises
+    KeyboardInterrupt; where the main thread cannot take it within ``GRACE_S`` (it waits
+    on a chunk or runs a host callback of one), the process ends there, with status 130
+    and the last checkpoint kept.
+    A process so stopped ends at exit without waiting for an XLA compile in flight.
+
+    Args:
+        clock: seconds, for the chunks' times (default ``time.perf_counter``).
+    """
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
+    GRACE_S = 3.0
 
-    def __init__(self):
-        self.requested, self._previous = False, {}
+    def __init__(self, clock: Callable[[], float] = time.perf_counter):
+        self.requested, self._previous, self._clock = False, {}, clock
+        self._inside, self._wakeup, self._kept, self._signals = False, None, None, 0
+        self._chunks, self._last, self._chunk_s = 0, clock(), None
 
     def _handle(self, signum, frame) -> None:
-        if self.requested:
-            raise KeyboardInterrupt
+        if self.requested and not self._in_callback(frame):
+            raise KeyboardInterrupt  # (in a host callback it would fail the chunk instead)
         self.requested = True
 
+    @staticmethod
+    def _in_callback(frame) -> bool:
+        """Whether ``frame`` runs in a host callback of a compiled chunk."""
+        files = {sys.modules[f.__module__].__file__ for f in (jax.pure_callback,
+                                                              jax.debug.callback)}
+        while frame is not None and frame.f_code.co_filename not in files:
+            frame = frame.f_back
+        return frame is not None
+
     def check(self, kept: _Kept, collective: bool = True) -> None:
-        """Raise ``kept.interrupted()`` if a stop was asked for. Several processes, with
-        ``collective`` (every process calls it after the same chunks): as process 0 says,
-        so that all stop after the same chunk."""
+        """After a chunk: raise ``kept.interrupted()`` if a stop was asked for. Several
+        processes, with ``collective`` (every process calls it after the same chunks): as
+        process 0 says, so that all stop after the same chunk."""
+        now = self._clock()
+        self._chunks, self._last, self._chunk_s = self._chunks + 1, now, now - self._last
+        self._kept = kept
         requested = self.requested
         if collective and jax.process_count() > 1:
             from jax.experimental import multihost_utils
@@ -510,15 +537,84 @@ class _StopSignals:
         if requested:
             raise kept.interrupted()
 
+    def notice(self, signum: int) -> str:
+        """The line a first stop signal prints: when the run stops, how to stop it now."""
+        again = "Ctrl-C again" if signum == signal.SIGINT else "a second SIGTERM"
+        if not self._chunks:
+            when = "after the first chunk (compiling or running it: its time is not known yet)"
+        else:
+            left = max(1, round(self._chunk_s - (self._clock() - self._last)))
+            when = f"after this chunk (about {left} s{' or less' * (self._chunks == 1)})"
+        kept = "no chunk has finished yet" if self._kept is None else self._kept.describe()[0]
+        return f"jaxps: stopping {when}; {again} stops now ({kept})"
+
+    def _watch(self, fd: int) -> None:
+        """Read the signals off ``fd`` (the wakeup fd: written at once, whatever the main
+        thread does): the first one's notice; after a second one, ``_stop_now`` in
+        ``GRACE_S``."""
+        try:
+            while data := os.read(fd, 64):
+                for signum in (s for s in data if s in self.SIGNALS):
+                    self._signals += 1
+                    if self._signals == 1:
+                        self._say(self.notice(signum))
+                    elif self._signals == 2:
+                        timer = threading.Timer(self.GRACE_S, self._stop_now)
+                        timer.daemon = True
+                        timer.start()
+        finally:
+            os.close(fd)
+
+    def _stop_now(self) -> None:
+        """End the process if the run is still inside ``with`` (status 130)."""
+        if not self._inside:
+            return
+        if self._kept is None:
+            line = "jaxps: interrupted at once, before a chunk finished; nothing new kept"
+        else:
+            err = self._kept.interrupted()
+            line = f"jaxps: {err}, at once" + "; continue with --resume" * err.resumable
+        with contextlib.suppress(OSError, ValueError):
+            sys.stdout.flush()
+        self._say(line)
+        os._exit(130)
+
+    @staticmethod
+    def _exit_now() -> None:
+        """At exit, after a second signal: end (status 130), not waiting for XLA."""
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(OSError, ValueError):
+                stream.flush()
+        os._exit(130)
+
+    @staticmethod
+    def _say(line: str) -> None:
+        with contextlib.suppress(OSError, ValueError):
+            print(line, file=sys.stderr, flush=True)
+
     def __enter__(self) -> _StopSignals:
         if threading.current_thread() is threading.main_thread():
             for sig in self.SIGNALS:
                 self._previous[sig] = signal.signal(sig, self._handle)
+            read, write = os.pipe()
+            os.set_blocking(write, False)
+            self._wakeup = write, signal.set_wakeup_fd(write, warn_on_full_buffer=False)
+            threading.Thread(target=self._watch, args=(read,), daemon=True,
+                             name="jaxps-stop-signals").start()
+        self._inside, self._last = True, self._clock()
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, exc_type, *exc) -> None:
+        self._inside = False
+        if exc_type is not None and self._signals >= 2:
+            atexit.register(self._exit_now)
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
+        if self._wakeup is not None:
+            write, previous = self._wakeup
+            signal.set_wakeup_fd(previous)
+            os.close(write)  # the watcher reads the end and closes its side
+            self._wakeup = None
 
 
 class OutputFolder:
