@@ -10,7 +10,9 @@ import json
 import subprocess
 from pathlib import Path
 
+import _tiny_cli  # noqa: F401  (registers the experiment "tiny", a 4-link arm)
 import jax
+import numpy as np
 import pytest
 from _benchmarks import BENCHMARKS, load_benchmark
 
@@ -34,6 +36,7 @@ SETTINGS = {
     "planar_arm_regularization": ["--seeds", "1", "--generations", "10"],
     "rollout_counts": ["--task", "planar-arm", "--seeds", "1", "--tasks", "4"],
     "scaling": ["--tasks", "2", "--sizes", "2", "--learners", "2", "--device-counts", "1"],
+    "transfer_baseline": ["--experiment", "tiny", "--seeds", "2"],
     "sine_tube": ["--seeds", "1"],
     "sine_tube_settings": ["--seeds", "1", "--tau-highs", "1", "--scales", "30"],
     "throughput": ["--batches", "8", "--repeats", "1"],
@@ -66,6 +69,15 @@ def check_default_skill(r, out):
     assert (row["family"], row["skill"]) == ("linear", "elm") and len(row["held_out_per_seed"]) == 2
     assert 0 <= row["held_out"] <= 1 and 0 <= row["last_third_no_search"] <= 1
     assert row["final_form_per_seed"] == [-1, -1]  # the ELM has one form
+
+
+def check_transfer_baseline(r, out):
+    assert r["experiment"] == "tiny" and r["n_seeds"] == 2 and r["n_train_tasks"] == 6
+    per_seed = r["per_seed"]
+    assert all(len(v) == 2 for v in per_seed.values())
+    assert min(per_seed["nearest"]) >= 6  # a PS check a task, at least
+    ratio, _ = r["reference_over_nearest"]
+    assert ratio == float(np.median(per_seed["reference"]) / np.median(per_seed["nearest"]))
 
 
 def check_contextual_synthetic(r, out):
