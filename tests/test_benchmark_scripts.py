@@ -10,11 +10,18 @@ import json
 import subprocess
 from pathlib import Path
 
-import _tiny_cli  # noqa: F401  (registers the experiment "tiny", a 4-link arm)
+import _tiny_cli  # noqa: F401  (registers the task "slow-arm" and the experiment "tiny")
 import jax
 import numpy as np
 import pytest
 from _benchmarks import BENCHMARKS, load_benchmark
+
+from jaxps.app.presets import EXPERIMENTS, register
+
+# the tiny experiment, registered only while a script that runs it does (the tests of the
+# presets iterate over the registered experiments)
+TINY = EXPERIMENTS.pop("tiny")
+NEEDS_TINY = {"transfer_baseline"}
 
 SCRIPTS = sorted(p.stem for p in BENCHMARKS.glob("*.py") if not p.stem.startswith("_"))
 
@@ -204,10 +211,19 @@ def unoptimized(monkeypatch):
     jax.clear_caches()
 
 
+@pytest.fixture
+def tiny_experiment():
+    register(TINY, replace=True)
+    yield TINY
+    EXPERIMENTS.pop(TINY.name, None)
+
+
 @pytest.mark.parametrize("script", [s for s in SCRIPTS if s not in COVERED])
 def test_script_runs_and_writes_its_json(script, tmp_path, request):
     if script in UNOPTIMIZED:
         request.getfixturevalue("unoptimized")
+    if script in NEEDS_TINY:
+        request.getfixturevalue("tiny_experiment")
     module = load_benchmark(script)
     out = tmp_path / f"{script}.json"
     module.main(["--quick", "--out", str(out), *SETTINGS.get(script, [])])
