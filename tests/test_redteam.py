@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _redteam import case, raises
 from _tiny import LEARNER, PARAMS, TASK
 
 from jaxps import (
@@ -49,11 +50,6 @@ BOOL_SWITCHES = ["no", "yes", "", "False", 1, 0, 1.0, None, np.True_]
 UNDER_OR_OVERFLOW = [1e-300, 1e-39, 1e-45, 5e-324, 3.5e38, 1e300]
 WIDE = [((-3e38,), (3e38,)), ((-1.8e38,), (1.8e38,)), ((1.0,), (1.0 + 1e-9,)),
         ((0.0,), (1e-46,)), ((-3.4e38,), (0.1e38,))]
-
-
-def case(label, exc, names, call):
-    """One red-team case: ``call()`` raises exactly ``exc`` naming every one of ``names``."""
-    return pytest.param(call, exc, (names,) if isinstance(names, str) else names, id=label)
 
 
 def x64(call):
@@ -334,11 +330,7 @@ USER += [
 
 @pytest.mark.parametrize("call,exc,names", NUMBERS + SWITCHES + REGISTRY + USER)
 def test_refused_with_a_message_naming_the_argument(call, exc, names):
-    with pytest.raises(Exception) as info:
-        call()
-    assert type(info.value) is exc, (type(info.value), str(info.value))
-    for name in names:
-        assert name in str(info.value), (name, str(info.value))
+    raises(call, exc, names)
 
 
 def test_what_is_refused_above_is_accepted_where_it_is_right():

@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
+from _redteam import case, raises
 from _tiny import CONFIG, LEARNER, PARAMS, SEARCH, SKILL, TASK
 
 from jaxps import (
@@ -40,20 +41,6 @@ STATE = LEARNER.init(jax.random.key(0), PARAMS)
 STATES = jax.tree.map(lambda x: jnp.stack([x, x, x]), STATE)  # 3 learners, as vmap makes
 TAU = jnp.array([0.5, 0.2])
 ARM = dict(n_links=4, tolerance=0.03, target_low=(0.4, 0.1), target_high=(0.6, 0.3))
-
-
-def case(label, exc, names, call):
-    """One red-team case: ``call()`` raises exactly ``exc`` naming every one of ``names``."""
-    return pytest.param(call, exc, (names,) if isinstance(names, str) else names, id=label)
-
-
-def raises(call, exc, names):
-    with pytest.raises(Exception) as info:
-        call()
-    assert type(info.value) is exc, (type(info.value), str(info.value))
-    for name in names:
-        assert name in str(info.value), (name, str(info.value))
-    return str(info.value)
 
 
 def learner_with(**kw):
