@@ -194,3 +194,38 @@ def test_run_active_rejects_bad_input(key):
     state = LEARNER.init(key, PARAMS)
     with pytest.raises(ValueError, match=r"shape \(n, K, 2\)"):
         jaxps.run_active_tasks(LEARNER, state, jnp.zeros((3, 2)), jnp.zeros((4, 2)), PARAMS)
+
+
+def test_a_config_that_chooses_is_run_active_and_batches_as_the_learner():
+    """``LearnerConfig(n_candidates=K, score=...)``: ``run`` is ``run_active`` with that K
+    and score, bit for bit; its sampled tasks are the K candidates; ``run_batch`` over
+    ``make_batch`` equals the vmapped ``run``; a choosing preset has one α."""
+    from jaxps import LearnerConfig, make_batch, run_active, run_batch, sample_tasks
+    from jaxps.app.presets import Experiment, register
+
+    config = LearnerConfig(n_train_tasks=4, n_eval_tasks=3, n_candidates=3,
+                           score="variance_reduction")
+    choosing = make_learner(TASK, LEARNER.skill, LEARNER.search, config=config)
+    plain = make_learner(TASK, LEARNER.skill, LEARNER.search,
+                         config=config._replace(n_candidates=1))
+    key = jax.random.key(3)
+    _, got = jax.jit(choosing.run)(key, PARAMS)
+    _, want = jax.jit(lambda k: run_active(plain, k, PARAMS, 3,
+                                           score="variance_reduction"))(key)
+    np.testing.assert_array_equal(got.tau, want.tau)
+    np.testing.assert_array_equal(got.rollouts, want.rollouts)
+    assert sample_tasks(choosing, key)[0].shape == (4, 3, TASK.task_dim)
+    batch = make_batch(choosing, 0, 2, PARAMS)
+    _, hist, _ = run_batch(choosing, batch, 2, progress=None)
+    _, vmapped = jax.jit(jax.vmap(choosing.run_tasks))(
+        jax.vmap(choosing.init)(batch.keys, batch.params), batch.taus, batch.eval_taus,
+        batch.params)
+    np.testing.assert_array_equal(hist.tau, vmapped.tau)
+    assert np.all(np.isin(hist.tau[0], np.asarray(batch.taus[0]).reshape(-1, 2)))
+    with pytest.raises(ValueError, match="score must be one of"):
+        make_learner(TASK, config=config._replace(score="nope"))
+    exp = Experiment(name="choosing", description="", task={"name": "planar-arm"},
+                     config=config, seeds=2, quick={"n_train_tasks": 2, "seeds": 1},
+                     chunk_size=2, alphas=(0.0, 1e-3))
+    with pytest.raises(ValueError, match="give one α"):
+        register(exp)
