@@ -31,6 +31,7 @@ SLOW_FILES = {
     "test_studies.py", "test_subspace.py", "test_compiled_once.py",
 }
 SLOW = {
+    "test_active.py": ("test_a_config_that_chooses_is_run_active_and_batches_as_the_learner",),
     "test_benchmark_scripts.py": ("test_script_runs_and_writes_its_json",),
     "test_contextual.py": (
         "test_bad_inputs_raise_naming_the_argument",
