@@ -32,6 +32,15 @@ SLOW_FILES = {
 }
 SLOW = {
     "test_active.py": ("test_a_config_that_chooses_is_run_active_and_batches_as_the_learner",),
+    "test_reference.py": (
+        "test_the_reference_searches_on_the_task_reward_alone_whatever_the_alpha",
+        "test_the_chunked_reference_equals_the_reference_in_one_call",
+    ),
+    "test_select.py": (
+        "test_errors_and_form_follow_the_rule",
+        "test_an_exact_polynomial_map_is_predicted_by_that_polynomial",
+        "test_the_default_learner_selects_and_records_its_form",
+    ),
     "test_benchmark_scripts.py": ("test_script_runs_and_writes_its_json",),
     "test_contextual.py": (
         "test_bad_inputs_raise_naming_the_argument",
