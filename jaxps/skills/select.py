@@ -11,8 +11,9 @@ online estimate of generalization error that needs no held-out pairs):
     e_b ← λ_e e_b + (1 − λ_e) · mean_f (PS_b(τ_i) − y_i)²_f,    PS(τ) = PS_{b*}(τ),
     b* = argmin_b e_b   (the first of equals: an empty skill predicts with the first base),
 
-y_i = θ*_i − θ_home the pair's offset, λ_e = ``error_decay`` (recent pairs count more, so
-a flexible fit takes over once it has the data to). ``uncertainty`` and ``complexity``
+y_i = θ*_i − θ_home the pair's offset (F,), e_b the first pair's error at the first
+update, λ_e = ``error_decay`` (recent pairs count more, so a flexible fit takes over once
+it has the data to). ``uncertainty`` and ``complexity``
 are b*'s; ``form(state)`` is b*, recorded per task as ``TaskRecord.skill_form``. Bases that
 take the ELM's params (ridge γ, forgetting λ) share this skill's; others keep their own
 defaults.
