@@ -74,6 +74,7 @@ class SearchCarry(NamedTuple):
     history: jax.Array  # (G,) best reward after each generation
     done: jax.Array  # () bool
     solved_at: jax.Array  # () int32, generation at which r_th was first reached (-1: not yet)
+    tell_key: jax.Array  # the key of the next ``tell`` (set by ``ask``)
 
 
 class Search(NamedTuple):
@@ -90,7 +91,11 @@ class Search(NamedTuple):
 
     ``init(key, mean, params, start, start_done) -> SearchCarry`` and
     ``generation(carry, objective_fn, params, reward_threshold) -> SearchCarry`` are the
-    two halves of ``run``. ``sigma0`` is the search's own σ₀ option (None: the task's).
+    two halves of ``run``; a generation is ``ask(carry, params) -> (carry, thetas (N, F))``,
+    the caller's rollouts, then ``tell(carry, thetas, objective (N,), reward (N,), params,
+    reward_threshold) -> carry`` (the plan's loop rolls out every stage's candidates in
+    one call, ``jaxps.stages.loop``). ``sigma0`` is the search's own σ₀ option (None: the
+    task's).
     """
 
     name: str
@@ -102,6 +107,8 @@ class Search(NamedTuple):
     init: Callable[..., SearchCarry]
     generation: Callable[..., SearchCarry]
     run: Callable[..., SearchResult]
+    ask: Callable[..., tuple[SearchCarry, jax.Array]]
+    tell: Callable[..., SearchCarry]
 
 
 def search_params(search: Search, task=None, sigma0=None) -> SearchParams:
@@ -157,18 +164,24 @@ def _init_carry(optimizer: Optimizer, max_generations: int, key, mean, params, s
     start_obj, start_rew = (_finite_or_worst(jnp.asarray(v, dtype)) for v in start)
     history = jnp.full((max_generations,), start_rew)
     return SearchCarry(jnp.int32(0), opt_state, key, mean, start_obj, start_rew, history,
-                       jnp.asarray(start_done), jnp.int32(-1))
+                       jnp.asarray(start_done), jnp.int32(-1), k_init)
 
 
-def _generation(optimizer: Optimizer, polish: int, solved_first: bool, carry: SearchCarry,
-                objective_fn, params, reward_threshold) -> SearchCarry:
-    """One generation: ask Nλ candidates, score them in one call, tell the optimizer, keep
-    the best (``_best_candidate``), and stop ``polish`` generations after r_th."""
+def _ask(optimizer: Optimizer, carry: SearchCarry, params) -> tuple[SearchCarry, jax.Array]:
+    """The first half of a generation: (the carry with its keys advanced, Nλ candidates
+    thetas (N, F)); the key of the matching ``_tell`` is kept in ``carry.tell_key``."""
     key, k_ask, k_tell = jax.random.split(carry.key, 3)
     thetas, opt_state = optimizer.ask(k_ask, carry.opt_state, params)
-    objective, reward = objective_fn(thetas)
+    return carry._replace(opt_state=opt_state, key=key, tell_key=k_tell), thetas
+
+
+def _tell(optimizer: Optimizer, polish: int, solved_first: bool, carry: SearchCarry, thetas,
+          objective, reward, params, reward_threshold) -> SearchCarry:
+    """The second half: tell the optimizer the candidates' (objective (N,), task reward
+    (N,)), keep the best (``_best_candidate``), and stop ``polish`` generations after
+    r_th."""
     objective, reward = _finite_or_worst(objective), _finite_or_worst(reward)
-    opt_state = optimizer.tell(k_tell, thetas, objective, opt_state, params)
+    opt_state = optimizer.tell(carry.tell_key, thetas, objective, carry.opt_state, params)
     i, ranked, better = _best_candidate(objective, reward, carry, reward_threshold,
                                         solved_first)
     best_rew = jnp.where(better, reward[i], carry.best_reward)
@@ -178,11 +191,27 @@ def _generation(optimizer: Optimizer, polish: int, solved_first: bool, carry: Se
     solved_at = jnp.where((carry.solved_at < 0) & (best_rew >= reward_threshold), g,
                           carry.solved_at)
     return carry._replace(
-        generation=g, opt_state=opt_state, key=key,
+        generation=g, opt_state=opt_state,
         best_theta=jnp.where(better, thetas[i], carry.best_theta),
         best_objective=jnp.where(better, ranked[i], carry.best_objective),
         best_reward=best_rew, history=history,
         done=(solved_at >= 0) & (g - solved_at >= polish), solved_at=solved_at)
+
+
+def _generation(optimizer: Optimizer, polish: int, solved_first: bool, carry: SearchCarry,
+                objective_fn, params, reward_threshold) -> SearchCarry:
+    """One generation: ask Nλ candidates, score them in one call, tell the optimizer."""
+    carry, thetas = _ask(optimizer, carry, params)
+    objective, reward = objective_fn(thetas)
+    return _tell(optimizer, polish, solved_first, carry, thetas, objective, reward, params,
+                 reward_threshold)
+
+
+def searching(carry: SearchCarry, max_generations: int, stop=None):
+    """() bool, the search goes on: below its cap, not done and (with ``stop``) not
+    stopped by the caller (``stop(carry)``)."""
+    on = (carry.generation < max_generations) & ~carry.done
+    return on if stop is None else on & ~stop(carry)
 
 
 def _loop(generation, max_generations: int, carry: SearchCarry, objective_fn, params,
@@ -193,8 +222,7 @@ def _loop(generation, max_generations: int, carry: SearchCarry, objective_fn, pa
     one's candidates are scored as NaN (discarded with its carry), so that a simulator
     behind a host callback does not run them (``jaxps.tasks.callback.host_map``)."""
     def going(c):
-        on = (c.generation < max_generations) & ~c.done
-        return on if stop is None else on & ~stop(c)
+        return searching(c, max_generations, stop)
 
     def body(c):
         live = going(c)  # always True without vmap
@@ -254,5 +282,13 @@ def make_search(name: str, config: dict, optimizer: Optimizer, num_dims: int, po
                       reward_threshold)
         return search_result(carry, pop_size, reward_threshold)
 
+    def ask(carry: SearchCarry, params) -> tuple[SearchCarry, jax.Array]:
+        return _ask(optimizer, carry, params)
+
+    def tell(carry: SearchCarry, thetas, objective, reward, params,
+             reward_threshold) -> SearchCarry:
+        return _tell(optimizer, polish, solved_first, carry, thetas, objective, reward,
+                     params, reward_threshold)
+
     return Search(name, dict(config), num_dims, pop_size, max_generations, sigma0, init,
-                  generation, run)
+                  generation, run, ask, tell)
