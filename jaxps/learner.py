@@ -32,8 +32,11 @@ from jaxps import search as searches
 from jaxps import skills, stages, validation
 from jaxps.elm import as_task
 from jaxps.search import Search, SearchParams, SearchResult, es_search, search_params
+from jaxps.search.base import search_result
 from jaxps.skills import Skill, select_skill
 from jaxps.stages.base import STAGE_SALT, Job, Parts, Stage, TaskContext, masked, stage_key
+from jaxps.stages.loop import Entry, run_steps
+from jaxps.stages.steps import SearchSetup, Step, rollout_step, search_step
 from jaxps.tasks.base import Task, finite_or_worst
 
 
@@ -202,15 +205,35 @@ def search_task(task: Task, search: Search, key, tau, mean, params: LearnerParam
     """Search on R_α(θ) = R(θ; τ) − α‖θ − mean‖ from ``mean``.
 
     ``start_reward`` is R(mean; τ) if the caller already paid that rollout; otherwise
-    ``mean`` is rolled out here and that rollout is counted in ``n_rollouts``.
+    ``mean`` is rolled out here (in the search's loop: one rollout call) and that rollout
+    is counted in ``n_rollouts``.
     """
-    objective_fn = stages.regularized_objective(task, tau, mean, params.alpha)
-    rolled_out_here = start_reward is None
-    if rolled_out_here:
-        start_reward = task.rollout_reward(mean[None], tau)[0][0]
-    result = search.run(key, objective_fn, mean, params.search, params.reward_threshold,
-                        (start_reward, start_reward), start_done)
-    return result._replace(n_rollouts=result.n_rollouts + jnp.int32(rolled_out_here))
+    if start_reward is not None:
+        objective_fn = stages.regularized_objective(task, tau, mean, params.alpha)
+        return search.run(key, objective_fn, mean, params.search, params.reward_threshold,
+                          (start_reward, start_reward), start_done)
+
+    def prepare(k, job, ctx, state, prev):
+        return None, mean, tau, jnp.bool_(True)
+
+    def setup(k, job, ctx, state, prev):
+        return SearchSetup(key, mean, params.search, params.reward_threshold,
+                           (prev.reward, prev.reward), jnp.asarray(start_done), mean,
+                           params.alpha, tau), None
+
+    steps = (rollout_step(prepare, lambda aux, reward, due, job, ctx: (job, jnp.int32(1))),
+             search_step(search, setup, lambda result, aux, job, ctx: (job, jnp.int32(0))))
+    reward = jax.eval_shape(task.rollout_reward, mean[None], tau)[0]
+    worst = jnp.full((), -jnp.inf, reward.dtype)
+    job = Job(mean, worst, jnp.int32(0), jnp.bool_(True), params.alpha,
+              params.search.sigma0, jnp.int32(0), jnp.bool_(False), jnp.bool_(True), tau)
+    ctx = TaskContext(Parts(task, None, search, 1), tau, mean, worst, jnp.bool_(False),
+                      worst, params.reward_threshold, params.search, None, 0)
+    ran = run_steps([Entry(step, key, None, 0, i > 0) for i, step in enumerate(steps)],
+                    job, ctx)
+    mem = ran.mems[1]
+    result = search_result(mem.carry, search.pop_size, mem.setup.threshold)
+    return result._replace(n_rollouts=result.n_rollouts + 1)
 
 
 def evaluate(task: Task, predict, state, eval_taus):
@@ -258,14 +281,54 @@ def _known(skill: Skill, state: LearnerState, tau):
     return skill.count(state.ps, tau) > 0
 
 
+def _ps_check() -> Step:
+    """Step 0 of every task's loop: θ_PS rolled out once; its task reward is the job's
+    (and ``TaskContext.r_ps``)."""
+
+    def prepare(key, job, ctx, state, prev):
+        return None, ctx.theta_ps, ctx.tau, jnp.bool_(True)
+
+    def finish(aux, reward, due, job, ctx):
+        return job._replace(reward=finite_or_worst(reward)), jnp.int32(1)
+
+    return rollout_step(prepare, finish)
+
+
+PS_CHECK = _ps_check()
+
+
 def _run_plan(plan, key, job: Job, ctx: TaskContext, states):
-    """The stages in order: (job, rollouts per stage (S,) int32)."""
-    spent = []
+    """The PS check and the stages in order: (job, rollouts per stage (S + 1,) int32, r_ps).
+
+    The stages' steps run in one loop with one rollout call (``jaxps.stages.loop``); a
+    stage with ``run`` alone (no ``steps``) runs between loops."""
+    entries, owners, spent = [Entry(PS_CHECK, key, None, 0, False)], [0], {}
+    r_ps = None
+
+    def flush(job):  # the loop of the entries so far
+        nonlocal r_ps
+        if entries:
+            job, by_entry, r_ps, _ = run_steps(entries, job, ctx if r_ps is None else
+                                               ctx._replace(r_ps=r_ps), ps_check=r_ps is None)
+            for owner in set(owners):
+                spent[owner] = by_entry[np.asarray(owners) == owner].sum()
+            entries.clear(), owners.clear()
+        return job
+
     for position, (stage, state) in enumerate(zip(plan, states, strict=True), start=1):
-        job, n = stage.run(stage_key(stage, key, position), job,
-                           ctx._replace(position=position), state)
-        spent.append(jnp.asarray(n, jnp.int32))
-    return job, jnp.stack(spent) if spent else jnp.zeros((0,), jnp.int32)
+        k = stage_key(stage, key, position)
+        if stage.steps is not None:
+            steps = stage.steps(ctx.parts)
+            entries.extend(Entry(step, k, state, position, i > 0)
+                           for i, step in enumerate(steps))
+            owners.extend([position] * len(steps))
+            spent[position] = jnp.int32(0)
+            continue
+        job = flush(job)
+        job, n = stage.run(k, job, ctx._replace(r_ps=r_ps, position=position), state)
+        spent[position] = jnp.asarray(n, jnp.int32)
+    job = flush(job)
+    return job, jnp.stack([spent[p] for p in range(len(plan) + 1)]), r_ps
 
 
 def _learn(plan, states, job: Job, ctx: TaskContext, into_ps) -> tuple:
@@ -301,10 +364,12 @@ def _predict(s: _Static, state: LearnerState, tau):
 
 
 def _begin(s: _Static, state: LearnerState, tau, params: LearnerParams):
-    """The PS check: (TaskContext, the Job that starts at θ_PS)."""
+    """(TaskContext, the Job that starts at θ_PS) before the PS check (``PS_CHECK``
+    rolls θ_PS out: until then its reward is −inf)."""
     task, skill = s.parts.task, s.parts.skill
     theta_ps = _predict(s, state, tau)
-    r_ps = finite_or_worst(task.rollout_reward(theta_ps[None], tau)[0][0])
+    reward = jax.eval_shape(task.rollout_reward, theta_ps[None], tau)[0]
+    r_ps = jnp.full((), -jnp.inf, reward.dtype)
     known = _known(skill, state, tau)
     ctx = TaskContext(s.parts, tau, theta_ps, r_ps, known, skill.uncertainty(state.ps, tau),
                       params.reward_threshold, params.search,
@@ -389,10 +454,10 @@ def _check_one_state(skill: Skill, state) -> None:
 def _step(s: _Static, state: LearnerState, tau, eval_taus, params: LearnerParams):
     key, k_task = jax.random.split(state.key)
     ctx, job = _begin(s, state, tau, params)
-    job, spent = _run_plan(s.plan, k_task, job, ctx, state.stages)
+    job, by_stage, r_ps = _run_plan(s.plan, k_task, job, ctx, state.stages)
+    ctx = ctx._replace(r_ps=r_ps)
     state, into_ps = _consolidate(s, state._replace(key=key), job, ctx, params)
     success, error = evaluate(s.parts.task, functools.partial(_predict, s), state, eval_taus)
-    by_stage = jnp.concatenate([jnp.ones((1,), jnp.int32), spent])
     return state, TaskRecord(
         tau=tau, label=job.label, rollouts=by_stage.sum(), rollouts_by_stage=by_stage,
         generations=job.generations, sigma0=job.sigma0, source=job.source, r_ps=ctx.r_ps,

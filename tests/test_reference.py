@@ -40,13 +40,14 @@ def _unregularized(learner, key, taus, params):
 
 def test_the_reference_searches_on_the_task_reward_alone_whatever_the_alpha(key):
     """The learners' α does not reach the reference: at α = 0.5 it equals a search on R
-    alone, written out here, rollout for rollout (home's start included)."""
+    alone, written out here, rollout for rollout (home's start included; θ* up to float
+    rounding: the two are different compiled programs)."""
     taus = LEARNER.task.sample_train(key, 3)
     strong = PARAMS._replace(alpha=jnp.float32(0.5))
     got = jax.jit(lambda k: scratch(LEARNER, k, taus, strong))(key)
     want = jax.jit(lambda k: _unregularized(LEARNER, k, taus, strong))(key)
     np.testing.assert_array_equal(got.n_rollouts, want.n_rollouts)
-    np.testing.assert_array_equal(got.theta, want.theta)
+    np.testing.assert_allclose(got.theta, want.theta, rtol=1e-4, atol=1e-5)
     assert np.all(np.asarray(got.n_rollouts) == np.asarray(got.n_generations) * 6 + 1)
 
 

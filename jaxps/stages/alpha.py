@@ -10,13 +10,14 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from jaxps.stages.base import Job, Stage, TaskContext
+from jaxps.stages.steps import no_rollout_step
 
 
 def alpha_once_learned() -> Stage:
     """The stage ``alpha_once_learned`` (see the module doc); put it before the searches."""
 
-    def run(key, job: Job, ctx: TaskContext, state):
+    def update(key, job: Job, ctx: TaskContext, state):
         del key, state
-        return job._replace(alpha=jnp.where(ctx.known, job.alpha, 0.0)), jnp.int32(0)
+        return job._replace(alpha=jnp.where(ctx.known, job.alpha, 0.0))
 
-    return Stage("alpha_once_learned", run)
+    return Stage("alpha_once_learned", steps=lambda parts: (no_rollout_step(update),))

@@ -31,6 +31,8 @@ import jax.numpy as jnp
 
 from jaxps.search import Search, SearchParams
 from jaxps.skills import Skill
+from jaxps.stages.loop import steps_run
+from jaxps.stages.steps import Step, rollout_step
 from jaxps.tasks.base import Task, finite_or_worst
 
 
@@ -75,13 +77,14 @@ class Job(NamedTuple):
 
 class _StageFields(NamedTuple):
     name: str
-    run: Callable[..., tuple[Job, jax.Array]]
+    run: Callable[..., tuple[Job, jax.Array]] | None = None
     options: dict = {}
     init: Callable | None = None
     learn: Callable | None = None
     check: Callable | None = None
     remembers: bool = False
     task_key: bool = False
+    steps: Callable | None = None
 
 
 class Stage(_StageFields):
@@ -91,7 +94,12 @@ class Stage(_StageFields):
         name: the stage's name, a non-empty string (``jaxps.stages.make(name, **options)``
             rebuilds it).
         run: (key, job, ctx, state) -> (job, rollouts () integer): the stage on one task
-            (``make_learner`` traces it once on abstract values and checks what it returns).
+            (``make_learner`` traces it once on abstract values and checks what it returns);
+            made from ``steps`` where only those are given.
+        steps: optional (parts) -> tuple of ``jaxps.stages.steps.Step``: the stage's
+            rollouts as ask-tell steps, which the plan's loop rolls out together with
+            every other stage's in one call (``jaxps.stages.loop``). A stage with ``run``
+            alone runs between the loops, with rollout calls of its own.
         options: JSON-able settings of the factory, by name (they rebuild it).
         init: optional (key, parts) -> state kept across tasks (None: stateless).
         learn: optional (state, job, ctx, into_ps () bool) -> state, after the task
@@ -106,7 +114,10 @@ class Stage(_StageFields):
     __slots__ = ()
 
     def __new__(cls, *args, **kwargs):
-        return check_stage(super().__new__(cls, *args, **kwargs))
+        stage = super().__new__(cls, *args, **kwargs)
+        if stage.run is None and callable(stage.steps):
+            stage = stage._replace(run=steps_run(stage.steps))
+        return check_stage(stage)
 
 
 def check_stage(stage: Stage) -> Stage:
@@ -123,7 +134,7 @@ def check_stage(stage: Stage) -> Stage:
     if not callable(stage.run):
         raise TypeError(f"{where}: run must be callable (key, job, ctx, state) -> (job, "
                         f"rollouts), got {type(stage.run).__name__}")
-    for field in ("init", "learn", "check"):
+    for field in ("init", "learn", "check", "steps"):
         value = getattr(stage, field)
         if value is not None and not callable(value):
             raise TypeError(f"{where}: {field} must be callable or None, got "
@@ -177,12 +188,35 @@ def job_objective(job: Job, ctx: TaskContext):
 def try_start(job: Job, ctx: TaskContext, theta, due, from_home: bool):
     """Roll out a start candidate θ (F,) where ``due`` (() bool); it becomes the job's
     start (``source``: this stage) where its task reward is higher. Returns (job,
-    rollouts () int32)."""
-    reward = finite_or_worst(rollout_where(ctx.parts.task, due, theta, ctx.tau))
+    rollouts () int32). (A stage's own rollout call: ``start_step`` is the same as a step
+    of the plan's loop.)"""
+    reward = rollout_where(ctx.parts.task, due, theta, ctx.tau)
+    return better_start(job, ctx, theta, reward, due, from_home)
+
+
+def better_start(job: Job, ctx: TaskContext, theta, reward, due, from_home: bool):
+    """(job, rollouts () int32): θ (F,) of task reward ``reward`` (NaN: not rolled out)
+    becomes the job's start where ``due`` and it is higher than the job's."""
+    reward = finite_or_worst(reward)
     better = due & (reward > job.reward)
     new = job._replace(theta=theta.astype(job.theta.dtype), reward=reward,
                        source=jnp.int32(ctx.position), from_home=jnp.bool_(from_home))
     return masked(better, new, job), jnp.int32(due)
+
+
+def start_step(candidate: Callable, from_home: bool) -> Step:
+    """A start candidate as a step: ``candidate(job, ctx, state) -> (θ (F,), due () bool)``
+    is rolled out where due (1 rollout) and becomes the job's start where its task reward
+    is higher (``better_start``)."""
+
+    def prepare(key, job, ctx, state, prev):
+        theta, due = candidate(job, ctx, state)
+        return theta, theta, ctx.tau, due
+
+    def finish(theta, reward, due, job, ctx):
+        return better_start(job, ctx, theta, reward, due, from_home)
+
+    return rollout_step(prepare, finish)
 
 
 def rollout_where(task: Task, due, theta, tau):

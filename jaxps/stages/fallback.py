@@ -20,18 +20,10 @@ import jax
 import jax.numpy as jnp
 
 from jaxps import validation
-from jaxps.search import SearchResult, run_search
-from jaxps.stages.base import (
-    Job,
-    Parts,
-    Stage,
-    TaskContext,
-    masked,
-    regularized_objective,
-    rollout_where,
-    unsolved,
-)
-from jaxps.stages.subspace import check_subspace, search_subspace
+from jaxps.search import Search, SearchResult
+from jaxps.stages.base import Job, Parts, Stage, TaskContext, masked, unsolved
+from jaxps.stages.steps import SearchSetup, Step, rollout_step, search_step
+from jaxps.stages.subspace import check_subspace, lift_into, subspace_step
 from jaxps.tasks.base import finite_or_worst
 
 
@@ -43,31 +35,59 @@ def take_better(job: Job, result: SearchResult, due):
     return job._replace(generations=job.generations + jnp.where(due, result.n_generations, 0))
 
 
-def search_from_home(parts: Parts, key, ctx: TaskContext, due, search, budget=None,
-                     subspace_generations=None):
-    """A search from home on R alone with the search's σ₀, where ``due`` (() bool).
+def from_home_steps(parts: Parts, search: Search, due, budget, subspace_generations,
+                    finish) -> tuple[Step, ...]:
+    """A search from home on R alone with the search's σ₀, where ``due(job, ctx)``:
+    home's rollout, a subspace search first (``subspace_generations``; None: none), then
+    the full-space ``search`` for ``budget(job, ctx)`` generations at most (None: its
+    cap), from home or the subspace's best.
 
-    Args:
-        search: the full-space Search; budget: () its generations at most (None: its cap).
-        subspace_generations: a subspace search first (None: full space only).
-
-    Returns:
-        (SearchResult of the full-space search (its start: home, or the subspace's best),
-        rollouts () int32: home's, the subspace's and the full space's).
+    ``finish(result, due, job, ctx) -> job`` takes the full-space search's SearchResult;
+    the steps' rollouts are home's, the subspace's and the full space's.
     """
-    task, threshold = parts.task, ctx.threshold
-    objective_fn = regularized_objective(task, ctx.tau, task.theta_home, 0.0)
-    r_home = finite_or_worst(rollout_where(task, due, task.theta_home, ctx.tau))
-    start, n_stage = (task.theta_home, r_home, r_home), jnp.int32(0)
-    k_stage, k_full = jax.random.split(key)
+    home = parts.task.theta_home
+
+    def home_prepare(key, job, ctx, state, prev):
+        return None, home, ctx.tau, due(job, ctx)
+
+    steps = [rollout_step(home_prepare, lambda aux, reward, on, job, ctx: (job, jnp.int32(on)))]
+
+    def from_rollout(mem, ctx):  # (start (θ, objective, reward), due) after home's rollout
+        r_home = finite_or_worst(mem.reward)
+        return (home, r_home, r_home), mem.due
+
+    start_of = from_rollout
     if subspace_generations is not None:
-        start, n_stage = search_subspace(parts, subspace_generations, k_stage, objective_fn,
-                                         start, ctx.search_params.sigma0, threshold, ~due)
-    skip = ~due | (start[2] >= threshold)
-    stop = None if budget is None else (lambda c: c.generation >= budget)
-    result = run_search(search, k_full, objective_fn, start[0], ctx.search_params, threshold,
-                        start[1:], skip, stop)
-    return result, jnp.int32(due) + n_stage + result.n_rollouts
+        def sub_setup(key, job, ctx, state, prev):
+            (theta, obj, reward), on = from_rollout(prev, ctx)
+            mean = jnp.zeros(len(parts.task.subspace))
+            return SearchSetup(jax.random.split(key)[0], mean, ctx.search_params,
+                               ctx.threshold, (obj, reward), ~on, home, jnp.float32(0.0),
+                               ctx.tau), (theta, on)
+
+        sub = subspace_step(parts, subspace_generations, sub_setup,
+                            lambda result, theta, on, job, ctx: (job, result.n_rollouts))
+        steps.append(sub)
+        lift = lift_into(jnp.asarray(parts.task.subspace))
+
+        def start_of(mem, ctx):  # noqa: F811 (after the subspace search: its best)
+            best = mem.carry
+            return (lift(best.best_theta[None], mem.aux, ctx)[0], best.best_objective,
+                    best.best_reward), mem.aux[1]
+
+    def full_setup(key, job, ctx, state, prev):
+        (theta, obj, reward), on = start_of(prev, ctx)
+        skip = ~on | (reward >= ctx.threshold)
+        cap = None if budget is None else budget(job, ctx)
+        return SearchSetup(jax.random.split(key)[1], theta, ctx.search_params, ctx.threshold,
+                           (obj, reward), skip, home, jnp.float32(0.0), ctx.tau), (on, cap)
+
+    def full_finish(result, aux, job, ctx):
+        return finish(result, aux[0], job, ctx), result.n_rollouts
+
+    stop = None if budget is None else (lambda carry, aux, ctx: carry.generation >= aux[1])
+    steps.append(search_step(search, full_setup, full_finish, stop=stop))
+    return tuple(steps)
 
 
 def fallback_from_home(subspace_generations: int | None = None) -> Stage:
@@ -85,14 +105,18 @@ def fallback_from_home(subspace_generations: int | None = None) -> Stage:
         if subspace_generations is not None:
             check_subspace(parts.task)
 
-    def run(key, job: Job, ctx: TaskContext, state):
-        del state
-        due = job.gave_up & unsolved(job, ctx)
-        budget = ctx.parts.search.max_generations - job.generations
-        result, n = search_from_home(ctx.parts, key, ctx, due, ctx.parts.search, budget,
-                                     subspace_generations)
-        job = take_better(job, result, due)
-        return job._replace(gave_up=jnp.bool_(False), ps_learns=job.ps_learns & ~due), n
+    def due(job: Job, ctx: TaskContext):
+        return job.gave_up & unsolved(job, ctx)
 
-    return Stage("fallback", run, options={"subspace_generations": subspace_generations},
-                 check=check)
+    def budget(job: Job, ctx: TaskContext):
+        return ctx.parts.search.max_generations - job.generations
+
+    def finish(result, on, job: Job, ctx: TaskContext):
+        job = take_better(job, result, on)
+        return job._replace(gave_up=jnp.bool_(False), ps_learns=job.ps_learns & ~on)
+
+    def steps(parts: Parts):
+        return from_home_steps(parts, parts.search, due, budget, subspace_generations, finish)
+
+    return Stage("fallback", options={"subspace_generations": subspace_generations},
+                 check=check, steps=steps)

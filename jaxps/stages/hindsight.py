@@ -13,7 +13,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxps.stages.base import Job, Parts, Stage, TaskContext, rollout_where, unsolved
+from jaxps.stages.base import Job, Parts, Stage, TaskContext, unsolved
+from jaxps.stages.steps import rollout_step
 
 
 def check_outcome(parts: Parts) -> None:
@@ -36,12 +37,15 @@ def hindsight_label() -> Stage:
     """The stage ``hindsight`` (see the module doc): it sets ``Job.label``; 1 rollout
     where the task is solved."""
 
-    def run(key, job: Job, ctx: TaskContext, state):
-        del key, state
+    def prepare(key, job: Job, ctx: TaskContext, state, prev):
         task, solved = ctx.parts.task, ~unsolved(job, ctx)  # (a label matters where solved)
         theta = jnp.where(solved, job.theta, jnp.nan)
         achieved = jnp.asarray(task.outcome(theta)).astype(ctx.tau.dtype)
-        confirmed = rollout_where(task, solved, job.theta, achieved) >= job.reward
+        return achieved, job.theta, achieved, solved
+
+    def finish(achieved, reward, solved, job: Job, ctx: TaskContext):
+        confirmed = reward >= job.reward  # R(θ*; τ′) (NaN where not solved: τ)
         return job._replace(label=jnp.where(confirmed, achieved, ctx.tau)), jnp.int32(solved)
 
-    return Stage("hindsight", run, check=check_outcome)
+    return Stage("hindsight", check=check_outcome,
+                 steps=lambda parts: (rollout_step(prepare, finish),))

@@ -7,15 +7,13 @@ where its task reward is higher, and a home that reaches r_th is the task's solu
 
 from __future__ import annotations
 
-from jaxps.stages.base import Job, Stage, TaskContext, try_start, unsolved
+from jaxps.stages.base import Job, Stage, TaskContext, start_step, unsolved
 
 
 def home_start() -> Stage:
     """The stage ``home``: roll out θ_home where PS fails (see the module doc)."""
 
-    def run(key, job: Job, ctx: TaskContext, state):
-        del key, state
-        due = unsolved(job, ctx) & ctx.known
-        return try_start(job, ctx, ctx.parts.task.theta_home, due, from_home=True)
+    def candidate(job: Job, ctx: TaskContext, state):
+        return ctx.parts.task.theta_home, unsolved(job, ctx) & ctx.known
 
-    return Stage("home", run)
+    return Stage("home", steps=lambda parts: (start_step(candidate, from_home=True),))

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 from jaxps import validation
 from jaxps.search import es_search, search_params
 from jaxps.stages.base import Job, Stage, TaskContext, masked, solved_first, unsolved
+from jaxps.stages.steps import SearchSetup, search_step
 
 
 def manifold_search(generations: int = 5, sigma: float = 0.1,
@@ -37,29 +38,35 @@ def manifold_search(generations: int = 5, sigma: float = 0.1,
         pop_size = validation.positive_int("manifold pop_size", pop_size, minimum=2,
                                            maximum=100_000)
 
-    def run(key, job: Job, ctx: TaskContext, state):
-        del state
-        task = ctx.parts.task
-        search = es_search(task.task_dim, "cma_es", pop_size=pop_size,
-                           max_generations=generations, sigma0=sigma,
-                           solved_first=solved_first(ctx.parts.search))
-        low, high = jnp.asarray(task.task_low), jnp.asarray(task.task_high)
+    def search_of(parts):
+        return es_search(parts.task.task_dim, "cma_es", pop_size=pop_size,
+                         max_generations=generations, sigma0=sigma,
+                         solved_first=solved_first(parts.search))
 
-        def policy(u):
-            return ctx.predict(low + jnp.clip(u, 0.0, 1.0) * (high - low))
+    def box(ctx: TaskContext):
+        return jnp.asarray(ctx.parts.task.task_low), jnp.asarray(ctx.parts.task.task_high)
 
-        def objective_fn(us):
-            thetas = jax.vmap(policy)(us)
-            reward, _ = task.rollout_reward(thetas, ctx.tau)
-            return reward - job.alpha * jnp.linalg.norm(thetas - ctx.theta_ps, axis=-1), reward
+    def policy(u, ctx: TaskContext):
+        low, high = box(ctx)
+        return ctx.predict(low + jnp.clip(u, 0.0, 1.0) * (high - low))
 
+    def setup(key, job: Job, ctx: TaskContext, state, prev):
+        low, high = box(ctx)
         due = unsolved(job, ctx) & ctx.known
-        result = search.run(key, objective_fn, (ctx.tau - low) / (high - low),
-                            search_params(search), ctx.threshold, (ctx.r_ps, ctx.r_ps), ~due)
+        search = search_of(ctx.parts)
+        return SearchSetup(key, (ctx.tau - low) / (high - low), search_params(search),
+                           ctx.threshold, (ctx.r_ps, ctx.r_ps), ~due, ctx.theta_ps,
+                           job.alpha, ctx.tau), due
+
+    def finish(result, due, job: Job, ctx: TaskContext):
         better = due & (result.reward > job.reward)
-        new = job._replace(theta=policy(result.theta), reward=result.reward,
+        new = job._replace(theta=policy(result.theta, ctx), reward=result.reward,
                            source=jnp.int32(ctx.position), from_home=jnp.bool_(False))
         return masked(better, new, job), result.n_rollouts
 
-    return Stage("manifold", run,
+    def steps(parts):
+        return (search_step(search_of(parts), setup, finish,
+                            lift=lambda us, due, ctx: jax.vmap(lambda u: policy(u, ctx))(us)),)
+
+    return Stage("manifold", steps=steps,
                  options={"generations": generations, "sigma": sigma, "pop_size": pop_size})

@@ -21,8 +21,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from jaxps import validation
-from jaxps.search import run_search
-from jaxps.stages.base import Job, Parts, Stage, TaskContext, regularized_objective, unsolved
+from jaxps.stages.base import Job, Parts, Stage, TaskContext, unsolved
+from jaxps.stages.steps import SearchSetup, search_step
 
 
 def margin_threshold(threshold, error_fraction: float):
@@ -50,20 +50,24 @@ def label_margin(error_fraction: float = 0.5, generations: int = 5,
             raise ValueError(f"the margin stage needs a reward −error² (r_th < 0); task "
                              f"{parts.task.name!r} has r_th = {parts.task.reward_threshold}")
 
-    def run(key, job: Job, ctx: TaskContext, state):
-        del state
+    def setup(key, job: Job, ctx: TaskContext, state, prev):
         target = margin_threshold(ctx.threshold, error_fraction)
         due = ~unsolved(job, ctx) & (job.reward < target)
-        objective_fn = regularized_objective(ctx.parts.task, ctx.tau, job.theta, 0.0)
         params = ctx.search_params._replace(sigma0=sigma_fraction * job.sigma0)
-        result = run_search(ctx.parts.search, key, objective_fn, job.theta, params, target,
-                            (job.reward, job.reward), ~due,
-                            lambda c: c.generation >= generations)
+        return SearchSetup(key, job.theta, params, target, (job.reward, job.reward), ~due,
+                           job.theta, jnp.float32(0.0), ctx.tau), due
+
+    def finish(result, due, job: Job, ctx: TaskContext):
         better = due & (result.reward > job.reward)
         theta = jnp.where(better, result.theta, job.theta).astype(job.theta.dtype)
         reward = jnp.where(better, result.reward, job.reward).astype(job.reward.dtype)
         return job._replace(theta=theta, reward=reward), result.n_rollouts
 
-    return Stage("margin", run, options={"error_fraction": error_fraction,
-                                         "generations": generations,
-                                         "sigma_fraction": sigma_fraction}, check=check)
+    def steps(parts: Parts):
+        return (search_step(parts.search, setup, finish,
+                            stop=lambda carry, due, ctx: carry.generation >= generations),)
+
+    return Stage("margin", options={"error_fraction": error_fraction,
+                                    "generations": generations,
+                                    "sigma_fraction": sigma_fraction}, check=check,
+                 steps=steps)

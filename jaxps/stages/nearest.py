@@ -10,7 +10,7 @@ r_th is the task's solution).
 from __future__ import annotations
 
 from jaxps.skills import Skill, nearest_skill, tiled_skill
-from jaxps.stages.base import Job, Parts, Stage, TaskContext, masked, try_start, unsolved
+from jaxps.stages.base import Job, Parts, Stage, TaskContext, masked, start_step, unsolved
 
 
 def solved_memory(parts: Parts) -> Skill:
@@ -31,12 +31,10 @@ def nearest_start() -> Stage:
         memory = solved_memory(parts)
         return memory.init(key, memory.default_params)
 
-    def run(key, job: Job, ctx: TaskContext, state):
-        del key
+    def candidate(job: Job, ctx: TaskContext, state):
         memory, home = solved_memory(ctx.parts), ctx.parts.task.theta_home
         theta = home + memory.predict(state, ctx.tau).astype(home.dtype)
-        due = unsolved(job, ctx) & (memory.count(state, ctx.tau) > 0)
-        return try_start(job, ctx, theta, due, from_home=False)
+        return theta, unsolved(job, ctx) & (memory.count(state, ctx.tau) > 0)
 
     def learn(state, job: Job, ctx: TaskContext, into_ps):
         del into_ps
@@ -44,4 +42,5 @@ def nearest_start() -> Stage:
         new = memory.update(state, job.label, job.theta - home, memory.default_params)
         return masked(~unsolved(job, ctx), new, state)
 
-    return Stage("nearest", run, init=init, learn=learn, remembers=True)
+    return Stage("nearest", init=init, learn=learn, remembers=True,
+                 steps=lambda parts: (start_step(candidate, from_home=False),))

@@ -22,7 +22,7 @@ from jaxps import search as searches
 from jaxps import validation
 from jaxps.search import Search
 from jaxps.stages.base import Job, Parts, Stage, TaskContext, unsolved
-from jaxps.stages.fallback import search_from_home, take_better
+from jaxps.stages.fallback import from_home_steps, take_better
 
 
 def retry_search(search: Search, pop_size: int | None) -> Search:
@@ -54,12 +54,15 @@ def retry_from_home(pop_size: int | None = None) -> Stage:
                              f"{parts.search.name!r} has none")
         retry_search(parts.search, pop_size)
 
-    def run(key, job: Job, ctx: TaskContext, state):
-        del state
-        due = unsolved(job, ctx)
-        result, n = search_from_home(ctx.parts, key, ctx, due,
-                                     retry_search(ctx.parts.search, pop_size))
-        job = take_better(job, result, due)
-        return job._replace(ps_learns=job.ps_learns & ~(due & ~job.from_home)), n
+    def due(job: Job, ctx: TaskContext):
+        return unsolved(job, ctx)
 
-    return Stage("retry", run, options={"pop_size": pop_size}, check=check)
+    def finish(result, on, job: Job, ctx: TaskContext):
+        job = take_better(job, result, on)
+        return job._replace(ps_learns=job.ps_learns & ~(on & ~job.from_home))
+
+    def steps(parts: Parts):
+        return from_home_steps(parts, retry_search(parts.search, pop_size), due, None, None,
+                               finish)
+
+    return Stage("retry", options={"pop_size": pop_size}, check=check, steps=steps)

@@ -20,8 +20,9 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from jaxps import validation
-from jaxps.search import SearchCarry, run_search
+from jaxps.search import SearchCarry
 from jaxps.stages.base import Job, Parts, Stage, TaskContext, job_objective, unsolved
+from jaxps.stages.steps import SearchSetup, search_step
 
 PROGRESS = 0.5  # p of the give-up test: the last W generations closed less than p · gap
 
@@ -54,22 +55,28 @@ def policy_search(give_up_window: int | None = None) -> Stage:
                              f" (a search is tested after W + 1 generations), got "
                              f"{give_up_window}")
 
-    def run(key, job: Job, ctx: TaskContext, state):
-        del state
-        search, threshold = ctx.parts.search, ctx.threshold
-        objective_fn, start = job_objective(job, ctx)
-        may_give_up = ~job.from_home
-        stop = None if give_up_window is None else (
-            lambda c: may_give_up & closes_gap_slowly(c, give_up_window, threshold))
+    def setup(key, job: Job, ctx: TaskContext, state, prev):
+        _, start = job_objective(job, ctx)
         due = unsolved(job, ctx)
-        result = run_search(search, key, objective_fn, job.theta,
-                            ctx.search_params._replace(sigma0=job.sigma0), threshold, start,
-                            ~due, stop)
-        gave_up = (stop is not None) & due & may_give_up & ~result.solved & (
-            result.n_generations < search.max_generations)
+        params = ctx.search_params._replace(sigma0=job.sigma0)
+        may_give_up = ~job.from_home
+        return SearchSetup(key, job.theta, params, ctx.threshold, start, ~due,
+                           ctx.theta_ps, job.alpha, ctx.tau), (due, may_give_up)
+
+    def stop(carry, aux, ctx: TaskContext):
+        return aux[1] & closes_gap_slowly(carry, give_up_window, ctx.threshold)
+
+    def finish(result, aux, job: Job, ctx: TaskContext):
+        due, may_give_up = aux
+        gave_up = (give_up_window is not None) & due & may_give_up & ~result.solved & (
+            result.n_generations < ctx.parts.search.max_generations)
         job = job._replace(theta=result.theta, reward=result.reward, gave_up=gave_up,
                            generations=job.generations + result.n_generations)
         return job, result.n_rollouts
 
-    return Stage("search", run, options={"give_up_window": give_up_window}, check=check,
-                 task_key=True)
+    def steps(parts: Parts):
+        return (search_step(parts.search, setup, finish,
+                            stop=None if give_up_window is None else stop),)
+
+    return Stage("search", options={"give_up_window": give_up_window}, check=check,
+                 task_key=True, steps=steps)

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 
 from jaxps import validation
 from jaxps.stages.base import Job, Stage, TaskContext, masked
+from jaxps.stages.steps import no_rollout_step
 
 RATE = 0.3  # of the moving averages
 SCALE = 2.0  # σ₀ = SCALE · s · sqrt(u / ū)
@@ -71,14 +72,14 @@ def uncertainty_sigma0(min_fraction: float = 0.05) -> Stage:
         del key, parts
         return Corrections(jnp.float32(0.0), jnp.float32(0.0), jnp.int32(0), jnp.int32(0))
 
-    def run(key, job: Job, ctx: TaskContext, state: Corrections):
+    def update(key, job: Job, ctx: TaskContext, state: Corrections):
         del key
         sigma = sigma_from(state, ctx.uncertainty, ctx.search_params.sigma0, min_fraction)
-        return job._replace(sigma0=jnp.where(job.from_home, job.sigma0, sigma)), jnp.int32(0)
+        return job._replace(sigma0=jnp.where(job.from_home, job.sigma0, sigma))
 
     def learn(state: Corrections, job: Job, ctx: TaskContext, into_ps):
         new = averaged_in(state, job.theta, ctx.theta_ps, ctx.uncertainty)
         return masked(into_ps & (job.generations > 0), new, state)
 
-    return Stage("sigma0", run, options={"min_fraction": min_fraction}, init=init,
-                 learn=learn)
+    return Stage("sigma0", options={"min_fraction": min_fraction}, init=init, learn=learn,
+                 steps=lambda parts: (no_rollout_step(update),))

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 from jaxps import validation
 from jaxps.search import SearchParams, es_search
 from jaxps.stages.base import Job, Parts, Stage, TaskContext, job_objective, solved_first, unsolved
+from jaxps.stages.steps import SearchSetup, Step, search_step
 from jaxps.tasks.base import Task
 
 
@@ -30,30 +31,35 @@ def check_subspace(task: Task) -> None:
     validation.indices(f"task {task.name!r}: subspace", task.subspace, task.num_params)
 
 
-def search_subspace(parts: Parts, generations: int, key, objective_fn, start, sigma,
-                    threshold, skip):
-    """CMA-ES over θ₀ + P z (see the module doc) for one task.
+def subspace_step(parts: Parts, generations: int, setup, finish) -> Step:
+    """CMA-ES over θ₀ + P z (see the module doc) as a step of the plan's loop.
 
     Args:
-        objective_fn: thetas (N, F) -> (objective (N,), R (N,)).
-        start: (θ₀ (F,), its objective (), its task reward ()).
-        sigma: () σ₀ of z; skip: () bool, no search (0 rollouts, ``start`` returned).
-
-    Returns:
-        ((θ (F,), objective (), task reward ()) of the best, rollouts () int32).
+        setup: (key, job, ctx, state, prev) -> (SearchSetup over z, from z = 0, (θ₀ (F,),
+            extra)); finish: (SearchResult, θ* (F,) = θ₀ + P z*, extra, job, ctx) -> (job,
+            rollouts).
     """
-    theta0, obj0, r0 = start
     idx = jnp.asarray(parts.task.subspace)
     search = es_search(idx.shape[0], "cma_es", max_generations=generations,
                        solved_first=solved_first(parts.search))
 
-    def lift(zs):  # (N, S) -> (N, F)
+    lift = lift_into(idx)
+
+    def end(result, aux, job, ctx):
+        return finish(result, lift(result.theta[None], aux, ctx)[0], aux[1], job, ctx)
+
+    return search_step(search, setup, end, lift=lift)
+
+
+def lift_into(idx):
+    """lift(zs (N, S), (θ₀ (F,), extra), ctx) -> θ₀ + P z (N, F), P putting z at ``idx``."""
+
+    def lift(zs, aux, ctx):
+        theta0 = aux[0]
         thetas = jnp.broadcast_to(theta0, zs.shape[:-1] + theta0.shape)
         return thetas.at[..., idx].add(zs.astype(theta0.dtype))
 
-    result = search.run(key, lambda zs: objective_fn(lift(zs)), jnp.zeros(idx.shape[0]),
-                        SearchParams(sigma), threshold, (obj0, r0), skip)
-    return (lift(result.theta[None])[0], result.objective, result.reward), result.n_rollouts
+    return lift
 
 
 def subspace_search(generations: int = 60) -> Stage:
@@ -61,14 +67,16 @@ def subspace_search(generations: int = 60) -> Stage:
     task's subspace first (see the module doc)."""
     generations = validation.positive_int("subspace generations", generations)
 
-    def run(key, job: Job, ctx: TaskContext, state):
-        del state
-        objective_fn, (obj, reward) = job_objective(job, ctx)
+    def setup(key, job: Job, ctx: TaskContext, state, prev):
+        _, start = job_objective(job, ctx)
         due = job.from_home & unsolved(job, ctx)
-        (theta, _, reward), n = search_subspace(ctx.parts, generations, key, objective_fn,
-                                                (job.theta, obj, reward), job.sigma0,
-                                                ctx.threshold, ~due)
-        return job._replace(theta=theta, reward=reward), n
+        mean = jnp.zeros(len(ctx.parts.task.subspace))
+        return SearchSetup(key, mean, SearchParams(job.sigma0), ctx.threshold, start, ~due,
+                           ctx.theta_ps, job.alpha, ctx.tau), (job.theta, None)
 
-    return Stage("subspace", run, options={"generations": generations},
-                 check=lambda parts: check_subspace(parts.task))
+    def finish(result, theta, extra, job: Job, ctx: TaskContext):
+        return job._replace(theta=theta, reward=result.reward), result.n_rollouts
+
+    return Stage("subspace", options={"generations": generations},
+                 check=lambda parts: check_subspace(parts.task),
+                 steps=lambda parts: (subspace_step(parts, generations, setup, finish),))

@@ -1,0 +1,211 @@
+"""The plan of one task as ONE loop with ONE rollout call: a state machine over steps.
+
+The stages' steps (``jaxps.stages.steps``) are laid out in plan order, 0 … n−1. A task's
+loop keeps the index p of the step it is at and, per generation,
+
+    thetas (P_max, F), tau = ask_p(mem_p)          step p's rows, NaN-padded to P_max
+    reward = R(thetas; tau)                       the only call of the task's rollout
+    mem_p, done = tell_p(mem_p, thetas, reward)
+
+and between generations ``settle`` finishes a step that is done and starts the next ones
+until one is due (or p = n): a step that is not due costs no generation. Under ``vmap``
+every learner moves through the plan at its own pace, the loop runs until the last
+learner has finished, and a learner that has finished asks NaN rows, which a simulator
+behind a host callback does not roll out (``jaxps.tasks.callback.host_map``). However
+many stages a plan has, the compiled program holds one copy of the task's rollout (XLA
+compiles MJX's step once per call site), and on a GPU one call per generation serves
+every learner at every stage.
+
+A step's functions see what they would see if the steps ran one after the other, with
+the same keys: counts and results are those of the stages run in order (up to float
+rounding, which differs between any two compiled programs).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxps.stages.steps import Step
+
+if TYPE_CHECKING:
+    from jaxps.stages.base import Job, TaskContext
+
+
+class Entry(NamedTuple):
+    """One step of the loop with what its functions get."""
+
+    step: Step
+    key: jax.Array  # the key its start draws from
+    state: Any  # its stage's state across tasks (None: stateless)
+    position: int  # its stage's position (``TaskContext.position``)
+    chained: bool  # its start gets the previous entry's mem (same stage); else None
+
+
+class Ran(NamedTuple):
+    """What ``run_steps`` returns."""
+
+    job: Any  # the Job after the last step
+    spent: jax.Array  # (n,) int32, rollouts per entry
+    r_ps: jax.Array  # () the PS check's reward (``ctx.r_ps`` without a PS check)
+    mems: tuple  # every step's mem as it finished
+
+
+class _Carry(NamedTuple):
+    p: jax.Array  # () int32, the step at hand (n: all done)
+    started: jax.Array  # () bool, step p has started
+    active: jax.Array  # () bool, step p asks rows this generation
+    job: Any  # the Job
+    r_ps: jax.Array  # () the PS check's reward (``TaskContext.r_ps``)
+    mems: tuple  # every step's mem
+    spent: jax.Array  # (n,) int32, rollouts per step
+
+
+def run_steps(entries: Sequence[Entry], job: Job, ctx: TaskContext,
+              ps_check: bool = False) -> Ran:
+    """Run ``entries`` in order on one task (see the module doc).
+
+    Args:
+        entries: the steps; job: the job before the first; ctx: the task's context.
+        ps_check: entry 0 is the PS check: after it, ``ctx.r_ps`` is its job's reward.
+
+    Returns: ``Ran`` (job, spent, r_ps, mems).
+    """
+    n = len(entries)
+    task = ctx.parts.task
+    width = max(e.step.rows for e in entries)
+
+    def context(c: _Carry, i: int) -> TaskContext:
+        return ctx._replace(r_ps=c.r_ps, position=entries[i].position)
+
+    def start(c: _Carry, i: int):
+        e = entries[i]
+        prev = c.mems[i - 1] if e.chained else None
+        mem, due = e.step.start(e.key, c.job, context(c, i), e.state, prev)
+        return _like(mem, c.mems[i]), jnp.asarray(due, bool)
+
+    def move(c: _Carry) -> _Carry:
+        """Step p finishes (if it has started) or starts: every step's functions are
+        computed and each learner keeps those of its own step (no branch: under vmap a
+        switch would select among copies of the whole carry)."""
+        mems, job, due, spent, r_ps = list(c.mems), c.job, jnp.bool_(False), c.spent, c.r_ps
+        for i, e in enumerate(entries):
+            here = c.p == i
+            mem, due_i = start(c, i)
+            mems[i] = _where(here & ~c.started, mem, c.mems[i])
+            due = jnp.where(here, due_i, due)
+            done_job, rollouts = e.step.finish(c.mems[i], c.job, context(c, i))
+            finishing = here & c.started
+            job = _where(finishing, _like(done_job, c.job), job)
+            spent = spent.at[i].set(jnp.where(finishing, rollouts, spent[i]))
+            if ps_check and i == 0:
+                r_ps = jnp.where(finishing, done_job.reward, r_ps).astype(c.r_ps.dtype)
+        return c._replace(p=c.p + c.started, started=~c.started, active=~c.started & due,
+                          job=job, r_ps=r_ps, mems=tuple(mems), spent=spent)
+
+    def settle(c: _Carry) -> _Carry:
+        """Finish what is done and start the next steps until one is due (or p = n)."""
+        return jax.lax.while_loop(lambda c: (c.p < n) & ~c.active, move, c)
+
+    def generation(c: _Carry) -> _Carry:
+        """Every learner's rows in one rollout call; the step at hand learns its rewards."""
+        mems = list(c.mems)
+        thetas = jnp.full((width, ctx.theta_ps.shape[-1]), jnp.nan, ctx.theta_ps.dtype)
+        tau, asking = ctx.tau, []
+        for i, e in enumerate(entries):
+            here = c.active & (c.p == i)
+            mem, rows, tau_i = e.step.ask(c.mems[i], c.job, context(c, i))
+            mems[i] = _where(here, _like(mem, c.mems[i]), c.mems[i])
+            thetas = jnp.where(here, _pad(rows.astype(thetas.dtype), width), thetas)
+            tau = jnp.where(here, jnp.asarray(tau_i, tau.dtype), tau)
+            asking.append(here)
+        reward = task.rollout_reward(thetas, tau)[0].astype(c.job.reward.dtype)
+        done = jnp.bool_(True)
+        for i, e in enumerate(entries):
+            rows = e.step.rows
+            mem, done_i = e.step.tell(mems[i], c.job, context(c, i), thetas[:rows],
+                                      reward[:rows])
+            mems[i] = _where(asking[i], _like(mem, mems[i]), mems[i])
+            done = jnp.where(asking[i], done_i, done)
+        return settle(c._replace(mems=tuple(mems), active=c.active & ~done))
+
+    job = _like(job, job)
+    first = _Carry(jnp.int32(0), jnp.bool_(False), jnp.bool_(False), job,
+                   jnp.asarray(ctx.r_ps, job.reward.dtype), _placeholders(entries, job, ctx),
+                   jnp.zeros((n,), jnp.int32))
+    mem, due = start(first, 0)  # entry 0 starts here, so that settle is compiled once
+    first = first._replace(started=jnp.bool_(True), active=due, mems=_put(first.mems, 0, mem))
+    if width == 0:  # steps without rollouts: settle alone
+        return _finish(settle(first))
+    return _finish(jax.lax.while_loop(lambda c: c.p < n, generation, first))
+
+
+def _finish(c: _Carry) -> Ran:
+    return Ran(c.job, c.spent, c.r_ps, c.mems)
+
+
+def _where(cond, new, old):
+    """``new`` where ``cond`` (() bool), else ``old``, leaf by leaf."""
+    return jax.tree.map(lambda a, b: jnp.where(cond, a, b), new, old)
+
+
+def steps_run(steps: Callable) -> Callable:
+    """A stage's ``run`` (key, job, ctx, state) -> (job, rollouts) from its ``steps``
+    (parts -> tuple of Step): its steps alone in the loop, one rollout call."""
+
+    def run(key, job, ctx, state):
+        entries = [Entry(step, key, state, ctx.position, i > 0)
+                   for i, step in enumerate(steps(ctx.parts))]
+        if not entries:
+            return job, jnp.int32(0)
+        ran = run_steps(entries, job, ctx)
+        return ran.job, ran.spent.sum()
+
+    return run
+
+
+def _put(mems: tuple, i: int, mem) -> tuple:
+    """``mems`` with entry i replaced by ``mem`` (cast to the dtypes of the one it
+    replaces: the loop's carry keeps its types)."""
+    return (*mems[:i], _like(mem, mems[i]), *mems[i + 1:])
+
+
+def _like(new, old):
+    """``new`` with the (strong) dtypes of ``old``, leaf by leaf (keys as they are)."""
+
+    def cast(a, b):
+        if jax.dtypes.issubdtype(jnp.result_type(b), jax.dtypes.prng_key):
+            return a
+        return jnp.asarray(a, jnp.result_type(b))
+
+    return jax.tree.map(cast, new, old)
+
+
+def _pad(thetas, width: int):
+    """(P, F) -> (width, F), the rows below P NaN (not rolled out)."""
+    extra = width - thetas.shape[0]
+    return thetas if extra == 0 else jnp.concatenate(
+        [thetas, jnp.full((extra, thetas.shape[1]), jnp.nan, thetas.dtype)])
+
+
+def _placeholders(entries: Sequence[Entry], job: Job, ctx: TaskContext) -> tuple:
+    """Zeros of every step's mem structure, for the loop's carry (each mem is set by its
+    step's start before it is read)."""
+    mems = []
+    for e in entries:
+        prev = mems[-1] if e.chained else None
+        shape = jax.eval_shape(
+            lambda e=e, prev=prev: e.step.start(e.key, job, ctx, e.state, prev)[0])
+        mems.append(jax.tree.map(_zeros, shape))
+    return tuple(mems)
+
+
+def _zeros(s: jax.ShapeDtypeStruct):
+    """An array of zeros (a key of zeros) of the shape and dtype ``s``."""
+    if jax.dtypes.issubdtype(s.dtype, jax.dtypes.prng_key):
+        data = jax.random.key_data(jax.random.key(0))
+        return jax.random.wrap_key_data(jnp.zeros(s.shape + data.shape, data.dtype))
+    return jnp.zeros(s.shape, s.dtype)
