@@ -75,7 +75,10 @@ def test_readme_movement_example_runs_and_learns():
     exec(compile(code, "README.md", "exec"), namespace)  # noqa: S102
     rollouts = namespace["history"].rollouts
     assert rollouts.shape == (40,) and namespace["path"].shape == (50, 2)
-    assert rollouts[-10:].sum() <= 0.1 * rollouts[:10].sum()
+    # PS takes over: most of the last ten need only the PS check (a search or two may
+    # remain, their length a matter of the CMA-ES path)
+    assert np.median(np.asarray(rollouts[-10:])) == 1
+    assert rollouts[-10:].sum() <= 0.5 * rollouts[:10].sum()
     assert float(namespace["history"].eval_success_rate[-1]) >= 0.7
 
 

@@ -20,7 +20,9 @@ has the protocol). The thesis's algorithm is ``THESIS = (policy_search(),)``: a 
 
 ``make(name, **options)`` builds a registered stage (``{"name": ..., **options}`` in a
 preset), ``register(name, factory)`` adds one; a stage defined anywhere can also be put
-into a plan directly.
+into a plan directly. A stage's rollouts are ask-tell steps (``jaxps.stages.steps``:
+``start_step``, ``rollout_step``, ``search_step``), which the plan's loop
+(``jaxps.stages.loop``) rolls out for every learner in one call per generation.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from jaxps.stages.base import (
     TaskContext,
     check_stage,
     regularized_objective,
+    start_step,
     try_start,
 )
 from jaxps.stages.fallback import fallback_from_home
@@ -47,6 +50,7 @@ from jaxps.stages.nearest import nearest_start
 from jaxps.stages.retry import retry_from_home
 from jaxps.stages.search import policy_search
 from jaxps.stages.sigma0 import uncertainty_sigma0
+from jaxps.stages.steps import SearchSetup, Step, no_rollout_step, rollout_step, search_step
 from jaxps.stages.subspace import subspace_search
 
 _REGISTRY = Registry("stage", {
@@ -86,8 +90,10 @@ def build_plan(specs) -> tuple[Stage, ...]:
     return tuple(make(**spec) for spec in specs)
 
 
-__all__ = ["THESIS", "Job", "Parts", "Stage", "TaskContext", "alpha_once_learned",
-           "build_plan", "check_stage", "fallback_from_home", "hindsight_label", "home_start",
-           "label_margin", "make", "manifold_search", "names", "nearest_start",
-           "policy_search", "register", "regularized_objective", "retry_from_home",
-           "stage_spec", "subspace_search", "try_start", "uncertainty_sigma0"]
+__all__ = ["THESIS", "Job", "Parts", "SearchSetup", "Stage", "Step", "TaskContext",
+           "alpha_once_learned", "build_plan", "check_stage", "fallback_from_home",
+           "hindsight_label", "home_start", "label_margin", "make", "manifold_search",
+           "names", "nearest_start", "no_rollout_step", "policy_search", "register",
+           "regularized_objective", "retry_from_home", "rollout_step", "search_step",
+           "stage_spec", "start_step", "subspace_search", "try_start",
+           "uncertainty_sigma0"]
