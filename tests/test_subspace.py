@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from _tiny import CONFIG, PARAMS, SEARCH, SKILL, TASK
 
-from jaxps import make_learner, make_task, stages
+from jaxps import Job, TaskContext, make_learner, make_task, stages
+from jaxps.search import SearchParams
 from jaxps.stages.base import Parts
-from jaxps.stages.subspace import search_subspace
 
 # -‖θ − θ_opt‖² with θ_opt off home only in parameters 1 and 3: stage one can solve it
 THETA_OPT = np.array([0.0, 0.3, 0.0, -0.2, 0.0])
@@ -20,11 +20,17 @@ PARTS = Parts(QUADRATIC, None, SEARCH, 1)
 
 
 def _stage(theta0, generations=60, skip=False):
-    objective_fn = stages.regularized_objective(QUADRATIC, jnp.zeros(1), theta0, 0.0)
-    r0 = objective_fn(theta0[None])[1][0]
-    return jax.jit(lambda k: search_subspace(
-        PARTS, generations, k, objective_fn, (theta0, r0, r0), jnp.float32(0.1),
-        jnp.float32(-1e-3), jnp.bool_(skip)))(jax.random.key(3))
+    """The subspace stage on one task from θ₀ (its start; ``skip``: not from home, so not
+    due): ((θ, None, its reward), rollouts)."""
+    tau = jnp.zeros(1)
+    r0 = QUADRATIC.rollout_reward(theta0[None], tau)[0][0]
+    ctx = TaskContext(PARTS, tau, theta0, r0, jnp.bool_(True), jnp.float32(0.0),
+                      jnp.float32(-1e-3), SearchParams(jnp.float32(0.1)), None, 1)
+    job = Job(theta0, r0, jnp.int32(0), jnp.bool_(not skip), jnp.float32(0.0),
+              jnp.float32(0.1), jnp.int32(0), jnp.bool_(False), jnp.bool_(True), tau)
+    run = stages.subspace_search(generations).run
+    new, rollouts = jax.jit(lambda k: run(k, job, ctx, None))(jax.random.key(3))
+    return (new.theta, None, new.reward), rollouts
 
 
 def test_stage_one_moves_only_the_subspace_and_counts_whole_generations():

@@ -24,15 +24,15 @@ rounding, which differs between any two compiled programs).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from jaxps.stages.steps import Step
 
-if TYPE_CHECKING:
-    from jaxps.stages.base import Job, TaskContext
+# (the Job and the TaskContext of ``jaxps.stages.base``, which builds on this module)
+Job = TaskContext = Any
 
 
 class Entry(NamedTuple):

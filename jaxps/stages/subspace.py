@@ -62,6 +62,32 @@ def lift_into(idx):
     return lift
 
 
+def search_subspace(parts: Parts, generations: int, key, objective_fn, start, sigma,
+                    threshold, skip):
+    """CMA-ES over θ₀ + P z on its own (its own rollout call; the stages use
+    ``subspace_step``, a step of the plan's loop).
+
+    Args:
+        objective_fn: thetas (N, F) -> (objective (N,), R (N,)).
+        start: (θ₀ (F,), its objective (), its task reward ()).
+        sigma: () σ₀ of z; skip: () bool, no search (0 rollouts, ``start`` returned).
+
+    Returns:
+        ((θ (F,), objective (), task reward ()) of the best, rollouts () int32).
+    """
+    theta0, obj0, r0 = start
+    idx = jnp.asarray(parts.task.subspace)
+    search = es_search(idx.shape[0], "cma_es", max_generations=generations,
+                       solved_first=solved_first(parts.search))
+    lift = lift_into(idx)
+    aux = (theta0, None)
+    result = search.run(key, lambda zs: objective_fn(lift(zs, aux, None)),
+                        jnp.zeros(idx.shape[0]), SearchParams(sigma), threshold, (obj0, r0),
+                        skip)
+    return (lift(result.theta[None], aux, None)[0], result.objective,
+            result.reward), result.n_rollouts
+
+
 def subspace_search(generations: int = 60) -> Stage:
     """The stage ``subspace``: where the start is home and the task unsolved, search the
     task's subspace first (see the module doc)."""
