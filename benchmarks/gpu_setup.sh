@@ -4,6 +4,10 @@
 # Sets MUJOCO_GL (egl where the GL loaders carried in .gl/ make it work). Idempotent: a
 # second source (a parallel job, say) finds /tmp/site/.jaxps-setup and installs nothing.
 # Usage (in the repo root):  source benchmarks/gpu_setup.sh
+# .whl/ is git-ignored: a copy of the working tree sent to the machine must carry it
+# (fill it with `pip download --only-binary=:all: --python-version 3.12 --no-deps -d .whl
+# mujoco==3.17.0 mujoco-mjx==3.17.0 evosax==0.3.2 ...`, for the machine's Python). The
+# setup stops with a message where the pinned wheels are missing.
 declare -A module=( [mujoco]=mujoco [mujoco_mjx]=mujoco.mjx [evosax]=evosax [trimesh]=trimesh
   [dotmap]=dotmap [flax]=flax [msgpack]=msgpack [rich]=rich [markdown_it_py]=markdown_it
   [mdurl]=mdurl [pygments]=pygments [pyyaml]=yaml [optax]=optax [chex]=chex [etils]=etils
@@ -12,6 +16,10 @@ declare -A module=( [mujoco]=mujoco [mujoco_mjx]=mujoco.mjx [evosax]=evosax [tri
   [contourpy]=contourpy [cycler]=cycler [pyparsing]=pyparsing [python_dateutil]=dateutil )
 # the pinned MuJoCo/MJX pair and evosax always come from .whl; the rest only if missing
 need=(.whl/mujoco-[0-9]*.whl .whl/mujoco_mjx-*.whl .whl/evosax-*.whl)
+for whl in "${need[@]}"; do
+  [ -f "$whl" ] || { echo "gpu_setup.sh: no $whl (carry .whl/ with the pinned wheels)" >&2
+                     return 1 2>/dev/null || exit 1; }
+done
 for whl in .whl/*.whl; do
   [ -f /tmp/site/.jaxps-setup ] && break
   name=$(basename "$whl" | cut -d- -f1 | tr 'A-Z' 'a-z')

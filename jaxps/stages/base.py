@@ -7,7 +7,9 @@ reward, the α and σ₀ of the searches still to come, ...), and returns the Jo
 it with the rollouts it spent. A stage acts only where its condition holds (most act only
 where the task is still unsolved) and is masked elsewhere, so a plan runs under
 ``jax.jit(jax.vmap(...))``: a search that is not due runs no generation and counts no
-rollout. The thesis's algorithm (Fig. 3.3) is the plan ``(policy_search(),)``.
+rollout. The thesis's algorithm (Fig. 3.3) is the plan ``(policy_search(),)``. A stage
+gives its rollouts as ask-tell ``steps`` (``jaxps.stages.steps``): the plan's steps run in
+one loop with one rollout call per generation for every learner (``jaxps.stages.loop``).
 
 A stage may keep state across tasks (``init``, ``learn``): the memory of solved tasks of
 ``nearest_start``, the statistics of ``uncertainty_sigma0``. ``learn`` runs after the

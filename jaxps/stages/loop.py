@@ -132,7 +132,7 @@ def run_steps(entries: Sequence[Entry], job: Job, ctx: TaskContext,
             done = jnp.where(asking[i], done_i, done)
         return settle(c._replace(mems=tuple(mems), active=c.active & ~done))
 
-    job = _like(job, job)
+    job = _widened(job)
     first = _Carry(jnp.int32(0), jnp.bool_(False), jnp.bool_(False), job,
                    jnp.asarray(ctx.r_ps, job.reward.dtype), _placeholders(entries, job, ctx),
                    jnp.zeros((n,), jnp.int32))
@@ -182,6 +182,20 @@ def _like(new, old):
         return jnp.asarray(a, jnp.result_type(b))
 
     return jax.tree.map(cast, new, old)
+
+
+def _widened(job):
+    """The job with its floats in the widest float of the run (float64 under
+    ``jax.enable_x64``, as a search's θ* is there) and strong dtypes: the loop's carry
+    keeps them."""
+    wide = jax.dtypes.canonicalize_dtype(jnp.float64)
+
+    def widen(x):
+        dtype = jnp.result_type(x)
+        return jnp.asarray(x, jnp.promote_types(dtype, wide)
+                           if jnp.issubdtype(dtype, jnp.floating) else dtype)
+
+    return jax.tree.map(widen, job)
 
 
 def _pad(thetas, width: int):
