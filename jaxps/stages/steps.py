@@ -161,8 +161,3 @@ def search_step(search: Search, setup: Callable, finish: Callable,
                       mem.aux, job, ctx)
 
     return Step(start, ask, tell, end, search.pop_size)
-
-
-def result_of(mem: _Searching, search: Search) -> SearchResult:
-    """The SearchResult of a ``search_step``'s memory (for the step after it)."""
-    return search_result(mem.carry, search.pop_size, mem.setup.threshold)
