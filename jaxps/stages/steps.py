@@ -28,7 +28,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxps.search import Search, SearchCarry, SearchParams, SearchResult
+from jaxps.search import Search, SearchCarry, SearchParams
 from jaxps.search.base import search_result, searching
 
 
