@@ -3,6 +3,8 @@ preset and for the reference, a stage written as steps by a user, a stage with `
 alone between loops, and every row the loop asks for rolled out and counted once."""
 
 import dataclasses
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -101,3 +103,33 @@ def test_learners_at_different_steps_share_each_generation(key):
     steps = 1 + (by_stage[:, 1] > 0) + by_stage[:, 2] // 6  # generations per learner
     assert calls <= steps.max() + 1  # (+1: the call in which the last learner finishes)
     assert sum(rows) == by_stage.sum() + 4 * CONFIG.n_eval_tasks
+
+
+
+# reaching-elm's plan holds several CMA-ES steps; 3 learners x 2 tasks, its quick setting
+# otherwise, is a shape where, with the steps' functions side by side, two batched eigh
+# kernels deadlocked XLA's CPU thread pool on 2 cores (every run of this script hung).
+_SEVERAL_EIGH = """
+import dataclasses, jax
+from jaxps.app.presets import get_experiment
+from jaxps.app.workflow import _params
+from jaxps.runner import make_batch, run_batch
+exp = get_experiment("reaching-elm").setting(True)
+exp = dataclasses.replace(exp, config=exp.config._replace(n_train_tasks=2))
+learner = exp.build()
+batch = make_batch(learner, 0, 3, _params(learner, exp))
+_, hist, _ = run_batch(learner, batch, chunk_size=2, progress=None)
+print("rollouts", hist.rollouts.tolist(), flush=True)
+"""
+
+
+def test_a_plan_of_several_cma_es_steps_finishes_under_vmap():
+    """The loop computes every step's functions each generation; it orders them (one
+    step's after the previous one's), so that no two batched LAPACK kernels run side by
+    side. Run apart, with a timeout: a deadlock would never return."""
+    try:
+        out = subprocess.run([sys.executable, "-c", _SEVERAL_EIGH], timeout=300,
+                             capture_output=True, text=True, check=True)
+    except subprocess.TimeoutExpired as e:
+        pytest.fail(f"reaching-elm's chunk did not finish in 300 s (a deadlock?): {e.stdout}")
+    assert out.stdout.startswith("rollouts")

@@ -28,6 +28,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxps.stages.steps import Step
 
@@ -81,10 +82,11 @@ def run_steps(entries: Sequence[Entry], job: Job, ctx: TaskContext,
     def context(c: _Carry, i: int) -> TaskContext:
         return ctx._replace(r_ps=c.r_ps, position=entries[i].position)
 
-    def start(c: _Carry, i: int):
+    def start(c: _Carry, i: int, after=None):
         e = entries[i]
         prev = c.mems[i - 1] if e.chained else None
-        mem, due = e.step.start(e.key, c.job, context(c, i), e.state, prev)
+        job, ctx_i, state, prev = _after((c.job, context(c, i), e.state, prev), after)
+        mem, due = e.step.start(e.key, job, ctx_i, state, prev)
         return _like(mem, c.mems[i]), jnp.asarray(due, bool)
 
     def move(c: _Carry) -> _Carry:
@@ -92,12 +94,15 @@ def run_steps(entries: Sequence[Entry], job: Job, ctx: TaskContext,
         computed and each learner keeps those of its own step (no branch: under vmap a
         switch would select among copies of the whole carry)."""
         mems, job, due, spent, r_ps = list(c.mems), c.job, jnp.bool_(False), c.spent, c.r_ps
+        after = None
         for i, e in enumerate(entries):
             here = c.p == i
-            mem, due_i = start(c, i)
+            mem, due_i = start(c, i, after)
             mems[i] = _where(here & ~c.started, mem, c.mems[i])
             due = jnp.where(here, due_i, due)
-            done_job, rollouts = e.step.finish(c.mems[i], c.job, context(c, i))
+            done_job, rollouts = e.step.finish(*_after((c.mems[i], c.job, context(c, i)),
+                                                       mem))
+            after = done_job
             finishing = here & c.started
             job = _where(finishing, _like(done_job, c.job), job)
             spent = spent.at[i].set(jnp.where(finishing, rollouts, spent[i]))
@@ -114,20 +119,22 @@ def run_steps(entries: Sequence[Entry], job: Job, ctx: TaskContext,
         """Every learner's rows in one rollout call; the step at hand learns its rewards."""
         mems = list(c.mems)
         thetas = jnp.full((width, ctx.theta_ps.shape[-1]), jnp.nan, ctx.theta_ps.dtype)
-        tau, asking = ctx.tau, []
+        tau, asking, after = ctx.tau, [], None
         for i, e in enumerate(entries):
             here = c.active & (c.p == i)
-            mem, rows, tau_i = e.step.ask(c.mems[i], c.job, context(c, i))
+            mem, rows, tau_i = e.step.ask(*_after((c.mems[i], c.job, context(c, i)), after))
+            after = mem
             mems[i] = _where(here, _like(mem, c.mems[i]), c.mems[i])
             thetas = jnp.where(here, _pad(rows.astype(thetas.dtype), width), thetas)
             tau = jnp.where(here, jnp.asarray(tau_i, tau.dtype), tau)
             asking.append(here)
         reward = task.rollout_reward(thetas, tau)[0].astype(c.job.reward.dtype)
-        done = jnp.bool_(True)
+        done, after = jnp.bool_(True), None
         for i, e in enumerate(entries):
             rows = e.step.rows
-            mem, done_i = e.step.tell(mems[i], c.job, context(c, i), thetas[:rows],
-                                      reward[:rows])
+            mem, done_i = e.step.tell(*_after((mems[i], c.job, context(c, i)), after),
+                                      thetas[:rows], reward[:rows])
+            after = mem
             mems[i] = _where(asking[i], _like(mem, mems[i]), mems[i])
             done = jnp.where(asking[i], done_i, done)
         return settle(c._replace(mems=tuple(mems), active=c.active & ~done))
@@ -145,6 +152,31 @@ def run_steps(entries: Sequence[Entry], job: Job, ctx: TaskContext,
 
 def _finish(c: _Carry) -> Ran:
     return Ran(c.job, c.spent, c.r_ps, c.mems)
+
+
+def _after(x, before):
+    """``x`` unchanged, but computed only once ``before`` is (None: at once).
+
+    The loop computes every step's functions; with nothing between them XLA's CPU runtime
+    runs independent ones side by side, and two batched LAPACK kernels (CMA-ES's ``eigh``
+    under ``vmap``) side by side can each hold a worker of its thread pool while waiting
+    for the other's work (a deadlock on 2 cores). A float leaf of ``x`` gets a select on
+    ``before`` that XLA cannot fold away (s ≠ s, with s a count of ``before``'s finite
+    entries, is never true), so one step's functions run after the previous step's.
+    """
+    if before is None:
+        return x
+    counts = [jnp.isfinite(leaf).sum() for leaf in jax.tree.leaves(before) if _floating(leaf)]
+    if not counts:
+        return x
+    s = sum(counts).astype(jnp.float32)
+    never = s != s
+    return jax.tree.map(lambda a: jnp.where(never, jnp.nan, a) if _floating(a) else a, x)
+
+
+def _floating(leaf) -> bool:
+    """An array of floats (not a function, a key or an integer array)."""
+    return isinstance(leaf, jax.Array | np.ndarray) and jnp.issubdtype(leaf.dtype, jnp.inexact)
 
 
 def _where(cond, new, old):
