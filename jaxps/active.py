@@ -27,6 +27,8 @@ bit for bit, whatever the score (da Silva, Konidaris & Barto 2014 and Fabisch & 
 
 A learner whose ``LearnerConfig`` sets ``n_candidates`` K > 1 chooses this way in its
 own ``run`` and ``run_tasks`` (``choosing``), so ``jaxps run`` and ``run_batch`` choose too.
+With ``tasks_at_once`` T > 1 the T tasks of a group are each chosen among their own K
+candidates, all scored by the PS before the group.
 ``run_active(learner, key, params, n_candidates, score=...)`` is
 ``jax.jit(jax.vmap(...))``-able like ``Learner.run``; ``run_active_tasks`` runs a chunk
 of tasks from a state, so long runs can report progress between chunks. The chosen tasks
@@ -119,11 +121,23 @@ def run_active_tasks(learner: Learner, state: LearnerState, candidates, eval_tau
         raise ValueError(f"candidates must have shape (n, K, {e}) with K >= 1, got "
                          f"{tuple(candidates.shape)}")
 
-    def step(carry, cands):
-        tau = choose_task(learner, carry, cands, params, score)
-        return learner.step(carry, tau, eval_taus, params)
+    t = learner.config.tasks_at_once
+    if t == 1:
+        def step(carry, cands):
+            tau = choose_task(learner, carry, cands, params, score)
+            return learner.step(carry, tau, eval_taus, params)
 
-    return jax.lax.scan(step, state, candidates)
+        return jax.lax.scan(step, state, candidates)
+    if candidates.shape[0] % t:
+        raise ValueError(f"run_tasks: {candidates.shape[0]} tasks do not split into groups "
+                         f"of tasks_at_once={t}")
+
+    def group(carry, cands):  # (T, K, E): each task of the group chosen from the same PS
+        taus = jax.vmap(lambda c: choose_task(learner, carry, c, params, score))(cands)
+        return learner.run_tasks(carry, taus, eval_taus, params)
+
+    state, hist = jax.lax.scan(group, state, candidates.reshape(-1, t, *candidates.shape[1:]))
+    return state, jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), hist)
 
 
 def run_active(learner: Learner, key, params: LearnerParams, n_candidates: int,

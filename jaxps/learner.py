@@ -50,12 +50,17 @@ class LearnerConfig(NamedTuple):
             on the one ``score`` ranks highest (``jaxps.active``). 1: each task as drawn.
         score: with K > 1, a score of ``jaxps.active.SCORES`` ("uncertainty",
             "variance_reduction").
+        tasks_at_once: T, training tasks whose plans run side by side from the same PS,
+            their θ* consolidated in order after (batched bootstrapping: on a GPU the
+            cost is sequential generations, and T tasks share each generation's rollout
+            call). 1: the thesis's order, each task from the PS of all tasks before it.
     """
 
     n_train_tasks: int = 30
     n_eval_tasks: int = 32
     n_candidates: int = 1
     score: str = "uncertainty"
+    tasks_at_once: int = 1
 
 
 class LearnerParams(NamedTuple):
@@ -472,7 +477,51 @@ def _form(skill: Skill, ps) -> jax.Array:
 
 
 def _run_tasks(s: _Static, state: LearnerState, taus, eval_taus, params: LearnerParams):
-    return jax.lax.scan(lambda carry, tau: _step(s, carry, tau, eval_taus, params), state, taus)
+    t = s.config.tasks_at_once
+    if t == 1:
+        return jax.lax.scan(lambda carry, tau: _step(s, carry, tau, eval_taus, params),
+                            state, taus)
+    if taus.shape[0] % t:
+        raise ValueError(f"run_tasks: {taus.shape[0]} tasks do not split into groups of "
+                         f"tasks_at_once={t}")
+    groups = taus.reshape(-1, t, *taus.shape[1:])
+    state, hist = jax.lax.scan(lambda carry, g: _group(s, carry, g, eval_taus, params),
+                               state, groups)
+    return state, jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), hist)
+
+
+def _group(s: _Static, state: LearnerState, taus, eval_taus, params: LearnerParams):
+    """T = ``tasks_at_once`` tasks taus (T, E) at once (batched bootstrapping): each plan
+    starts from the PS of the tasks before the group, all of them in one loop (one rollout
+    call per generation for the T tasks); their θ* are consolidated in order, and the
+    held-out evaluation after each task is one call for the T skills."""
+    key, k_group = jax.random.split(state.key)
+    before = state
+
+    def plan(k, tau):
+        ctx, job = _begin(s, before, tau, params)
+        return _run_plan(s.plan, k, job, ctx, before.stages)
+
+    jobs, by_stage, r_ps = jax.vmap(plan)(jax.random.split(k_group, taus.shape[0]), taus)
+
+    def consolidate(st, x):
+        tau, job, r = x
+        ctx = _begin(s, before, tau, params)[0]._replace(r_ps=r)  # what its plan saw
+        st, into_ps = _consolidate(s, st, job, ctx, params)
+        return st, (st.ps, into_ps)
+
+    state, (ps, into_ps) = jax.lax.scan(consolidate, state._replace(key=key),
+                                        (taus, jobs, r_ps))
+    predict = functools.partial(_predict, s)
+    success, error = jax.vmap(lambda p: evaluate(s.parts.task, predict, state._replace(ps=p),
+                                                 eval_taus))(ps)
+    skill = s.parts.skill
+    return state, TaskRecord(
+        tau=taus, label=jobs.label, rollouts=by_stage.sum(-1), rollouts_by_stage=by_stage,
+        generations=jobs.generations, sigma0=jobs.sigma0, source=jobs.source, r_ps=r_ps,
+        r_opt=jobs.reward, consolidated=into_ps, w_out_norm=jax.vmap(skill.complexity)(ps),
+        skill_form=jax.vmap(lambda p: _form(skill, p))(ps), eval_success_rate=success,
+        eval_error=error, theta_opt=jobs.theta)
 
 
 def _run(s: _Static, key, params: LearnerParams, task_key=None):
@@ -556,6 +605,10 @@ def _check_parts(parts: Parts, plan, config: LearnerConfig) -> None:
     validation.positive_int("n_train_tasks", config.n_train_tasks)
     validation.positive_int("n_eval_tasks", config.n_eval_tasks, maximum=100_000)
     validation.positive_int("n_candidates", config.n_candidates, maximum=10_000)
+    t = validation.positive_int("tasks_at_once", config.tasks_at_once, maximum=100_000)
+    if config.n_train_tasks % t:
+        raise ValueError(f"tasks_at_once={t} must divide n_train_tasks="
+                         f"{config.n_train_tasks}")
     from jaxps.active import SCORES
 
     if config.score not in SCORES:

@@ -114,6 +114,10 @@ def register(experiment: Experiment, replace: bool = False) -> None:
         raise ValueError(f"experiment {experiment.name!r}: a learner that chooses its "
                          "tasks (n_candidates > 1) trains each α on other tasks; give one α "
                          "(the reference runs on the chosen tasks)")
+    if experiment.chunk_size % experiment.config.tasks_at_once:
+        raise ValueError(f"experiment {experiment.name!r}: chunk_size "
+                         f"{experiment.chunk_size} must be a multiple of tasks_at_once "
+                         f"{experiment.config.tasks_at_once}")
     for setting in (experiment, experiment.small()):
         if setting.config.n_train_tasks % experiment.chunk_size:
             raise ValueError(f"experiment {experiment.name!r}: chunk_size "
