@@ -48,6 +48,7 @@ SETTINGS = {
     "sine_tube_settings": ["--seeds", "1", "--tau-highs", "1", "--scales", "30"],
     "throughput": ["--batches", "8", "--repeats", "1"],
     "two_stage": ["--targets", "4", "--generations", "5", "--max-generations", "20"],
+    "wall_clock": ["--presets", "planar-arm", "--seeds", "2", "--tasks", "4"],
 }
 # script -> the test file that runs it end to end (its main, a tiny setting, its JSON)
 COVERED = {"contextual": "test_contextual_benchmark.py"}
@@ -185,6 +186,16 @@ def check_two_stage(r, out):
     for v in r["results"].values():
         assert sum(o["n"] for o in v["per_opening"].values()) == 4
         assert 0 <= v["capped"] <= 4 and v["mean"] >= 1
+
+
+def check_wall_clock(r, out):
+    arm = r["results"]["planar-arm"]
+    chunks = arm["chunks"]
+    assert [c["tasks"] for c in chunks] == [2, 4] and arm["learners"] == 4
+    assert 0 < chunks[0]["seconds"] < chunks[1]["seconds"] <= arm["wall_s"]
+    assert chunks[0]["rollouts_median"] < chunks[1]["rollouts_median"]
+    assert all(0 <= c["heldout_median"] <= 1 and c["calls"] is None for c in chunks)
+    assert out.with_suffix(".png").stat().st_size > 0
 
 
 CHECKS = {name[len("check_"):]: f for name, f in dict(globals()).items()

@@ -36,9 +36,11 @@ def test_presets_are_data_and_quick_is_derived_from_full():
         assert "sigma0" not in (exp.reference or exp.search)
         if name.endswith("thesis") or name == "planar-arm":
             assert exp.plan == ({"name": "search"},)
-        else:  # EFFICIENT's stages in order (a local fit's σ₀ has no uncertainty stage)
-            local = exp.skill.get("base") == "local"
-            want = tuple(s for s in EFFICIENT if not (local and s["name"] == "sigma0"))
+        else:  # EFFICIENT's stages in order (a local fit's σ₀ has no uncertainty stage;
+            # the GPU preset drops the manifold search's sequential generations too)
+            drop = {"sigma0"} if exp.skill.get("base") == "local" else set()
+            drop |= {"manifold"} if exp.config.tasks_at_once > 1 else set()
+            want = tuple(s for s in EFFICIENT if s["name"] not in drop)
             assert tuple(s for s in exp.plan if s in EFFICIENT) == want
     assert get_experiment("planar-arm", efficient=True).name == "planar-arm-efficient"
     assert get_experiment("reaching-thesis", efficient=True).name == "reaching"

@@ -32,7 +32,8 @@ def test_every_preset_chunk_holds_one_training_and_one_evaluation_rollout_call(n
     """However many stages, the chunk's jaxpr calls the task's rollout from two places:
     the plan's loop and the held-out evaluation; the reference from one."""
     exp = get_experiment(name).setting(True)
-    exp = dataclasses.replace(exp, config=exp.config._replace(n_train_tasks=2, n_eval_tasks=2))
+    exp = dataclasses.replace(exp, config=exp.config._replace(
+        n_train_tasks=2, n_eval_tasks=2, tasks_at_once=min(exp.config.tasks_at_once, 2)))
     learner = CALL_SITES.marked(exp.build())
     batch = make_batch(learner, 0, 2 // len(exp.alphas) or 1, _params(learner, exp))
     state = jax.vmap(learner.init)(batch.keys, batch.params)

@@ -288,7 +288,7 @@ def _check_accounting(learner, hist):
 
 
 @pytest.mark.parametrize("name", ["planar-arm", "planar-arm-efficient", "reaching",
-                                  "reaching-thesis"])
+                                  "reaching-gpu", "reaching-thesis"])
 def test_every_preset_counts_every_rollout_by_stage(key, name):
     import dataclasses
 
@@ -298,7 +298,9 @@ def test_every_preset_counts_every_rollout_by_stage(key, name):
     exp = get_experiment(name)
     if exp.task["name"] == "reaching":
         exp = exp.with_task(n_steps=20)
-    exp = dataclasses.replace(exp, config=LearnerConfig(n_train_tasks=3, n_eval_tasks=2))
+    at_once = 3 if exp.config.tasks_at_once > 1 else 1  # (the 3 tasks as one group)
+    exp = dataclasses.replace(exp, config=LearnerConfig(n_train_tasks=3, n_eval_tasks=2,
+                                                        tasks_at_once=at_once))
     learner = exp.build()
     rows = []
     counted = _counting(learner, rows)

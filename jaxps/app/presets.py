@@ -13,6 +13,9 @@ the thesis's search from home (``Experiment.reference``) on the same tasks.
   variance reduction (``jaxps.active``);
 * ``reaching-elm``: the same plan with ``sigma0``, one ELM per opening, CMA-ES searches
   and uniform targets;
+* ``reaching-gpu``: ``reaching`` for a GPU: 10 targets at once (batched bootstrapping,
+  ``LearnerConfig.tasks_at_once``), SNES with 32 candidates for 60 generations, the
+  plan without the subspace, fallback and retry stages, the reference in one chunk;
 * ``reaching-thesis``: the thesis's plan.
 """
 
@@ -49,6 +52,9 @@ class Experiment:
         reference: the search spec of the reference, CMA-ES from home with the task's σ₀
             (None: ``search``).
         chunk_size: tasks per compiled chunk (progress and checkpoint granularity).
+        reference_chunk: tasks per chunk of the reference (None: ``chunk_size``; the
+            quick setting's tasks where fewer). Its tasks are independent: on a GPU, where
+            the cost is sequential generations, one chunk of all of them costs about one.
         efficient: the name of this experiment's efficient variant (``--efficient``).
         figures: optional (out_dir, learner, state, batch) -> None, extra plots.
     """
@@ -66,6 +72,7 @@ class Experiment:
     params: dict = dataclasses.field(default_factory=dict)
     reference: dict | None = None
     chunk_size: int = 10
+    reference_chunk: int | None = None
     efficient: str | None = None
     figures: Callable | None = None
 
@@ -119,6 +126,11 @@ def register(experiment: Experiment, replace: bool = False) -> None:
                          f"{experiment.chunk_size} must be a multiple of tasks_at_once "
                          f"{experiment.config.tasks_at_once}")
     for setting in (experiment, experiment.small()):
+        n = setting.config.n_train_tasks
+        if n % min(experiment.reference_chunk or experiment.chunk_size, n):
+            raise ValueError(f"experiment {experiment.name!r}: reference_chunk "
+                             f"{experiment.reference_chunk} must divide its {n} training "
+                             "tasks (or exceed them)")
         if setting.config.n_train_tasks % experiment.chunk_size:
             raise ValueError(f"experiment {experiment.name!r}: chunk_size "
                              f"{experiment.chunk_size} must divide its "
@@ -169,6 +181,17 @@ register(Experiment(
     plan=(*EFFICIENT[:2], {"name": "nearest"}, EFFICIENT[2], *_REACHING_TAIL),
     **{**_REACHING, "params": {},
        "config": _REACHING["config"]._replace(n_candidates=4, score="variance_reduction")}))
+register(Experiment(
+    name="reaching-gpu",
+    description="reaching for a GPU, where sequential generations cost, not rollouts: "
+                "10 targets at once from the same PS, SNES with 32 candidates and 60 "
+                "generations, no subspace, fallback or retry stages",
+    skill={"name": "tiled", "cells": [2, 2], "base": "local"},
+    search={"name": "snes", **_REACHING_SEARCH, "max_generations": 60, "pop_size": 32},
+    plan=(*EFFICIENT[:2], {"name": "nearest"}, {"name": "search"}), reference_chunk=50,
+    **{**_REACHING, "params": {},
+       "config": _REACHING["config"]._replace(n_candidates=4, score="variance_reduction",
+                                              tasks_at_once=10)}))
 register(Experiment(
     name="reaching-elm",
     description="reaching with one ELM per opening of the grid, uniform targets and CMA-ES "

@@ -307,11 +307,13 @@ class _Run:
                              start=start, devices=self.devices)
 
     def reference(self, folder: OutputFolder, batch, timing: dict):
-        """The reference in chunks of the preset's ``chunk_size`` tasks (not the learners'
-        ``--checkpoint-every``: the reference's floats, and so its counts, depend on the
-        chunk), continued from ``OUT/reference.npz`` where it holds this reference's
-        (``Reference.identity``), checkpointed there after each chunk."""
-        t0, n_tasks, chunk = time.perf_counter(), batch.taus.shape[1], self.exp.chunk_size
+        """The reference in chunks of the preset's ``reference_chunk`` (else
+        ``chunk_size``) tasks (not the learners' ``--checkpoint-every``: the reference's
+        floats, and so its counts, depend on the chunk), continued from
+        ``OUT/reference.npz`` where it holds this reference's (``Reference.identity``),
+        checkpointed there after each chunk."""
+        t0, n_tasks = time.perf_counter(), batch.taus.shape[1]
+        chunk = min(self.exp.reference_chunk or self.exp.chunk_size, n_tasks)
         ref = make_reference(self.exp, batch, self.run_id["seed"], chunk)
         path = None if folder.out is None else folder.out / "reference.npz"
         done, parts = self._cached_reference(path, ref, n_tasks)
