@@ -94,7 +94,9 @@ def main(argv=None):
     from jaxps.app.presets import get_experiment
 
     results = {}
-    for name in args.presets:
+    payload = {**_common.provenance(args), "seed": args.seed, "backend": args.backend,
+               "results": results}
+    for name in args.presets:  # written after each preset, so a cut run keeps what it ran
         exp = get_experiment(name).setting(args.quick)
         seeds = args.seeds or exp.seeds
         results[name] = measure(name, seeds, args.seed, args.backend, args.tasks, args.quick)
@@ -102,10 +104,8 @@ def main(argv=None):
         print(f"{name}: {last['tasks']} tasks in {results[name]['wall_s']:.1f} s (compile "
               f"{results[name]['compile_s']:.1f} s), held-out {last['heldout_median']:.2f}",
               flush=True)
-    payload = {**_common.provenance(args), "seed": args.seed, "backend": args.backend,
-               "results": results}
-    out = _common.write_json(args.out, payload)
-    _figure(results, out.with_suffix(".png"))
+        out = _common.write_json(args.out, payload)
+        _figure(results, out.with_suffix(".png"))
     print(_common.table(
         [[name, r["learners"], r["tasks_at_once"], c["tasks"], c["seconds"], r["compile_s"],
           c["heldout_median"], c["rollouts_median"], "-" if c["calls"] is None else c["calls"]]
