@@ -50,8 +50,9 @@ class _Calls:
 
 
 def measure(name: str, n_seeds: int, seed: int, backend: str | None, n_tasks: int | None,
-            quick: bool) -> dict:
-    """One preset's curve: a row per chunk (tasks, seconds, held-out, rollouts, calls)."""
+            quick: bool, on_chunk_row=None) -> dict:
+    """One preset's curve: a row per chunk (tasks, seconds, held-out, rollouts, calls);
+    ``on_chunk_row(rows so far)`` after each chunk."""
     import numpy as np
 
     from jaxps import make_batch, run_batch
@@ -75,6 +76,8 @@ def measure(name: str, n_seeds: int, seed: int, backend: str | None, n_tasks: in
                          "heldout_interval": _common.median_interval(ev),
                          "rollouts_median": float(np.median(np.asarray(hist.rollouts).sum(1))),
                          "calls": calls.n if counting else None})
+            if on_chunk_row is not None:
+                on_chunk_row(rows)
 
         _, hist, timing = run_batch(learner, batch, chunk_size=chunk, progress=None,
                                     on_chunk=on_chunk)
@@ -99,7 +102,12 @@ def main(argv=None):
     for name in args.presets:  # written after each preset, so a cut run keeps what it ran
         exp = get_experiment(name).setting(args.quick)
         seeds = args.seeds or exp.seeds
-        results[name] = measure(name, seeds, args.seed, args.backend, args.tasks, args.quick)
+        def partial(rows, name=name):  # a run cut mid-preset keeps its chunks so far
+            results[name] = {"chunks": rows, "complete": False}
+            _common.write_json(args.out, payload)
+
+        results[name] = measure(name, seeds, args.seed, args.backend, args.tasks, args.quick,
+                                partial)
         last = results[name]["chunks"][-1]
         print(f"{name}: {last['tasks']} tasks in {results[name]['wall_s']:.1f} s (compile "
               f"{results[name]['compile_s']:.1f} s), held-out {last['heldout_median']:.2f}",
