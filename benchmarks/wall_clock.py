@@ -10,8 +10,10 @@ the start (the chunk's compile included; printed apart too), the median over lea
 PS's held-out success after the chunk's last task with its 90 % interval, the median
 rollouts so far, and, where the task runs on MuJoCo's C engine, the sequential rollout
 calls so far (counted on the host: on a GPU these, not rollouts, cost the time). The
-reference (CMA-ES from home) is not run. Writes the JSON and a PNG of both curves next
-to it.
+reference (CMA-ES from home) is not run. The times are split into building the learner
+and its tasks (``build_s``: on MJX the task's model and its first traced rollouts), the
+chunk's compile and the run after it (``run_s``; learners/s = learners / run_s). Writes
+the JSON and a PNG of both curves next to it.
 """
 
 from __future__ import annotations
@@ -66,6 +68,7 @@ def measure(name: str, n_seeds: int, seed: int, backend: str | None, n_tasks: in
     t0 = time.perf_counter()
     learner = exp.build()
     batch = make_batch(learner, seed, n_seeds, _params(learner, exp))
+    build_s = time.perf_counter() - t0
     rows, counting = [], exp.task["name"] == "reaching" and exp.task.get("backend") != "mjx"
 
     with _Calls() as calls:
@@ -81,10 +84,12 @@ def measure(name: str, n_seeds: int, seed: int, backend: str | None, n_tasks: in
 
         _, hist, timing = run_batch(learner, batch, chunk_size=chunk, progress=None,
                                     on_chunk=on_chunk)
+    wall = time.perf_counter() - t0
+    run_s = wall - build_s - timing["compile_s"]
     return {"learners": int(batch.keys.shape[0]), "n_train_tasks": exp.config.n_train_tasks,
             "tasks_at_once": exp.config.tasks_at_once, "chunk_size": chunk,
-            "compile_s": timing["compile_s"], "wall_s": time.perf_counter() - t0,
-            "chunks": rows}
+            "build_s": build_s, "compile_s": timing["compile_s"], "run_s": run_s,
+            "learners_per_s": batch.keys.shape[0] / run_s, "wall_s": wall, "chunks": rows}
 
 
 def main(argv=None):
@@ -115,11 +120,15 @@ def main(argv=None):
         out = _common.write_json(args.out, payload)
         _figure(results, out.with_suffix(".png"))
     print(_common.table(
-        [[name, r["learners"], r["tasks_at_once"], c["tasks"], c["seconds"], r["compile_s"],
-          c["heldout_median"], c["rollouts_median"], "-" if c["calls"] is None else c["calls"]]
+        [[name, r["learners"], r["tasks_at_once"], c["tasks"], c["seconds"], r["build_s"],
+          r["compile_s"], c["heldout_median"], c["rollouts_median"],
+          "-" if c["calls"] is None else c["calls"]]
          for name, r in results.items() for c in r["chunks"]],
-        ["preset", "learners", "at once", "tasks", "seconds", "compile s", "held-out",
-         "rollouts", "calls"]))
+        ["preset", "learners", "at once", "tasks", "seconds", "build s", "compile s",
+         "held-out", "rollouts", "calls"]))
+    for name, r in results.items():
+        print(f"{name}: {r['learners_per_s']:.3g} learners/s ({r['learners']} learners, "
+              f"{r['n_train_tasks']} tasks, {r['run_s']:.1f} s after building and compiling)")
     print(f"wrote {out}")
     return payload
 

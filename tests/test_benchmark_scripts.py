@@ -193,6 +193,8 @@ def check_wall_clock(r, out):
     chunks = arm["chunks"]
     assert [c["tasks"] for c in chunks] == [2, 4] and arm["learners"] == 4
     assert 0 < chunks[0]["seconds"] < chunks[1]["seconds"] <= arm["wall_s"]
+    parts = arm["build_s"] + arm["compile_s"] + arm["run_s"]
+    assert parts == pytest.approx(arm["wall_s"]) and arm["learners_per_s"] > 0
     assert chunks[0]["rollouts_median"] < chunks[1]["rollouts_median"]
     assert all(0 <= c["heldout_median"] <= 1 and c["calls"] is None for c in chunks)
     assert out.with_suffix(".png").stat().st_size > 0
