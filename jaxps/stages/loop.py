@@ -85,9 +85,17 @@ def run_steps(entries: Sequence[Entry], job: Job, ctx: TaskContext,
     def start(c: _Carry, i: int, after=None):
         e = entries[i]
         prev = c.mems[i - 1] if e.chained else None
-        job, ctx_i, state, prev = _after((c.job, context(c, i), e.state, prev), after)
+        job, ctx_i, state, prev = tie(i, (c.job, context(c, i), e.state, prev), after)
         mem, due = e.step.start(e.key, job, ctx_i, state, prev)
         return _like(mem, c.mems[i]), jnp.asarray(due, bool)
+
+    def tie(i: int, x, after):
+        """``x`` for step i's function: after ``after`` where step i calls LAPACK."""
+        return _after(x, after) if lapack[i] else x
+
+    def last(i: int, out, after):
+        """What the next LAPACK-calling step waits for."""
+        return out if lapack[i] else after
 
     def move(c: _Carry) -> _Carry:
         """Step p finishes (if it has started) or starts: every step's functions are
@@ -100,9 +108,10 @@ def run_steps(entries: Sequence[Entry], job: Job, ctx: TaskContext,
             mem, due_i = start(c, i, after)
             mems[i] = _where(here & ~c.started, mem, c.mems[i])
             due = jnp.where(here, due_i, due)
-            done_job, rollouts = e.step.finish(*_after((c.mems[i], c.job, context(c, i)),
-                                                       mem))
-            after = done_job
+            after = last(i, mem, after)
+            done_job, rollouts = e.step.finish(tie(i, c.mems[i], after), c.job,
+                                               context(c, i))
+            after = last(i, done_job, after)
             finishing = here & c.started
             job = _where(finishing, _like(done_job, c.job), job)
             spent = spent.at[i].set(jnp.where(finishing, rollouts, spent[i]))
@@ -122,8 +131,8 @@ def run_steps(entries: Sequence[Entry], job: Job, ctx: TaskContext,
         tau, asking, after = ctx.tau, [], None
         for i, e in enumerate(entries):
             here = c.active & (c.p == i)
-            mem, rows, tau_i = e.step.ask(*_after((c.mems[i], c.job, context(c, i)), after))
-            after = mem
+            mem, rows, tau_i = e.step.ask(tie(i, c.mems[i], after), c.job, context(c, i))
+            after = last(i, mem, after)
             mems[i] = _where(here, _like(mem, c.mems[i]), c.mems[i])
             thetas = jnp.where(here, _pad(rows.astype(thetas.dtype), width), thetas)
             tau = jnp.where(here, jnp.asarray(tau_i, tau.dtype), tau)
@@ -132,9 +141,9 @@ def run_steps(entries: Sequence[Entry], job: Job, ctx: TaskContext,
         done, after = jnp.bool_(True), None
         for i, e in enumerate(entries):
             rows = e.step.rows
-            mem, done_i = e.step.tell(*_after((mems[i], c.job, context(c, i)), after),
+            mem, done_i = e.step.tell(tie(i, mems[i], after), c.job, context(c, i),
                                       thetas[:rows], reward[:rows])
-            after = mem
+            after = last(i, mem, after)
             mems[i] = _where(asking[i], _like(mem, mems[i]), mems[i])
             done = jnp.where(asking[i], done_i, done)
         return settle(c._replace(mems=tuple(mems), active=c.active & ~done))
@@ -143,6 +152,8 @@ def run_steps(entries: Sequence[Entry], job: Job, ctx: TaskContext,
     first = _Carry(jnp.int32(0), jnp.bool_(False), jnp.bool_(False), job,
                    jnp.asarray(ctx.r_ps, job.reward.dtype), _placeholders(entries, job, ctx),
                    jnp.zeros((n,), jnp.int32))
+    lapack = [_calls_lapack(e, first.mems[i], first.mems[i - 1] if e.chained else None, job,
+                            context(first, i)) for i, e in enumerate(entries)]
     mem, due = start(first, 0)  # entry 0 starts here, so that settle is compiled once
     first = first._replace(started=jnp.bool_(True), active=due, mems=_put(first.mems, 0, mem))
     if width == 0:  # steps without rollouts: settle alone
@@ -154,15 +165,48 @@ def _finish(c: _Carry) -> Ran:
     return Ran(c.job, c.spent, c.r_ps, c.mems)
 
 
+# Linear algebra that XLA's CPU runtime runs as LAPACK kernels, which split a batch over
+# its thread pool and wait for the parts
+LAPACK = frozenset({"eigh", "cholesky", "lu", "qr", "svd", "eig", "schur", "hessenberg",
+                    "tridiagonal", "tridiagonal_solve", "householder_product",
+                    "triangular_solve"})
+
+
+def _calls_lapack(e: Entry, mem, prev, job, ctx) -> bool:
+    """Whether any of the step's four functions calls one of ``LAPACK`` (traced on
+    abstract values; every nested jaxpr searched)."""
+    step = e.step
+    rows = jnp.zeros((step.rows, job.theta.shape[-1]), job.theta.dtype)
+    reward = jnp.zeros((step.rows,), job.reward.dtype)
+    fns = (lambda: step.start(e.key, job, ctx, e.state, prev), lambda: step.ask(mem, job, ctx),
+           lambda: step.tell(mem, job, ctx, rows, reward),
+           lambda: step.finish(mem, job, ctx))
+    return any(_names(jax.make_jaxpr(fn)().jaxpr) & LAPACK for fn in fns)
+
+
+def _names(jaxpr) -> set:
+    """The primitives of a jaxpr and of every jaxpr nested in its equations."""
+    names = set()
+    for eqn in jaxpr.eqns:
+        names.add(eqn.primitive.name)
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, (list, tuple)) else (value,):
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    names |= _names(inner)
+    return names
+
+
 def _after(x, before):
     """``x`` unchanged, but computed only once ``before`` is (None: at once).
 
     The loop computes every step's functions; with nothing between them XLA's CPU runtime
     runs independent ones side by side, and two batched LAPACK kernels (CMA-ES's ``eigh``
     under ``vmap``) side by side can each hold a worker of its thread pool while waiting
-    for the other's work (a deadlock on 2 cores). A float leaf of ``x`` gets a select on
-    ``before`` that XLA cannot fold away (s ≠ s, with s a count of ``before``'s finite
-    entries, is never true), so one step's functions run after the previous step's.
+    for the other's work (a deadlock on 2 cores). So the functions of the steps that call
+    LAPACK (``_calls_lapack``) run one after another: a float leaf of ``x`` gets a select
+    on ``before`` that XLA cannot fold away (s ≠ s, with s a count of ``before``'s finite
+    entries, is never true).
     """
     if before is None:
         return x
