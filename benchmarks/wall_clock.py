@@ -11,7 +11,7 @@ PS's held-out success after the chunk's last task with its 90 % interval, the me
 rollouts so far, and, where the task runs on MuJoCo's C engine, the sequential rollout
 calls so far (counted on the host: on a GPU these, not rollouts, cost the time). The
 reference (CMA-ES from home) is not run. The times are split into building the learner
-and its tasks (``build_s``: on MJX the task's model and its first traced rollouts), the
+and its tasks (``build_s``), the
 chunk's compile and the run after it (``run_s``; learners/s = learners / run_s). Writes
 the JSON and a PNG of both curves next to it.
 """
