@@ -43,7 +43,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxps import validation
-from jaxps.learner import Learner, LearnerParams, LearnerState, TaskRecord
+from jaxps.learner import Learner, LearnerParams, LearnerState, TaskRecord, scan_groups
 
 Score = Callable[[Learner, LearnerState, jax.Array, LearnerParams], jax.Array]
 
@@ -128,16 +128,12 @@ def run_active_tasks(learner: Learner, state: LearnerState, candidates, eval_tau
             return learner.step(carry, tau, eval_taus, params)
 
         return jax.lax.scan(step, state, candidates)
-    if candidates.shape[0] % t:
-        raise ValueError(f"run_tasks: {candidates.shape[0]} tasks do not split into groups "
-                         f"of tasks_at_once={t}")
 
     def group(carry, cands):  # (T, K, E): each task of the group chosen from the same PS
         taus = jax.vmap(lambda c: choose_task(learner, carry, c, params, score))(cands)
         return learner.run_tasks(carry, taus, eval_taus, params)
 
-    state, hist = jax.lax.scan(group, state, candidates.reshape(-1, t, *candidates.shape[1:]))
-    return state, jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), hist)
+    return scan_groups(group, state, candidates, t)
 
 
 def run_active(learner: Learner, key, params: LearnerParams, n_candidates: int,

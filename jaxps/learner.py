@@ -481,12 +481,17 @@ def _run_tasks(s: _Static, state: LearnerState, taus, eval_taus, params: Learner
     if t == 1:
         return jax.lax.scan(lambda carry, tau: _step(s, carry, tau, eval_taus, params),
                             state, taus)
-    if taus.shape[0] % t:
-        raise ValueError(f"run_tasks: {taus.shape[0]} tasks do not split into groups of "
+    return scan_groups(lambda carry, g: _group(s, carry, g, eval_taus, params), state, taus, t)
+
+
+def scan_groups(fn, state, xs, t: int):
+    """``lax.scan`` of ``fn(state, group) -> (state, records (t, ...))`` over the groups
+    of ``t`` consecutive rows of ``xs`` (n, ...); the records flattened back to (n, ...).
+    ValueError where t does not divide n."""
+    if xs.shape[0] % t:
+        raise ValueError(f"run_tasks: {xs.shape[0]} tasks do not split into groups of "
                          f"tasks_at_once={t}")
-    groups = taus.reshape(-1, t, *taus.shape[1:])
-    state, hist = jax.lax.scan(lambda carry, g: _group(s, carry, g, eval_taus, params),
-                               state, groups)
+    state, hist = jax.lax.scan(fn, state, xs.reshape(-1, t, *xs.shape[1:]))
     return state, jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), hist)
 
 

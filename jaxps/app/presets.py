@@ -181,17 +181,15 @@ register(Experiment(
     plan=(*EFFICIENT[:2], {"name": "nearest"}, EFFICIENT[2], *_REACHING_TAIL),
     **{**_REACHING, "params": {},
        "config": _REACHING["config"]._replace(n_candidates=4, score="variance_reduction")}))
-register(Experiment(
-    name="reaching-gpu",
+_FLAGSHIP = EXPERIMENTS["reaching"]
+register(dataclasses.replace(
+    _FLAGSHIP, name="reaching-gpu",
     description="reaching for a GPU, where sequential generations cost, not rollouts: "
                 "10 targets at once from the same PS, SNES with 32 candidates and 60 "
                 "generations, no subspace, fallback or retry stages",
-    skill={"name": "tiled", "cells": [2, 2], "base": "local"},
-    search={"name": "snes", **_REACHING_SEARCH, "max_generations": 60, "pop_size": 32},
+    search={**_FLAGSHIP.search, "max_generations": 60, "pop_size": 32},
     plan=(*EFFICIENT[:2], {"name": "nearest"}, {"name": "search"}), reference_chunk=50,
-    **{**_REACHING, "params": {},
-       "config": _REACHING["config"]._replace(n_candidates=4, score="variance_reduction",
-                                              tasks_at_once=10)}))
+    config=_FLAGSHIP.config._replace(tasks_at_once=10)))
 register(Experiment(
     name="reaching-elm",
     description="reaching with one ELM per opening of the grid, uniform targets and CMA-ES "
