@@ -18,9 +18,10 @@ integration (MJX's ``data.site_xpos`` after ``mjx.step`` and C's ``sensordata`` 
 one step behind ``qpos``. Reading them naively compares the hand before the last step with
 the joint angles after it, which is what made MJX and C look 2–6 mm apart under Euler (and
 seemingly close under RK4, whose last stage evaluates near the end of the step). Here both
-read the pose after step t: MJX runs one ``forward`` on the final state, C one extra step
-with the last control. Then the engines agree to ~3e-6 rad (0.6 µm at the hand) under
-the model's Euler integrator, which MuJoCo integrates with implicit joint damping
+read the pose after step t: both step once more with the last control and read the
+poses of steps 1 … T (MJX's program then holds one copy of ``mjx.step`` and no separate
+``mjx.forward``, which would double its compile). Then the engines agree to ~3e-6 rad
+(0.6 µm at the hand) under the model's Euler integrator, which MuJoCo integrates with implicit joint damping
 (``eulerdamp``) on both engines; Euler is kept as the cheapest integrator (RK4 costs 3.5×
 per step on the C engine and 4× in MJX, for no agreement gained).
 """
@@ -36,6 +37,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.extend.core import Primitive
+from jax.interpreters import batching, mlir
 
 from jaxps.tasks.callback import host_map
 
@@ -48,7 +51,12 @@ SENSORS = """
 
 
 def mjx_tracker(mj_model, qpos0, site: int):
-    """``track`` on MJX (JAX backend) for ``mj_model`` from rest at ``qpos0`` (nq,)."""
+    """``track`` on MJX (JAX backend) for ``mj_model`` from rest at ``qpos0`` (nq,).
+
+    However the caller vmaps ``track``, MJX sees one flat batch of rows (``flat_rows``):
+    Python traces it for its shapes and when a program is lowered, not per vmap level,
+    call site or batch size, and not while a learner is built or checked.
+    """
     from mujoco import mjx
 
     mx = mjx.put_model(mj_model, impl="jax")
@@ -59,17 +67,57 @@ def mjx_tracker(mj_model, qpos0, site: int):
     def pose(d):
         return d.site_xpos[site], jnp.max(jnp.maximum(-d._impl.contact.dist, 0.0))
 
-    def track(q_des):
+    @jax.jit
+    def one(q_des):  # (T, nu) -> (site (T, 3), penetration (T,), qpos (T, nq))
         def step(d, q):
             d_next = mjx.step(mx, d.replace(ctrl=q))
             return d_next, (*pose(d_next), d_next.qpos)  # the pose here is before the step
 
-        d_end, (site_pos, pen, qpos) = jax.lax.scan(step, d0, q_des)
-        end_pos, end_pen = pose(mjx.forward(mx, d_end))
-        return (jnp.concatenate([site_pos[1:], end_pos[None]]),
-                jnp.concatenate([pen[1:], end_pen[None]]), qpos)
+        # T + 1 steps, the last control repeated: step t + 1's forward pass gives the pose
+        # after step t, and the program holds one copy of mjx.step and none of mjx.forward
+        _, (site_pos, pen, qpos) = jax.lax.scan(step, d0, jnp.concatenate([q_des, q_des[-1:]]))
+        return site_pos[1:], pen[1:], qpos[:-1]
+
+    rows = flat_rows("jaxps_mjx_rollout", one)
+
+    def track(q_des):
+        return tuple(out[0] for out in rows(q_des[None]))
 
     return track
+
+
+def flat_rows(name: str, one: Callable) -> Callable:
+    """A primitive ``rows(x (R, ...)) -> outputs (R, ...)`` that applies the jitted
+    ``one`` to every row, with the batch of every enclosing ``vmap`` folded into its rows.
+
+    Under nested vmaps (rows × learners × tasks, inside while loops) JAX would batch
+    ``one``'s jaxpr once per vmap level, call site and batch size (tens of seconds for
+    MJX's step). This primitive is batched by reshaping, (B, R, ...) → (B·R, ...), and
+    applies ``jax.vmap(one)`` only when it is lowered, at each call site on the call's
+    total rows; its abstract value comes from ``one``'s shapes (``jax.eval_shape``).
+    ``jit`` caches ``one``'s trace, so Python traces it once per row shape (and once more
+    in the lowering's context). Outputs: a tuple of arrays (R, *out.shape) for ``one``'s
+    tuple of outputs.
+    """
+    prim = Primitive(name)
+    prim.multiple_results = True
+    rows_fn = jax.vmap(one)
+
+    def out_shapes(x):
+        outs = jax.eval_shape(one, jax.ShapeDtypeStruct(x.shape[1:], x.dtype))
+        return [x.update(shape=(x.shape[0], *o.shape), dtype=o.dtype) for o in outs]
+
+    def folded(args, dims):
+        (x,), (d,) = args, dims
+        x = jnp.moveaxis(x, d, 0)
+        outs = prim.bind(x.reshape(x.shape[0] * x.shape[1], *x.shape[2:]))
+        return [o.reshape(x.shape[0], x.shape[1], *o.shape[1:]) for o in outs], [0] * len(outs)
+
+    prim.def_impl(jax.jit(rows_fn))
+    prim.def_abstract_eval(out_shapes)
+    batching.primitive_batchers[prim] = folded
+    mlir.register_lowering(prim, mlir.lower_fun(rows_fn, multiple_results=True))
+    return lambda x: tuple(prim.bind(x))
 
 
 class _Pool:
