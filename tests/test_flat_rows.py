@@ -45,17 +45,16 @@ def test_nested_vmaps_while_loop_and_scan_equal_numpy_row_by_row():
         _, (s, last) = jax.lax.scan(lambda c, a: (c, jax.vmap(row)(a)), 0.0, xs)
         return acc, s, last
 
-    n = jnp.arange(3.0)  # learner l loops l + 1 times
+    n = jnp.arange(3.0)  # learner k loops k + 1 times
     acc, s, last = jax.jit(jax.vmap(learner, in_axes=(1, 0)))(x, n)
-    for l in range(3):
-        want = sum(sum(one_np(x[0, l, r] * (1.0 + i))[0].sum() + one_np(x[0, l, r] * (1.0 + i))[1]
-                       for r in range(4)) for i in range(l + 1))
-        np.testing.assert_allclose(acc[l], want, rtol=1e-5)
+    for k in range(3):
+        passes = [one_np(x[0, k, r] * (1.0 + i)) for i in range(k + 1) for r in range(4)]
+        np.testing.assert_allclose(acc[k], sum(ps.sum() + pl for ps, pl in passes), rtol=1e-5)
         for a in range(5):
             for r in range(4):
-                want_s, want_last = one_np(x[a, l, r])
-                np.testing.assert_allclose(s[l, a, r], want_s, rtol=1e-5, atol=1e-6)
-                np.testing.assert_allclose(last[l, a, r], want_last, rtol=1e-5, atol=1e-6)
+                want_s, want_last = one_np(x[a, k, r])
+                np.testing.assert_allclose(s[k, a, r], want_s, rtol=1e-5, atol=1e-6)
+                np.testing.assert_allclose(last[k, a, r], want_last, rtol=1e-5, atol=1e-6)
     # an unbatched call, eagerly
     s0, last0 = ROWS(x[0, 0])
     np.testing.assert_allclose(s0, np.stack([one_np(q)[0] for q in x[0, 0]]), rtol=1e-5)
