@@ -102,6 +102,29 @@ def test_mjx_and_the_c_engine_agree():
     np.testing.assert_array_equal(np.asarray(info.success), success[0])
 
 
+def test_figures_roll_out_on_the_c_engine_whatever_the_learners_backend():
+    """``ps_rollouts`` (the figures of ``jaxps run`` and ``jaxps show``) of a learner on MJX
+    never calls MJX (a new MJX program compiles for a minute on a GPU): with its task's
+    rollouts made to fail, it returns what the same learner on the C engine returns."""
+    from jaxps.app.reaching_figures import on_the_c_engine, ps_rollouts
+
+    mjx_task = reaching.make_reaching(n_kernels=3, n_steps=60, backend="mjx")
+    assert on_the_c_engine(mjx_task).config == {**mjx_task.config, "backend": "c"}
+    c_task = on_the_c_engine(mjx_task)
+    learner = make_learner(c_task, config=LearnerConfig(n_train_tasks=2, n_eval_tasks=2))
+    state = learner.init(jax.random.key(0), make_params(learner))
+    taus = jnp.array([TAU_OPEN, (-0.2, 0.45)])
+
+    def fails(*args):
+        raise AssertionError("MJX was called")
+
+    on_mjx = learner._replace(task=mjx_task._replace(simulate=fails, rollout_reward=fails))
+    for got, want in zip(ps_rollouts(on_mjx, state, taus), ps_rollouts(learner, state, taus),
+                         strict=True):
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_c_backend_history_is_bit_identical_whatever_the_thread_count():
     histories = []
     for threads in (1, 2):

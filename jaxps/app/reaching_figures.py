@@ -26,11 +26,18 @@ def ps_rollouts(learner, state, taus):
     """
     taus = jnp.asarray(taus, jnp.float32)
     thetas = jax.vmap(lambda t: learner.predict(state, t))(taus)
-    sims = jax.jit(jax.vmap(learner.task.simulate))(thetas)
-    _, info = jax.jit(jax.vmap(lambda th, t: learner.task.rollout_reward(th[None], t)))(
-        thetas, taus)
+    task = on_the_c_engine(learner.task)
+    sims = jax.jit(jax.vmap(task.simulate))(thetas)
+    _, info = jax.jit(jax.vmap(lambda th, t: task.rollout_reward(th[None], t)))(thetas, taus)
     targets = np.concatenate([np.full((len(taus), 1), reaching.TARGET_X), np.asarray(taus)], 1)
     return thetas, sims, info, targets
+
+
+def on_the_c_engine(task):
+    """The reaching task ``task`` on MuJoCo's C engine (MJX and C agree to µm): a figure's
+    few rollouts take milliseconds there, where every new MJX program compiles MJX's step
+    again (about a minute on a GPU)."""
+    return reaching.make_reaching(**{**task.config, "backend": "c"})
 
 
 def save_reaching_figures(out: Path, learner, state, batch) -> None:
