@@ -21,9 +21,10 @@ seemingly close under RK4, whose last stage evaluates near the end of the step).
 read the pose after step t: both step once more with the last control and read the
 poses of steps 1 … T (MJX's program then holds one copy of ``mjx.step`` and no separate
 ``mjx.forward``, which would double its compile). Then the engines agree to ~3e-6 rad
-(0.6 µm at the hand) under the model's Euler integrator, which MuJoCo integrates with implicit joint damping
-(``eulerdamp``) on both engines; Euler is kept as the cheapest integrator (RK4 costs 3.5×
-per step on the C engine and 4× in MJX, for no agreement gained).
+(0.6 µm at the hand) under the model's Euler integrator, which MuJoCo integrates with
+implicit joint damping (``eulerdamp``) on both engines; Euler is kept as the cheapest
+integrator (RK4 costs 3.5× per step on the C engine and 4× in MJX, for no agreement
+gained).
 """
 
 from __future__ import annotations
