@@ -38,8 +38,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.extend.core import Primitive
-from jax.interpreters import batching, mlir
 
 from jaxps.tasks.callback import host_map
 
@@ -54,9 +52,9 @@ SENSORS = """
 def mjx_tracker(mj_model, qpos0, site: int):
     """``track`` on MJX (JAX backend) for ``mj_model`` from rest at ``qpos0`` (nq,).
 
-    However the caller vmaps ``track``, MJX sees one flat batch of rows (``flat_rows``):
-    Python traces it for its shapes and when a program is lowered, not per vmap level,
-    call site or batch size, and not while a learner is built or checked.
+    ``track`` is jitted: JAX caches its trace, so Python traces MJX once per shape of
+    ``q_des`` (a trace of ``mjx.step`` takes seconds); each vmap and call site still
+    batches the traced program.
     """
     from mujoco import mjx
 
@@ -69,7 +67,7 @@ def mjx_tracker(mj_model, qpos0, site: int):
         return d.site_xpos[site], jnp.max(jnp.maximum(-d._impl.contact.dist, 0.0))
 
     @jax.jit
-    def one(q_des):  # (T, nu) -> (site (T, 3), penetration (T,), qpos (T, nq))
+    def track(q_des):
         def step(d, q):
             d_next = mjx.step(mx, d.replace(ctrl=q))
             return d_next, (*pose(d_next), d_next.qpos)  # the pose here is before the step
@@ -79,46 +77,7 @@ def mjx_tracker(mj_model, qpos0, site: int):
         _, (site_pos, pen, qpos) = jax.lax.scan(step, d0, jnp.concatenate([q_des, q_des[-1:]]))
         return site_pos[1:], pen[1:], qpos[:-1]
 
-    rows = flat_rows("jaxps_mjx_rollout", one)
-
-    def track(q_des):
-        return tuple(out[0] for out in rows(q_des[None]))
-
     return track
-
-
-def flat_rows(name: str, one: Callable) -> Callable:
-    """A primitive ``rows(x (R, ...)) -> outputs (R, ...)`` that applies the jitted
-    ``one`` to every row, with the batch of every enclosing ``vmap`` folded into its rows.
-
-    Under nested vmaps (rows × learners × tasks, inside while loops) JAX would batch
-    ``one``'s jaxpr once per vmap level, call site and batch size (tens of seconds for
-    MJX's step). This primitive is batched by reshaping, (B, R, ...) → (B·R, ...), and
-    applies ``jax.vmap(one)`` only when it is lowered, at each call site on the call's
-    total rows; its abstract value comes from ``one``'s shapes (``jax.eval_shape``).
-    ``jit`` caches ``one``'s trace, so Python traces it once per row shape (and once more
-    in the lowering's context). Outputs: a tuple of arrays (R, *out.shape) for ``one``'s
-    tuple of outputs.
-    """
-    prim = Primitive(name)
-    prim.multiple_results = True
-    rows_fn = jax.vmap(one)
-
-    def out_shapes(x):
-        outs = jax.eval_shape(one, jax.ShapeDtypeStruct(x.shape[1:], x.dtype))
-        return [x.update(shape=(x.shape[0], *o.shape), dtype=o.dtype) for o in outs]
-
-    def folded(args, dims):
-        (x,), (d,) = args, dims
-        x = jnp.moveaxis(x, d, 0)
-        outs = prim.bind(x.reshape(x.shape[0] * x.shape[1], *x.shape[2:]))
-        return [o.reshape(x.shape[0], x.shape[1], *o.shape[1:]) for o in outs], [0] * len(outs)
-
-    prim.def_impl(jax.jit(rows_fn))
-    prim.def_abstract_eval(out_shapes)
-    batching.primitive_batchers[prim] = folded
-    mlir.register_lowering(prim, mlir.lower_fun(rows_fn, multiple_results=True))
-    return lambda x: tuple(prim.bind(x))
 
 
 class _Pool:
