@@ -104,7 +104,7 @@ def test_mjx_and_the_c_engine_agree():
 
 def test_figures_roll_out_on_the_c_engine_whatever_the_learners_backend():
     """``ps_rollouts`` (the figures of ``jaxps run`` and ``jaxps show``) of a learner on MJX
-    never calls MJX (a new MJX program compiles for a minute on a GPU): with its task's
+    never calls MJX (a new MJX program compiles for tens of seconds on a GPU): with its task's
     rollouts made to fail, it returns what the same learner on the C engine returns."""
     from jaxps.app.reaching_figures import on_the_c_engine, ps_rollouts
 

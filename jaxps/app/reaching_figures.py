@@ -36,7 +36,7 @@ def ps_rollouts(learner, state, taus):
 def on_the_c_engine(task):
     """The reaching task ``task`` on MuJoCo's C engine (MJX and C agree to µm): a figure's
     few rollouts take milliseconds there, where every new MJX program compiles MJX's step
-    again (about a minute on a GPU)."""
+    again (tens of seconds on a GPU)."""
     return reaching.make_reaching(**{**task.config, "backend": "c"})
 
 
