@@ -8,10 +8,12 @@ whose plan calls the rollout from five stages holds five copies of MJX's step (m
 to compile on a GPU). Per preset, the chunk ``run_batch`` compiles (``jit(vmap(
 run_tasks))`` over B learners and N tasks) is traced with the task's ``rollout_reward``
 wrapped in a call of its own (a nested ``jit``), and the call sites are counted in its
-jaxpr (every nested jaxpr: loops, conditionals, inner calls), split into training
-rollouts and the held-out evaluation; then the chunk is lowered and compiled on the
-device at hand (seconds: ``lower_s``, ``compile_s``). Reaching runs on ``--backend``
-(default: MuJoCo's C engine on a CPU). JSON per preset and a printed table.
+jaxpr (every nested jaxpr: loops, conditionals, inner calls): the plan's loop and the
+held-out evaluation, or the loop alone where the task's rollout is a large program
+(``Task.one_call_site``: reaching on MJX), the evaluation riding in the loop's call; then
+the chunk is lowered and compiled on the device at hand (seconds: ``lower_s``,
+``compile_s``). Reaching runs on ``--backend`` (default: MuJoCo's C engine on a CPU).
+JSON per preset and a printed table.
 """
 
 from __future__ import annotations
@@ -71,9 +73,7 @@ def measure(name: str, args) -> dict:
     state = jax.jit(jax.vmap(learner.init))(batch.keys, batch.params)
     chunk = jax.vmap(learner.run_tasks)
     inputs = (state, batch.taus, batch.eval_taus, batch.params)
-    total = call_sites(jax.make_jaxpr(chunk)(*inputs))
-    evaluation = call_sites(jax.make_jaxpr(jax.vmap(
-        lambda s, e: _evaluate(learner, s, e)))(state, batch.eval_taus))
+    sites = call_sites(jax.make_jaxpr(chunk)(*inputs))
     t0 = time.perf_counter()
     lowered = jax.jit(chunk).lower(*inputs)
     lower_s = time.perf_counter() - t0
@@ -81,14 +81,8 @@ def measure(name: str, args) -> dict:
     lowered.compile()
     return {"preset": name, "plan": list(learner.stage_names[1:]),
             "learners": int(batch.keys.shape[0]), "chunk_tasks": args.chunk,
-            "training_call_sites": total - evaluation, "evaluation_call_sites": evaluation,
+            "call_sites": sites,
             "lower_s": lower_s, "compile_s": time.perf_counter() - t0}
-
-
-def _evaluate(learner, state, eval_taus):
-    from jaxps.learner import evaluate
-
-    return evaluate(learner.task, learner.predict, state, eval_taus)
 
 
 def main(argv=None) -> dict:
@@ -105,15 +99,14 @@ def main(argv=None) -> dict:
     for name in args.presets:
         rows.append(measure(name, args))
         r = rows[-1]
-        print(f"  {name}: {r['training_call_sites']} training call sites, compile "
+        print(f"  {name}: {r['call_sites']} rollout call sites, compile "
               f"{r['compile_s']:.1f} s", flush=True)
     payload = {**_common.provenance(args), "backend": args.backend, "rows": rows}
     _common.write_json(args.out, payload)
-    print(_common.table([[r["preset"], len(r["plan"]), r["training_call_sites"],
-                          r["evaluation_call_sites"], r["lower_s"], r["compile_s"]]
-                         for r in rows],
-                        ["preset", "stages", "training call sites", "evaluation call sites",
-                         "lower [s]", "compile [s]"]))
+    print(_common.table([[r["preset"], len(r["plan"]), r["call_sites"], r["lower_s"],
+                          r["compile_s"]] for r in rows],
+                        ["preset", "stages", "rollout call sites", "lower [s]",
+                         "compile [s]"]))
     return payload
 
 

@@ -43,7 +43,8 @@ import jax
 import jax.numpy as jnp
 
 from jaxps import validation
-from jaxps.learner import Learner, LearnerParams, LearnerState, TaskRecord, scan_groups
+from jaxps.learner import (Learner, LearnerParams, LearnerState, TaskRecord,
+                            run_chosen_tasks)
 
 Score = Callable[[Learner, LearnerState, jax.Array, LearnerParams], jax.Array]
 
@@ -121,19 +122,10 @@ def run_active_tasks(learner: Learner, state: LearnerState, candidates, eval_tau
         raise ValueError(f"candidates must have shape (n, K, {e}) with K >= 1, got "
                          f"{tuple(candidates.shape)}")
 
-    t = learner.config.tasks_at_once
-    if t == 1:
-        def step(carry, cands):
-            tau = choose_task(learner, carry, cands, params, score)
-            return learner.step(carry, tau, eval_taus, params)
+    def choose(st, group):  # (T, K, E): each task of the group chosen from the same PS
+        return jax.vmap(lambda c: choose_task(learner, st, c, params, score))(group)
 
-        return jax.lax.scan(step, state, candidates)
-
-    def group(carry, cands):  # (T, K, E): each task of the group chosen from the same PS
-        taus = jax.vmap(lambda c: choose_task(learner, carry, c, params, score))(cands)
-        return learner.run_tasks(carry, taus, eval_taus, params)
-
-    return scan_groups(group, state, candidates, t)
+    return run_chosen_tasks(learner, state, candidates, eval_taus, params, choose)
 
 
 def run_active(learner: Learner, key, params: LearnerParams, n_candidates: int,

@@ -35,7 +35,7 @@ from jaxps.search import Search, SearchParams, SearchResult, es_search, search_p
 from jaxps.search.base import search_result
 from jaxps.skills import Skill, select_skill
 from jaxps.stages.base import STAGE_SALT, Job, Parts, Stage, TaskContext, masked, stage_key
-from jaxps.stages.loop import Entry, run_steps
+from jaxps.stages.loop import Entry, HeldOut, run_steps
 from jaxps.stages.steps import SearchSetup, Step, rollout_step, search_step
 from jaxps.tasks.base import Task, finite_or_worst
 
@@ -302,19 +302,27 @@ def _ps_check() -> Step:
 PS_CHECK = _ps_check()
 
 
-def _run_plan(plan, key, job: Job, ctx: TaskContext, states):
-    """The PS check and the stages in order: (job, rollouts per stage (S + 1,) int32, r_ps).
+def _run_plan(plan, key, job: Job, ctx: TaskContext, states, held_out=None,
+              held_out_only=False):
+    """The PS check and the stages in order: (job, rollouts per stage (S + 1,) int32, r_ps,
+    the held-out rows' RolloutInfo (M,) or None).
 
     The stages' steps run in one loop with one rollout call (``jaxps.stages.loop``); a
-    stage with ``run`` alone (no ``steps``) runs between loops."""
+    stage with ``run`` alone (no ``steps``) runs between loops. ``held_out`` (``HeldOut``)
+    rides in the PS check's generation; with ``held_out_only`` (() bool) the loop makes that
+    generation alone, with the held-out rows alone."""
     entries, owners, spent = [Entry(PS_CHECK, key, None, 0, False)], [0], {}
-    r_ps = None
+    r_ps = held = None
 
     def flush(job):  # the loop of the entries so far
-        nonlocal r_ps
+        nonlocal r_ps, held
         if entries:
-            job, by_entry, r_ps, _ = run_steps(entries, job, ctx if r_ps is None else
-                                               ctx._replace(r_ps=r_ps), ps_check=r_ps is None)
+            first = r_ps is None
+            job, by_entry, r_ps, _, ran_held = run_steps(
+                entries, job, ctx if first else ctx._replace(r_ps=r_ps), ps_check=first,
+                held_out=held_out if first else None,
+                held_out_only=held_out_only if first else False)
+            held = ran_held if first else held
             for owner in set(owners):
                 spent[owner] = by_entry[np.asarray(owners) == owner].sum()
             entries.clear(), owners.clear()
@@ -333,7 +341,7 @@ def _run_plan(plan, key, job: Job, ctx: TaskContext, states):
         job, n = stage.run(k, job, ctx._replace(r_ps=r_ps, position=position), state)
         spent[position] = jnp.asarray(n, jnp.int32)
     job = flush(job)
-    return job, jnp.stack([spent[p] for p in range(len(plan) + 1)]), r_ps
+    return job, jnp.stack([spent[p] for p in range(len(plan) + 1)]), r_ps, held
 
 
 def _learn(plan, states, job: Job, ctx: TaskContext, into_ps) -> tuple:
@@ -456,19 +464,36 @@ def _check_one_state(skill: Skill, state) -> None:
                      f"this learner's {want}")
 
 
-def _step(s: _Static, state: LearnerState, tau, eval_taus, params: LearnerParams):
+def _task(s: _Static, state: LearnerState, tau, params: LearnerParams, held_out=None,
+          held_out_only=False):
+    """One training task τ (E,): the PS check (``held_out`` rows in its generation), the
+    plan, the consolidation. Returns (state, its TaskRecord with NaN held-out fields, the
+    held-out RolloutInfo (M,) or None)."""
     key, k_task = jax.random.split(state.key)
     ctx, job = _begin(s, state, tau, params)
-    job, by_stage, r_ps = _run_plan(s.plan, k_task, job, ctx, state.stages)
+    job, by_stage, r_ps, held = _run_plan(s.plan, k_task, job, ctx, state.stages, held_out,
+                                          held_out_only)
     ctx = ctx._replace(r_ps=r_ps)
     state, into_ps = _consolidate(s, state._replace(key=key), job, ctx, params)
-    success, error = evaluate(s.parts.task, functools.partial(_predict, s), state, eval_taus)
-    return state, TaskRecord(
+    return state, _record(s, tau, job, by_stage, r_ps, into_ps, state.ps), held
+
+
+def _record(s: _Static, tau, job: Job, by_stage, r_ps, into_ps, ps) -> TaskRecord:
+    """The TaskRecord of a task; its held-out fields NaN (the evaluation fills them)."""
+    nan = jnp.full((), jnp.nan, jnp.float32)
+    return TaskRecord(
         tau=tau, label=job.label, rollouts=by_stage.sum(), rollouts_by_stage=by_stage,
-        generations=job.generations, sigma0=job.sigma0, source=job.source, r_ps=ctx.r_ps,
-        r_opt=job.reward, consolidated=into_ps, w_out_norm=s.parts.skill.complexity(state.ps),
-        skill_form=_form(s.parts.skill, state.ps),
-        eval_success_rate=success, eval_error=error, theta_opt=job.theta)
+        generations=job.generations, sigma0=job.sigma0, source=job.source, r_ps=r_ps,
+        r_opt=job.reward, consolidated=into_ps, w_out_norm=s.parts.skill.complexity(ps),
+        skill_form=_form(s.parts.skill, ps), eval_success_rate=nan, eval_error=nan,
+        theta_opt=job.theta)
+
+
+def _step(s: _Static, state: LearnerState, tau, eval_taus, params: LearnerParams):
+    """``Learner.step``: one task, then the held-out evaluation (a call of its own)."""
+    state, record, _ = _task(s, state, tau, params)
+    success, error = evaluate(s.parts.task, functools.partial(_predict, s), state, eval_taus)
+    return state, record._replace(eval_success_rate=success, eval_error=error)
 
 
 def _form(skill: Skill, ps) -> jax.Array:
@@ -476,38 +501,102 @@ def _form(skill: Skill, ps) -> jax.Array:
     return jnp.int32(-1) if skill.form is None else jnp.asarray(skill.form(ps), jnp.int32)
 
 
-def _run_tasks(s: _Static, state: LearnerState, taus, eval_taus, params: LearnerParams):
-    t = s.config.tasks_at_once
-    if t == 1:
-        return jax.lax.scan(lambda carry, tau: _step(s, carry, tau, eval_taus, params),
-                            state, taus)
-    return scan_groups(lambda carry, g: _group(s, carry, g, eval_taus, params), state, taus, t)
+def _run_tasks(s: _Static, state: LearnerState, xs, eval_taus, params: LearnerParams,
+               choose=None):
+    """The tasks ``xs`` (N, E) in groups of T = ``tasks_at_once`` (``_group``; T = 1: one
+    task after the other, ``_task``), a ``lax.scan`` over the groups, each followed by the
+    held-out evaluation of the PS after each of its tasks. ``choose(state, group (T, ...))
+    -> (T, E)``: each group's tasks chosen from the PS before it (``jaxps.active``; ``xs``
+    its candidates).
 
-
-def scan_groups(fn, state, xs, t: int):
-    """``lax.scan`` of ``fn(state, group) -> (state, records (t, ...))`` over the groups
-    of ``t`` consecutive rows of ``xs`` (n, ...); the records flattened back to (n, ...).
-    ValueError where t does not divide n."""
+    Where the task's rollout is a large program (``Task.one_call_site``) the evaluation
+    after a group rides in the next group's PS-check generation (``HeldOut``): group g
+    rolls out the held-out thetas PS_{g−1}(τ_m) (T × M rows) with its own rollouts, and
+    one more slot rolls out the last group's alone (``held_out_only``; its state and
+    records are dropped), so that the chunk holds ONE call site of the rollout.
+    """
+    t, task = s.config.tasks_at_once, s.parts.task
     if xs.shape[0] % t:
         raise ValueError(f"run_tasks: {xs.shape[0]} tasks do not split into groups of "
                          f"tasks_at_once={t}")
-    state, hist = jax.lax.scan(fn, state, xs.reshape(-1, t, *xs.shape[1:]))
-    return state, jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), hist)
+    groups = xs.reshape(-1, t, *xs.shape[1:])
+    riding = task.one_call_site
+    predict = functools.partial(_predict, s)
+
+    def held_out_of(state, ps):
+        """(success rate, mean error) (T,) of the PS after each task of a group, each
+        rolled out by a call of its own."""
+        if t == 1:
+            return jax.tree.map(lambda a: a[None], evaluate(task, predict, state, eval_taus))
+        return jax.vmap(lambda p: evaluate(task, predict, state._replace(ps=p), eval_taus))(ps)
+
+    def slot(carry, x):
+        before, pending = carry
+        group, last = x
+        taus = group if choose is None else choose(before, group)
+        if t == 1:
+            held_out = HeldOut(pending[0], eval_taus) if riding else None
+            state, records, held = _task(s, before, taus[0], params, held_out, last)
+            records, held, ps = jax.tree.map(lambda a: a[None], (records, held, state.ps))
+        else:
+            held_out = HeldOut(pending, eval_taus) if riding else None
+            state, records, held, ps = _group(s, before, taus, params, held_out, last)
+        if not riding:
+            return (state, None), (records, *held_out_of(state, ps))
+        state = jax.tree.map(lambda new, old: jnp.where(last, old, new), state, before)
+        pending = jax.vmap(lambda p: jax.vmap(
+            lambda tau: predict(state._replace(ps=p), tau))(eval_taus))(ps)
+        return (state, pending), (records, jnp.mean(held.success, -1),
+                                  jnp.mean(held.error, -1))
+
+    if not riding:
+        (state, _), (records, success, error) = jax.lax.scan(
+            slot, (state, None), (groups, jnp.zeros(groups.shape[0], bool)))
+        return state, _flat(records)._replace(eval_success_rate=success.reshape(-1),
+                                              eval_error=error.reshape(-1))
+    pending = jnp.full((t, eval_taus.shape[0], task.num_params), jnp.nan,
+                       task.theta_home.dtype)  # (no task before the first slot)
+    slots = jnp.concatenate([groups, groups[-1:]])  # (none where there is no task)
+    (state, _), (records, success, error) = jax.lax.scan(
+        slot, (state, pending), (slots, jnp.arange(slots.shape[0]) == groups.shape[0]))
+    records = jax.tree.map(lambda a: a[:-1], records)
+    return state, _flat(records)._replace(eval_success_rate=success[1:].reshape(-1),
+                                          eval_error=error[1:].reshape(-1))
 
 
-def _group(s: _Static, state: LearnerState, taus, eval_taus, params: LearnerParams):
+def _flat(records):
+    """Records (groups, T, ...) as (groups · T, ...)."""
+    return jax.tree.map(lambda a: a.reshape(-1, *a.shape[2:]), records)
+
+
+def run_chosen_tasks(learner: Learner, state: LearnerState, candidates, eval_taus,
+                     params: LearnerParams, choose) -> tuple[LearnerState, TaskRecord]:
+    """``run_tasks`` on candidates (N, K, E): ``choose(state, group (T, K, E)) -> taus
+    (T, E)`` picks each group's tasks from the PS before it (``jaxps.active``)."""
+    plan = learner.plan
+    s = _Static(Parts(learner.task, learner.skill, learner.search,
+                      learner.config.n_train_tasks), plan, learner.config,
+                any(stage.remembers for stage in plan))
+    return _run_tasks(s, state, candidates, eval_taus, params, choose)
+
+
+def _group(s: _Static, state: LearnerState, taus, params: LearnerParams, held_out, last):
     """T = ``tasks_at_once`` tasks taus (T, E) at once (batched bootstrapping): each plan
     starts from the PS of the tasks before the group, all of them in one loop (one rollout
-    call per generation for the T tasks); their θ* are consolidated in order, and the
-    held-out evaluation after each task is one call for the T skills."""
+    call per generation for the T tasks, plan t's PS check with the held-out rows
+    ``held_out[t]`` (M rows) where given); their θ* are consolidated in order. Returns
+    (state, records (T, ...), held-out RolloutInfo (T, M) or None, the PS after each task
+    (T, ...))."""
     key, k_group = jax.random.split(state.key)
     before = state
 
-    def plan(k, tau):
+    def plan(k, tau, held_out):
         ctx, job = _begin(s, before, tau, params)
-        return _run_plan(s.plan, k, job, ctx, before.stages)
+        return _run_plan(s.plan, k, job, ctx, before.stages, held_out, last)
 
-    jobs, by_stage, r_ps = jax.vmap(plan)(jax.random.split(k_group, taus.shape[0]), taus)
+    rows_axes = None if held_out is None else HeldOut(0, None)  # (τ_m shared by the T)
+    jobs, by_stage, r_ps, held = jax.vmap(plan, in_axes=(0, 0, rows_axes))(
+        jax.random.split(k_group, taus.shape[0]), taus, held_out)
 
     def consolidate(st, x):
         tau, job, r = x
@@ -517,16 +606,8 @@ def _group(s: _Static, state: LearnerState, taus, eval_taus, params: LearnerPara
 
     state, (ps, into_ps) = jax.lax.scan(consolidate, state._replace(key=key),
                                         (taus, jobs, r_ps))
-    predict = functools.partial(_predict, s)
-    success, error = jax.vmap(lambda p: evaluate(s.parts.task, predict, state._replace(ps=p),
-                                                 eval_taus))(ps)
-    skill = s.parts.skill
-    return state, TaskRecord(
-        tau=taus, label=jobs.label, rollouts=by_stage.sum(-1), rollouts_by_stage=by_stage,
-        generations=jobs.generations, sigma0=jobs.sigma0, source=jobs.source, r_ps=r_ps,
-        r_opt=jobs.reward, consolidated=into_ps, w_out_norm=jax.vmap(skill.complexity)(ps),
-        skill_form=jax.vmap(lambda p: _form(skill, p))(ps), eval_success_rate=success,
-        eval_error=error, theta_opt=jobs.theta)
+    records = jax.vmap(functools.partial(_record, s))(taus, jobs, by_stage, r_ps, into_ps, ps)
+    return state, records, held, ps
 
 
 def _run(s: _Static, key, params: LearnerParams, task_key=None):

@@ -14,8 +14,8 @@ from jaxps.learner import sample_tasks
 T = 3  # tasks at once: CONFIG's 6 tasks are two groups
 
 
-def _run(config, key):
-    learner = make_learner(TASK, SKILL, SEARCH, config=config)
+def _run(config, key, task=TASK):
+    learner = make_learner(task, SKILL, SEARCH, config=config)
     k_tasks, k_learner = jax.random.split(key)
     taus, eval_taus = sample_tasks(learner, k_tasks)
     state0 = learner.init(k_learner, PARAMS)
@@ -32,9 +32,12 @@ def _held_out(ps, eval_taus):
             np.mean([float(i.error[0]) for i in infos]))
 
 
-def test_tasks_at_once_start_from_the_same_ps_and_are_consolidated_in_order(key):
-    learner, state0, state, hist, taus, eval_taus = _run(CONFIG._replace(tasks_at_once=T),
-                                                         key)
+@pytest.mark.parametrize("one_call_site", [False, True])
+def test_tasks_at_once_start_from_the_same_ps_and_are_consolidated_in_order(key,
+                                                                           one_call_site):
+    """(``one_call_site``: the held-out evaluation rides in the next group's PS check.)"""
+    learner, state0, state, hist, taus, eval_taus = _run(
+        CONFIG._replace(tasks_at_once=T), key, TASK._replace(one_call_site=one_call_site))
     home, threshold = np.asarray(TASK.theta_home), float(PARAMS.reward_threshold)
     ps = state0.ps
     for g in range(CONFIG.n_train_tasks // T):
@@ -77,14 +80,16 @@ def _calls_task(calls: list):
     return TASK._replace(rollout_reward=rollout_reward)
 
 
+@pytest.mark.parametrize("one_call_site", [False, True])
 @pytest.mark.parametrize("t", [1, 6])
-def test_tasks_at_once_share_each_generations_rollout_call(key, t):
+def test_tasks_at_once_share_each_generations_rollout_call(key, t, one_call_site):
     """All 6 tasks at once: the rollout calls are those of the slowest task's plan and one
-    held-out evaluation; one at a time, every task's plan and evaluation in turn. Every
-    row is rolled out once and counted."""
+    held-out evaluation; one at a time, every task's plan and evaluation in turn. With
+    ``one_call_site`` each evaluation rides in the next group's PS check, and one more
+    call evaluates the last. Every row is rolled out once and counted."""
     calls = []
-    learner = make_learner(_calls_task(calls), SKILL, SEARCH,
-                           config=CONFIG._replace(tasks_at_once=t))
+    task = _calls_task(calls)._replace(one_call_site=one_call_site)
+    learner = make_learner(task, SKILL, SEARCH, config=CONFIG._replace(tasks_at_once=t))
     _, hist = jax.jit(learner.run)(key, PARAMS)
     jax.effects_barrier()
     hist = jax.device_get(hist)
@@ -92,9 +97,27 @@ def test_tasks_at_once_share_each_generations_rollout_call(key, t):
     assert sum(calls) == hist.rollouts.sum() + n * m
     plan_calls = 1 + hist.rollouts_by_stage[:, 1] // SEARCH.pop_size  # PS check + gens
     if t == 1:
-        assert len(calls) == plan_calls.sum() + n
+        assert len(calls) == plan_calls.sum() + (1 if one_call_site else n)
     else:
         assert len(calls) <= plan_calls.max() + 1 + 1  # (+1: the last one's finishing call)
+    if one_call_site:
+        assert calls[-1] == t * m  # the last call: the held-out rows alone
+
+
+@pytest.mark.parametrize("t", [1, 3])
+def test_the_evaluation_riding_in_the_ps_check_changes_no_result(key, t):
+    """``Task.one_call_site`` moves the held-out rollouts into the next PS check's call:
+    every record (the held-out ones included) and the final PS are those of the
+    evaluation by a call of its own."""
+    config = CONFIG._replace(tasks_at_once=t)
+    apart, riding = (_run(config, key, TASK._replace(one_call_site=flag))
+                     for flag in (False, True))
+    for field in apart[3]._fields:
+        np.testing.assert_allclose(getattr(riding[3], field), getattr(apart[3], field),
+                                   rtol=1e-6, atol=1e-7, err_msg=field)
+    for a, b in zip(jax.tree.leaves(riding[2]), jax.tree.leaves(apart[2]), strict=True):
+        if jnp.issubdtype(a.dtype, jnp.inexact):
+            np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
 
 
 def test_tasks_at_once_must_split_the_tasks():

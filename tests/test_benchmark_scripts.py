@@ -66,9 +66,9 @@ def check_ablation(r, out):
 
 
 def check_call_sites(r, out):
-    (row,) = r["rows"]  # the plan's loop (one call site however many stages) and the evaluation
+    (row,) = r["rows"]  # the plan's loop (one call site however many stages), the evaluation
     assert row["preset"] == "planar-arm" and row["plan"] == ["search"]
-    assert (row["training_call_sites"], row["evaluation_call_sites"]) == (1, 1)
+    assert row["call_sites"] == 2
     assert row["compile_s"] > 0
 
 

@@ -28,17 +28,22 @@ def _sites(fn, *args) -> int:
 
 
 @pytest.mark.parametrize("name", sorted(EXPERIMENTS))
-def test_every_preset_chunk_holds_one_training_and_one_evaluation_rollout_call(name):
+def test_every_preset_chunk_holds_one_rollout_call_and_one_for_the_evaluation(name):
     """However many stages, the chunk's jaxpr calls the task's rollout from two places:
-    the plan's loop and the held-out evaluation; the reference from one."""
+    the plan's loop and the held-out evaluation; from one where the task's rollout is
+    a large program (``Task.one_call_site``: the evaluation rides in the loop's call).
+    The reference calls it from one."""
     exp = get_experiment(name).setting(True)
     exp = dataclasses.replace(exp, config=exp.config._replace(
         n_train_tasks=2, n_eval_tasks=2, tasks_at_once=min(exp.config.tasks_at_once, 2)))
     learner = CALL_SITES.marked(exp.build())
     batch = make_batch(learner, 0, 2 // len(exp.alphas) or 1, _params(learner, exp))
     state = jax.vmap(learner.init)(batch.keys, batch.params)
-    assert _sites(jax.vmap(learner.run_tasks), state, batch.taus, batch.eval_taus,
-                  batch.params) == 2
+    inputs = (state, batch.taus, batch.eval_taus, batch.params)
+    assert _sites(jax.vmap(learner.run_tasks), *inputs) == 2
+    one = make_learner(learner.task._replace(one_call_site=True), learner.skill,
+                       learner.search, plan=learner.plan, config=learner.config)
+    assert _sites(jax.vmap(one.run_tasks), *inputs) == 1
     reference = CALL_SITES.marked(exp.reference_learner())
     taus = batch.taus if batch.taus.ndim == 3 else batch.taus[:, :, 0]
     keys = jax.vmap(lambda k: jax.random.split(k, taus.shape[1]))(batch.keys)
@@ -98,11 +103,13 @@ def test_learners_at_different_steps_share_each_generation(key):
     params = jax.tree.map(lambda x: jnp.broadcast_to(x, (4,)), PARAMS)
     _, hist = jax.jit(jax.vmap(learner.run))(keys, params)
     jax.effects_barrier()
-    # the counter runs once per learner and call, and once per learner and held-out task
-    calls = len(rows) // 4 - CONFIG.n_eval_tasks
+    # the counter runs once per call for all 4 learners; the last call is the held-out
+    # evaluation after the task
+    calls = len(rows) - 1
     by_stage = np.asarray(hist.rollouts_by_stage)[:, 0]  # (learners, stages)
     steps = 1 + (by_stage[:, 1] > 0) + by_stage[:, 2] // 6  # generations per learner
     assert calls <= steps.max() + 1  # (+1: the call in which the last learner finishes)
+    assert rows[-1] == 4 * CONFIG.n_eval_tasks
     assert sum(rows) == by_stage.sum() + 4 * CONFIG.n_eval_tasks
 
 

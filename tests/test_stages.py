@@ -318,16 +318,23 @@ def test_every_preset_counts_every_rollout_by_stage(key, name):
 
 
 def _counting(learner, rows):
-    """The learner with its task's rollouts counted row by row on the host: a row whose θ
-    is NaN is not due (``rollout_where``, a stopped search under vmap) and not run."""
+    """The learner with its task's rollouts counted on the host, an entry of ``rows`` per
+    rollout call (every learner of a vmapped batch in one): its rows that run. A row whose
+    θ is NaN is not due (``rollout_where``, a stopped search under vmap) and not run."""
     task = learner.task
     inner = task.rollout_reward
+
+    def host(due):
+        rows.append(int(np.sum(due)))
+        return np.zeros(due.shape, np.float32)
 
     def rollout_reward(thetas, tau):
         # (τ in it too: a θ that vmap does not batch, home, is still one row per learner)
         due = jnp.all(jnp.isfinite(thetas), axis=-1) & jnp.all(jnp.isfinite(tau))
-        jax.debug.callback(lambda d: rows.append(int(np.sum(d))), due)
-        return inner(thetas, tau)
+        zero = jax.pure_callback(host, jax.ShapeDtypeStruct(due.shape, jnp.float32), due,
+                                 vmap_method="expand_dims")
+        reward, info = inner(thetas, tau)  # (a pure callback whose output is unused is dropped)
+        return reward + zero, info._replace(error=info.error + zero)
 
     return make_learner(task._replace(rollout_reward=rollout_reward), learner.skill,
                         learner.search, plan=learner.plan, config=learner.config)

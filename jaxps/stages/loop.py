@@ -8,7 +8,10 @@ loop keeps the index p of the step it is at and, per generation,
     mem_p, done = tell_p(mem_p, thetas, reward)
 
 and between generations ``settle`` finishes a step that is done and starts the next ones
-until one is due (or p = n): a step that is not due costs no generation. Under ``vmap``
+until one is due (or p = n): a step that is not due costs no generation. Where the
+learner asks (``Task.one_call_site``), the held-out rollouts of the task before
+(``HeldOut``: M rows, each on its own task) ride in the PS check's generation, rows
+1 … M of the same call, so that a chunk of tasks holds one copy of the rollout, not two. Under ``vmap``
 every learner moves through the plan at its own pace, the loop runs until the last
 learner has finished, and a learner that has finished asks NaN rows, which a simulator
 behind a host callback does not roll out (``jaxps.tasks.callback.host_map``). However
@@ -46,6 +49,14 @@ class Entry(NamedTuple):
     chained: bool  # its start gets the previous entry's mem (same stage); else None
 
 
+class HeldOut(NamedTuple):
+    """Rows that ride in the PS check's generation: θ_m on τ_m (the held-out evaluation
+    of the previous task's PS; rows of NaN are not rolled out by a host simulator)."""
+
+    thetas: jax.Array  # (M, F)
+    taus: jax.Array  # (M, E)
+
+
 class Ran(NamedTuple):
     """What ``run_steps`` returns."""
 
@@ -53,6 +64,7 @@ class Ran(NamedTuple):
     spent: jax.Array  # (n,) int32, rollouts per entry
     r_ps: jax.Array  # () the PS check's reward (``ctx.r_ps`` without a PS check)
     mems: tuple  # every step's mem as it finished
+    held_out: Any  # RolloutInfo (M,) of the ``HeldOut`` rows (None without them)
 
 
 class _Carry(NamedTuple):
@@ -63,21 +75,33 @@ class _Carry(NamedTuple):
     r_ps: jax.Array  # () the PS check's reward (``TaskContext.r_ps``)
     mems: tuple  # every step's mem
     spent: jax.Array  # (n,) int32, rollouts per step
+    held: Any  # RolloutInfo (M,) of the held-out rows (None without them)
 
 
 def run_steps(entries: Sequence[Entry], job: Job, ctx: TaskContext,
-              ps_check: bool = False) -> Ran:
+              ps_check: bool = False, held_out: HeldOut | None = None,
+              held_out_only=False) -> Ran:
     """Run ``entries`` in order on one task (see the module doc).
 
     Args:
         entries: the steps; job: the job before the first; ctx: the task's context.
         ps_check: entry 0 is the PS check: after it, ``ctx.r_ps`` is its job's reward.
+        held_out: rows rolled out in entry 0's first generation, after its own (needs
+            ``ps_check``); the call is then one rollout per row, each on its own τ.
+        held_out_only: () bool, roll out the held-out rows alone: entry 0's own rows are not
+            rolled out (NaN) and no step after it is due (how a chunk rolls out the
+            held-out rows of its last task).
 
-    Returns: ``Ran`` (job, spent, r_ps, mems).
+    Returns: ``Ran`` (job, spent, r_ps, mems, held_out).
     """
     n = len(entries)
     task = ctx.parts.task
-    width = max(e.step.rows for e in entries)
+    if held_out is not None and not ps_check:
+        raise ValueError("run_steps: held-out rows ride in the PS check's generation")
+    first_rows = entries[0].step.rows
+    m = 0 if held_out is None else held_out.thetas.shape[0]
+    width = max(max(e.step.rows for e in entries), first_rows + m)
+    later_due = ~jnp.asarray(held_out_only, bool)  # steps after entry 0 may be due
 
     def context(c: _Carry, i: int) -> TaskContext:
         return ctx._replace(r_ps=c.r_ps, position=entries[i].position)
@@ -107,7 +131,7 @@ def run_steps(entries: Sequence[Entry], job: Job, ctx: TaskContext,
             here = c.p == i
             mem, due_i = start(c, i, after)
             mems[i] = _where(here & ~c.started, mem, c.mems[i])
-            due = jnp.where(here, due_i, due)
+            due = jnp.where(here, due_i & (later_due if i else True), due)
             after = last(i, mem, after)
             done_job, rollouts = e.step.finish(tie(i, c.mems[i], after), c.job,
                                                context(c, i))
@@ -137,7 +161,8 @@ def run_steps(entries: Sequence[Entry], job: Job, ctx: TaskContext,
             thetas = jnp.where(here, _pad(rows.astype(thetas.dtype), width), thetas)
             tau = jnp.where(here, jnp.asarray(tau_i, tau.dtype), tau)
             asking.append(here)
-        reward = task.rollout_reward(thetas, tau)[0].astype(c.job.reward.dtype)
+        reward, held = rollouts(c, thetas, tau)
+        reward = reward.astype(c.job.reward.dtype)
         done, after = jnp.bool_(True), None
         for i, e in enumerate(entries):
             rows = e.step.rows
@@ -146,12 +171,30 @@ def run_steps(entries: Sequence[Entry], job: Job, ctx: TaskContext,
             after = last(i, mem, after)
             mems[i] = _where(asking[i], _like(mem, mems[i]), mems[i])
             done = jnp.where(asking[i], done_i, done)
-        return settle(c._replace(mems=tuple(mems), active=c.active & ~done))
+        return settle(c._replace(mems=tuple(mems), active=c.active & ~done, held=held))
+
+    def rollouts(c: _Carry, thetas, tau):
+        """(rewards (width,), held-out RolloutInfo): ONE call of the task's rollout; with
+        held-out rows, one rollout per row on its own τ, rows first_rows … + M the held-out
+        ones in the PS check's generation."""
+        if held_out is None:
+            return task.rollout_reward(thetas, tau)[0], None
+        now = c.active & (c.p == 0)
+        own = jnp.where(now & held_out_only, jnp.nan, thetas[:first_rows])
+        thetas = thetas.at[:first_rows].set(own)
+        rows = slice(first_rows, first_rows + m)
+        thetas = thetas.at[rows].set(jnp.where(now, held_out.thetas.astype(thetas.dtype),
+                                               thetas[rows]))
+        taus = jnp.broadcast_to(tau, (width, tau.shape[-1]))
+        taus = taus.at[rows].set(jnp.where(now, held_out.taus.astype(tau.dtype), taus[rows]))
+        reward, info = jax.vmap(lambda th, t: task.rollout_reward(th[None], t))(thetas, taus)
+        info = jax.tree.map(lambda x: x[rows, 0], info)
+        return reward[:, 0], _where(now, _like(info, c.held), c.held)
 
     job = _widened(job)
     first = _Carry(jnp.int32(0), jnp.bool_(False), jnp.bool_(False), job,
                    jnp.asarray(ctx.r_ps, job.reward.dtype), _placeholders(entries, job, ctx),
-                   jnp.zeros((n,), jnp.int32))
+                   jnp.zeros((n,), jnp.int32), _no_rollouts(task, held_out))
     lapack = [_calls_lapack(e, first.mems[i], first.mems[i - 1] if e.chained else None, job,
                             context(first, i)) for i, e in enumerate(entries)]
     mem, due = start(first, 0)  # entry 0 starts here, so that settle is compiled once
@@ -162,7 +205,19 @@ def run_steps(entries: Sequence[Entry], job: Job, ctx: TaskContext,
 
 
 def _finish(c: _Carry) -> Ran:
-    return Ran(c.job, c.spent, c.r_ps, c.mems)
+    return Ran(c.job, c.spent, c.r_ps, c.mems, c.held)
+
+
+def _no_rollouts(task, held_out: HeldOut | None):
+    """The held-out RolloutInfo before the PS check's generation: error +inf, no success
+    (None without held-out rows)."""
+    if held_out is None:
+        return None
+    theta = held_out.thetas[:1]
+    info = jax.eval_shape(task.rollout_reward, theta, held_out.taus[0])[1]
+    m = held_out.thetas.shape[0]
+    return type(info)(jnp.full((m,), jnp.inf, info.error.dtype),
+                      jnp.zeros((m,), info.success.dtype))
 
 
 # Linear algebra that XLA's CPU runtime runs as LAPACK kernels, which split a batch over

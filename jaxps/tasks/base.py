@@ -65,6 +65,12 @@ class Task(NamedTuple):
         subspace: optional indices of the parameters of θ that set where a policy ends
             up (reaching: the DMP's goal offsets), which a subspace search tries first
             (``jaxps.stages.subspace_search``).
+        one_call_site: the rollout is a large program to compile (a simulator inside XLA:
+            MJX), so a chunk of tasks calls it from one place: the held-out evaluation
+            rides in the next task's PS-check generation (``jaxps.stages.loop.HeldOut``),
+            which widens every generation to 1 + M rows. False: the evaluation is a call
+            of its own (cheaper where the simulator skips NaN rows or a row costs little
+            to compile but something to compute).
     """
 
     name: str
@@ -80,6 +86,7 @@ class Task(NamedTuple):
     config: dict = {}
     outcome: Callable | None = None
     subspace: tuple[int, ...] | None = None
+    one_call_site: bool = False
 
     @property
     def task_dim(self) -> int:
@@ -230,7 +237,7 @@ def make_task(name: str, task_low, task_high, theta_home, reward_threshold: floa
               batch_reward: Callable | None = None, sample_train: Callable | None = None,
               sample_eval: Callable | None = None, simulate: Callable | None = None,
               config: dict[str, Any] | None = None, outcome: Callable | None = None,
-              subspace=None) -> Task:
+              subspace=None, one_call_site: bool = False) -> Task:
     """Build a Task from the reward of one θ (or a batched reward).
 
     Args:
@@ -248,6 +255,7 @@ def make_task(name: str, task_low, task_high, theta_home, reward_threshold: floa
         config: keyword arguments that rebuild a registered task.
         outcome: optional (theta (F,)) -> τ′ (E,), the task θ achieves (``Task.outcome``).
         subspace: optional distinct indices into θ (``Task.subspace``).
+        one_call_site: the rollout is a large program to compile (``Task.one_call_site``).
 
     Returns:
         Task whose ``rollout_reward`` checks shapes and maps non-finite rewards to −inf;
@@ -281,4 +289,4 @@ def make_task(name: str, task_low, task_high, theta_home, reward_threshold: floa
         sample_train=sample_train or sampler, sample_eval=sample_eval or sample_train or sampler,
         simulate=simulate, config=dict(config or {}), outcome=outcome,
         subspace=None if subspace is None else validation.indices(
-            "subspace", subspace, home.size)))
+            "subspace", subspace, home.size), one_call_site=bool(one_call_site)))

@@ -240,7 +240,9 @@ def _build(config: ReachingConfig) -> Task:
                      # the target θ reaches best: the hand's final (y, z)
                      outcome=lambda theta: simulate(theta).hand[-1, 1:],
                      # the goal offsets come after the 7K weights
-                     subspace=range(dmp.num_params - dmp.config.n_dof, dmp.num_params))
+                     subspace=range(dmp.num_params - dmp.config.n_dof, dmp.num_params),
+                     # MJX's step compiles for minutes on a GPU: once per chunk
+                     one_call_site=resolve_backend(config.backend) == "mjx")
 
 
 def joint_names(mj_model=None) -> list[str]:
