@@ -43,8 +43,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxps import validation
-from jaxps.learner import (Learner, LearnerParams, LearnerState, TaskRecord,
-                            run_chosen_tasks)
+from jaxps.learner import Learner, LearnerParams, LearnerState, TaskRecord, run_chosen_tasks
 
 Score = Callable[[Learner, LearnerState, jax.Array, LearnerParams], jax.Array]
 

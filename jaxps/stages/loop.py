@@ -11,9 +11,9 @@ and between generations ``settle`` finishes a step that is done and starts the n
 until one is due (or p = n): a step that is not due costs no generation. Where the
 learner asks (``Task.one_call_site``), the held-out rollouts of the task before
 (``HeldOut``: M rows, each on its own task) ride in the PS check's generation, rows
-1 … M of the same call, so that a chunk of tasks holds one copy of the rollout, not two. Under ``vmap``
-every learner moves through the plan at its own pace, the loop runs until the last
-learner has finished, and a learner that has finished asks NaN rows, which a simulator
+1 … M of the same call, so that a chunk of tasks holds one copy of the rollout, not two.
+Under ``vmap`` every learner moves through the plan at its own pace, the loop runs until
+the last learner has finished, and a learner that has finished asks NaN rows, which a simulator
 behind a host callback does not roll out (``jaxps.tasks.callback.host_map``). However
 many stages a plan has, the compiled program holds one copy of the task's rollout (XLA
 compiles MJX's step once per call site), and on a GPU one call per generation serves
