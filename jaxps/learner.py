@@ -638,7 +638,8 @@ def make_learner(task: Task, skill: Skill | None = None, search: Search | None =
         Learner with ``init(key, params) -> LearnerState``, ``predict(state, tau) -> θ``,
         ``step(state, tau (E,), eval_taus (M, E), params) -> (state, TaskRecord)``,
         ``run_tasks(state, taus (N, E), eval_taus, params) -> (state, history)`` (a
-        ``lax.scan`` of ``step``) and ``run(key, params) -> (state, history)`` (own tasks).
+        ``lax.scan`` over the tasks with what ``step`` does for each) and ``run(key,
+        params) -> (state, history)`` (own tasks).
     """
     config = LearnerConfig() if config is None else config
     _check_types(task, skill, search, plan, config)
