@@ -318,11 +318,11 @@ def _run_plan(plan, key, job: Job, ctx: TaskContext, states, held_out=None,
         nonlocal r_ps, held
         if entries:
             first = r_ps is None
-            job, by_entry, r_ps, _, ran_held = run_steps(
-                entries, job, ctx if first else ctx._replace(r_ps=r_ps), ps_check=first,
-                held_out=held_out if first else None,
-                held_out_only=held_out_only if first else False)
-            held = ran_held if first else held
+            ran = run_steps(entries, job, ctx if first else ctx._replace(r_ps=r_ps),
+                            ps_check=first, held_out=held_out if first else None,
+                            held_out_only=held_out_only if first else False)
+            job, by_entry, r_ps = ran.job, ran.spent, ran.r_ps
+            held = ran.held_out if first else held
             for owner in set(owners):
                 spent[owner] = by_entry[np.asarray(owners) == owner].sum()
             entries.clear(), owners.clear()
@@ -357,6 +357,10 @@ class _Static(NamedTuple):
     plan: tuple[Stage, ...]
     config: LearnerConfig
     remembers: bool  # a stage keeps solved tasks: θ* that PS does not learn go there
+
+
+def _static(parts: Parts, plan: tuple[Stage, ...], config: LearnerConfig) -> _Static:
+    return _Static(parts, plan, config, any(stage.remembers for stage in plan))
 
 
 def _init(s: _Static, key, params: LearnerParams) -> LearnerState:
@@ -532,7 +536,7 @@ def _run_tasks(s: _Static, state: LearnerState, xs, eval_taus, params: LearnerPa
 
     def slot(carry, x):
         before, pending = carry
-        group, last = x
+        group, last = x  # last: the slot that only rolls out the held-out rows (riding)
         taus = group if choose is None else choose(before, group)
         if t == 1:
             held_out = HeldOut(pending[0], eval_taus) if riding else None
@@ -551,7 +555,7 @@ def _run_tasks(s: _Static, state: LearnerState, xs, eval_taus, params: LearnerPa
 
     if not riding:
         (state, _), (records, success, error) = jax.lax.scan(
-            slot, (state, None), (groups, jnp.zeros(groups.shape[0], bool)))
+            lambda carry, group: slot(carry, (group, False)), (state, None), groups)
         return state, _flat(records)._replace(eval_success_rate=success.reshape(-1),
                                               eval_error=error.reshape(-1))
     pending = jnp.full((t, eval_taus.shape[0], task.num_params), jnp.nan,
@@ -573,11 +577,9 @@ def run_chosen_tasks(learner: Learner, state: LearnerState, candidates, eval_tau
                      params: LearnerParams, choose) -> tuple[LearnerState, TaskRecord]:
     """``run_tasks`` on candidates (N, K, E): ``choose(state, group (T, K, E)) -> taus
     (T, E)`` picks each group's tasks from the PS before it (``jaxps.active``)."""
-    plan = learner.plan
-    s = _Static(Parts(learner.task, learner.skill, learner.search,
-                      learner.config.n_train_tasks), plan, learner.config,
-                any(stage.remembers for stage in plan))
-    return _run_tasks(s, state, candidates, eval_taus, params, choose)
+    parts = Parts(learner.task, learner.skill, learner.search, learner.config.n_train_tasks)
+    return _run_tasks(_static(parts, learner.plan, learner.config), state, candidates,
+                      eval_taus, params, choose)
 
 
 def _group(s: _Static, state: LearnerState, taus, params: LearnerParams, held_out, last):
@@ -648,7 +650,7 @@ def make_learner(task: Task, skill: Skill | None = None, search: Search | None =
     plan = stages.THESIS if plan is None else tuple(plan)
     parts = Parts(task, skill, search, config.n_train_tasks)
     _check_parts(parts, plan, config)
-    s = _Static(parts, plan, config, any(stage.remembers for stage in plan))
+    s = _static(parts, plan, config)
     fns = (functools.partial(f, s) for f in (_init, _predict, _step, _run_tasks, _run))
     learner = Learner(task, skill, search, plan, config, *fns)
     if config.n_candidates == 1:
@@ -720,7 +722,7 @@ def _check_parts(parts: Parts, plan, config: LearnerConfig) -> None:
         stages.check_stage(stage)
         if stage.check is not None:
             stage.check(parts)
-    _check_stages(_Static(parts, plan, config, any(stage.remembers for stage in plan)))
+    _check_stages(_static(parts, plan, config))
 
 
 PROTOCOL = "(job: a Job like the one it was given, rollouts: an integer ())"

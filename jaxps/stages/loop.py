@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxps.stages.steps import Step
+from jaxps.tasks.base import RolloutInfo
 
 # (the Job and the TaskContext of ``jaxps.stages.base``, which builds on this module)
 Job = TaskContext = Any
@@ -194,7 +195,7 @@ def run_steps(entries: Sequence[Entry], job: Job, ctx: TaskContext,
     job = _widened(job)
     first = _Carry(jnp.int32(0), jnp.bool_(False), jnp.bool_(False), job,
                    jnp.asarray(ctx.r_ps, job.reward.dtype), _placeholders(entries, job, ctx),
-                   jnp.zeros((n,), jnp.int32), _no_rollouts(task, held_out))
+                   jnp.zeros((n,), jnp.int32), _no_rollouts(m, job) if m else None)
     lapack = [_calls_lapack(e, first.mems[i], first.mems[i - 1] if e.chained else None, job,
                             context(first, i)) for i, e in enumerate(entries)]
     mem, due = start(first, 0)  # entry 0 starts here, so that settle is compiled once
@@ -208,16 +209,10 @@ def _finish(c: _Carry) -> Ran:
     return Ran(c.job, c.spent, c.r_ps, c.mems, c.held)
 
 
-def _no_rollouts(task, held_out: HeldOut | None):
-    """The held-out RolloutInfo before the PS check's generation: error +inf, no success
-    (None without held-out rows)."""
-    if held_out is None:
-        return None
-    theta = held_out.thetas[:1]
-    info = jax.eval_shape(task.rollout_reward, theta, held_out.taus[0])[1]
-    m = held_out.thetas.shape[0]
-    return type(info)(jnp.full((m,), jnp.inf, info.error.dtype),
-                      jnp.zeros((m,), info.success.dtype))
+def _no_rollouts(m: int, job) -> RolloutInfo:
+    """The RolloutInfo of M held-out rows before the PS check's generation: error +inf (in
+    the job's float, the widest of the run), no success."""
+    return RolloutInfo(jnp.full((m,), jnp.inf, job.reward.dtype), jnp.zeros((m,), bool))
 
 
 # Linear algebra that XLA's CPU runtime runs as LAPACK kernels, which split a batch over

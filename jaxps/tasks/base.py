@@ -68,8 +68,8 @@ class Task(NamedTuple):
         one_call_site: the rollout is a large program to compile (a simulator inside XLA:
             MJX), so a chunk of tasks calls it from one place: the held-out evaluation
             rides in the next task's PS-check generation (``jaxps.stages.loop.HeldOut``),
-            which widens every generation to 1 + M rows. False: the evaluation is a call
-            of its own (cheaper where the simulator skips NaN rows or a row costs little
+            which widens every generation to max(Nλ, 1 + M) rows. False: the evaluation
+            is a call of its own (cheaper where the simulator skips NaN rows or a row costs little
             to compile but something to compute).
     """
 
