@@ -366,12 +366,27 @@ def run_scratch_tasks(learner: Learner, batch: Batch, n_conditions: int, seed: i
     ``split(seed's reference key, N)[i]``), whatever the chunks; every chunk of one size
     compiles once. Returns a SearchResult as NumPy with fields (S, stop - start, ...).
     """
+    fn, args = _scratch_tasks_call(learner, batch, n_conditions, seed, start, stop)
+    return jax.tree.map(np.asarray, fn(*args))
+
+
+def compile_scratch_tasks(learner: Learner, batch: Batch, n_conditions: int, seed: int,
+                          chunk: int) -> None:
+    """Compile what ``run_scratch_tasks`` on a chunk of ``chunk`` tasks runs (its first
+    call then finds the program compiled): for a thread, while the learners run."""
+    fn, args = _scratch_tasks_call(learner, batch, n_conditions, seed, 0, chunk)
+    fn.lower(*args).compile()
+
+
+def _scratch_tasks_call(learner: Learner, batch: Batch, n_conditions: int, seed: int,
+                        start: int, stop: int):
+    """(the jitted ``scratch_tasks`` of every seed, its arguments for tasks [start, stop))."""
     taus, params = _seed_rows(batch, n_conditions)
     n_tasks = taus.shape[1]
     keys = jax.vmap(lambda k: jax.random.split(k, n_tasks)[start:stop])(
         _reference_keys(seed, taus.shape[0]))
-    result = _batched(_scratch_fn(learner, scratch_tasks), None)(keys, taus[:, start:stop], params)
-    return jax.tree.map(np.asarray, result)
+    return (_batched(_scratch_fn(learner, scratch_tasks), None),
+            (keys, taus[:, start:stop], params))
 
 
 def _seed_rows(batch: Batch, n_conditions: int):

@@ -34,13 +34,14 @@ def slow_arm():
 
 
 tasks.register("slow-arm", slow_arm)
-register(Experiment(name="tiny", description="a 4-link arm, 6 tasks (tests)",
-                    task={"name": "slow-arm"}, skill={"name": "elm", "n_hidden": 8},
-                    search={"name": "cma_es", "pop_size": 6, "max_generations": 40},
-                    config=LearnerConfig(n_train_tasks=6, n_eval_tasks=4), seeds=2,
-                    quick={}, chunk_size=2, params={"ridge": 1e-4}))
+TINY = Experiment(name="tiny", description="a 4-link arm, 6 tasks (tests)",
+                  task={"name": "slow-arm"}, skill={"name": "elm", "n_hidden": 8},
+                  search={"name": "cma_es", "pop_size": 6, "max_generations": 40},
+                  config=LearnerConfig(n_train_tasks=6, n_eval_tasks=4), seeds=2,
+                  quick={}, chunk_size=2, params={"ridge": 1e-4})
 
 if __name__ == "__main__":
+    register(TINY)  # (registered only here: the tests of the presets iterate over them)
     if os.environ.get("JAXPS_TEST_FSIZE"):
         limit = int(os.environ["JAXPS_TEST_FSIZE"])
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))

@@ -35,6 +35,7 @@ SLOW = {
     "test_reference.py": (
         "test_the_reference_searches_on_the_task_reward_alone_whatever_the_alpha",
         "test_the_chunked_reference_equals_the_reference_in_one_call",
+        "test_jaxps_run_s_reference_finds_its_program_compiled",
     ),
     "test_select.py": (
         "test_errors_and_form_follow_the_rule",

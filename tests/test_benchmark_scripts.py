@@ -10,17 +10,16 @@ import json
 import subprocess
 from pathlib import Path
 
-import _tiny_cli  # noqa: F401  (registers the task "slow-arm" and the experiment "tiny")
 import jax
 import numpy as np
 import pytest
 from _benchmarks import BENCHMARKS, load_benchmark
+from _tiny_cli import TINY  # (registers the task "slow-arm"; TINY, the experiment "tiny")
 
 from jaxps.app.presets import EXPERIMENTS, register
 
-# the tiny experiment, registered only while a script that runs it does (the tests of the
-# presets iterate over the registered experiments)
-TINY = EXPERIMENTS.pop("tiny")
+# the tiny experiment is registered only while a script that runs it does (the tests of
+# the presets iterate over the registered experiments)
 NEEDS_TINY = {"transfer_baseline"}
 
 SCRIPTS = sorted(p.stem for p in BENCHMARKS.glob("*.py") if not p.stem.startswith("_"))

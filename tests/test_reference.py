@@ -1,6 +1,10 @@
 """The reference, CMA-ES from home on the learners' tasks: what it searches on, its keys
-in chunks, and its cache file checked against what a search can produce."""
+in chunks, its program compiled beside the learners, and its cache file checked against
+what a search can produce."""
 
+import dataclasses
+
+import _tiny_cli  # (registers the task "slow-arm")
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -8,8 +12,10 @@ import pytest
 from _tiny import LEARNER, PARAMS
 
 from jaxps import io, make_batch, make_params, run_scratch
+from jaxps.app import presets, workflow
+from jaxps.app.workflow import _InBackground
 from jaxps.learner import scratch
-from jaxps.runner import concat_tasks, run_scratch_tasks
+from jaxps.runner import compile_scratch_tasks, concat_tasks, run_scratch_tasks
 
 N_SEEDS = 2
 
@@ -60,6 +66,74 @@ def test_the_chunked_reference_equals_the_reference_in_one_call(batch):
     np.testing.assert_array_equal(chunked.n_rollouts, whole.n_rollouts)
     np.testing.assert_array_equal(chunked.theta, whole.theta)
     assert len({tuple(p.n_rollouts.ravel()) for p in parts}) > 1  # the chunks differ
+
+
+def _compiles_during(fn) -> int:
+    """How many compile events JAX reports (a lowering, an XLA compile, a compilation
+    cache request) while ``fn()`` runs."""
+    seen = []
+
+    def listen(name, *args, **kwargs):
+        if "compil" in name:
+            seen.append(name)
+
+    jax.monitoring.register_event_listener(listen)
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        fn()
+    finally:
+        jax.monitoring.unregister_event_listener(listen)
+        jax.monitoring.unregister_event_duration_listener(listen)
+    return len(seen)
+
+
+def test_a_reference_compiled_ahead_in_a_thread_runs_without_compiling(batch):
+    """``compile_scratch_tasks`` in a thread (as ``jaxps run`` does beside the learners)
+    compiles the program of a chunk: the chunk's run then compiles nothing."""
+    compiling = _InBackground(lambda: compile_scratch_tasks(LEARNER, batch, 1, 0, 3), "t")
+    compiling.wait()
+    assert _compiles_during(lambda: run_scratch_tasks(LEARNER, batch, 1, 0, 0, 3)) == 0
+    assert _compiles_during(lambda: run_scratch_tasks(LEARNER, batch, 1, 0, 0, 1)) > 0
+
+
+@pytest.mark.parametrize("n_candidates", [1, 2])
+def test_jaxps_run_s_reference_finds_its_program_compiled(tmp_path, monkeypatch, n_candidates):
+    """``jaxps run`` builds the reference's learner and compiles its program in a thread
+    while the learners run (where they choose among candidates, the first ones stand in
+    for the tasks chosen: the shapes are the same): the reference then compiles nothing,
+    and its results are those of a reference run after the learners."""
+    tiny = _tiny_cli.TINY
+    monkeypatch.setitem(presets.EXPERIMENTS, "tiny-reference", dataclasses.replace(
+        tiny, name="tiny-reference", reference_chunk=6, alphas=(1e-3,),
+        config=tiny.config._replace(n_candidates=n_candidates)))
+    reference, compiles = workflow._Run.reference, []
+
+    def counted(run, *args):
+        result = []
+        compiles.append(_compiles_during(lambda: result.append(reference(run, *args))))
+        return result[0]
+
+    monkeypatch.setattr(workflow._Run, "reference", counted)
+    summary = workflow.run_experiment("tiny-reference", out_dir=tmp_path / "a", progress=False)
+    assert compiles == [0]
+    monkeypatch.setattr(workflow._Run, "reference_in_background", lambda *args: None)
+    after = workflow.run_experiment("tiny-reference", out_dir=tmp_path / "b", progress=False)
+    assert compiles[1] > 0  # (without the thread, the reference compiles its program)
+    a, b = (np.load(tmp_path / x / "reference.npz") for x in "ab")
+    assert sorted(a.files) == sorted(b.files) and "result_n_rollouts" in a.files
+    for name in a.files:
+        np.testing.assert_array_equal(a[name], b[name])
+    assert summary["conditions"] == after["conditions"]
+
+
+def test_what_the_background_raises_is_raised_by_wait():
+    def fail():
+        raise ValueError("no such chunk")
+
+    in_background = _InBackground(fail, "t")
+    in_background.join()  # joins, raises nothing
+    with pytest.raises(ValueError, match="no such chunk"):
+        in_background.wait()
 
 
 def _tampered(tmp_path, batch, **changes):

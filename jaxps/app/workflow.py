@@ -36,6 +36,7 @@ from jaxps.app.progress import Progress
 from jaxps.distributed import is_writer as distributed_is_writer
 from jaxps.learner import make_params, part_spec
 from jaxps.runner import (
+    compile_scratch_tasks,
     concat_tasks,
     make_batch,
     run_batch,
@@ -86,10 +87,11 @@ def reference_params(reference, exp: Experiment, params):
     return params._replace(search=tile_params(_params(reference, exp).search, n_seeds))
 
 
-def _reference_parts(exp: Experiment, batch):
+def _reference_parts(exp: Experiment, batch, learner=None):
     """(the reference's learner, ``batch`` with its params): the thesis's search from home
-    with the reference search's own σ₀."""
-    reference = exp.reference_learner()
+    with the reference search's own σ₀; ``learner``: ``exp.reference_learner()`` built
+    before (its compiled programs are reused), else built here."""
+    reference = exp.reference_learner() if learner is None else learner
     return reference, batch._replace(params=reference_params(reference, exp, batch.params))
 
 
@@ -103,29 +105,62 @@ class Reference(NamedTuple):
         identity: JSON data, equal for equal results: a run reuses ``OUT/reference.npz``
             where its identity is this one.
         result_type: the NamedTuple ``run`` returns (to rebuild a cached result).
+        compile: ``compile()``: compiles the program ``run`` runs for a chunk (``run``'s
+            first call finds it compiled), e.g. in a thread while the learners run.
     """
 
     run: Callable[[int, int], Any]
     identity: dict
     result_type: type
+    compile: Callable[[], None]
 
 
-def make_reference(exp: Experiment, batch, seed: int, chunk: int) -> Reference:
-    """The thesis's search from home on the batch's tasks (``_reference_parts``), in chunks
-    of ``chunk`` tasks (``run_scratch_tasks``); its identity hashes the tasks and the
-    search's params and names the task, the search, the seed and the chunk."""
-    reference, ref_batch = _reference_parts(exp, batch)
+def make_reference(exp: Experiment, batch, seed: int, chunk: int, learner=None) -> Reference:
+    """The thesis's search from home on the batch's tasks (``_reference_parts``, with
+    ``learner``), in chunks of ``chunk`` tasks (``run_scratch_tasks``); its identity hashes
+    the tasks and the search's params and names the task, the search, the seed and the
+    chunk."""
+    reference, ref_batch = _reference_parts(exp, batch, learner)
     n_conditions = len(exp.alphas)
 
     def run(start: int, stop: int):
         return run_scratch_tasks(reference, ref_batch, n_conditions, seed, start, stop)
+
+    def compile():
+        compile_scratch_tasks(reference, ref_batch, n_conditions, seed, chunk)
 
     per_seed = jax.tree.map(lambda x: np.asarray(x)[::n_conditions],
                             (ref_batch.taus, ref_batch.params))
     identity = {"task": {"name": reference.task.name, **reference.task.config},
                 "search": part_spec(reference.search), "seed": int(seed), "chunk": int(chunk),
                 "inputs_sha256": _digest(per_seed)}
-    return Reference(run, json.loads(json.dumps(identity)), SearchResult)
+    return Reference(run, json.loads(json.dumps(identity)), SearchResult, compile)
+
+
+class _InBackground:
+    """``fn()`` in a daemon thread, started at once; ``wait()`` joins it and returns what
+    ``fn`` returned or raises what it raised."""
+
+    def __init__(self, fn: Callable[[], Any], name: str):
+        self._result = self._error = None
+
+        def target():
+            try:
+                self._result = fn()
+            except BaseException as err:  # raised by wait(), in the caller's thread
+                self._error = err
+
+        self._thread = threading.Thread(target=target, name=name, daemon=True)
+        self._thread.start()
+
+    def join(self) -> None:
+        self._thread.join()
+
+    def wait(self) -> Any:
+        self.join()
+        if self._error is not None:
+            raise self._error
+        return self._result
 
 
 def _trained_on(batch, history):
@@ -267,11 +302,16 @@ class _Run:
         if resume:
             start = io.load_checkpoint(folder.checkpoint, learner, batch, rid)
             self.say(f"  resuming after task {start[0]} from {folder.checkpoint}")
-        state, history, timing = self.learners(folder, learner, batch, start)
-        scratch = None
-        if with_reference:
-            self.say("  the reference, CMA-ES from home on the same tasks ...")
-            scratch = self.reference(folder, _trained_on(batch, history), timing)
+        early = self.reference_in_background(folder, batch) if with_reference else None
+        try:
+            state, history, timing = self.learners(folder, learner, batch, start)
+            scratch = None
+            if with_reference:
+                self.say("  the reference, CMA-ES from home on the same tasks ...")
+                scratch = self.reference(folder, _trained_on(batch, history), timing, early)
+        finally:
+            if early is not None:
+                early.join()  # no compile in flight at exit (after a stop, an error)
         timing.update(self.clock.totals(timing))
         summary = report.summarize(rid["experiment"], learner, batch.params, history, scratch,
                                    timing, rid["n_seeds"])
@@ -306,15 +346,38 @@ class _Run:
             return run_batch(learner, batch, chunk, progress=lines, on_chunk=on_chunk,
                              start=start, devices=self.devices)
 
-    def reference(self, folder: OutputFolder, batch, timing: dict):
+    def _make_reference(self, batch, learner=None) -> Reference:
+        chunk = min(self.exp.reference_chunk or self.exp.chunk_size, batch.taus.shape[1])
+        return make_reference(self.exp, batch, self.run_id["seed"], chunk, learner)
+
+    def reference_in_background(self, folder: OutputFolder, batch) -> _InBackground | None:
+        """The reference's learner built and its chunk's program compiled in a thread
+        (``_InBackground`` of the learner), while the learners compile and run, where
+        ``OUT/reference.npz`` holds none of it to continue from; else None. The program
+        needs the tasks' shapes, not their values: where the learners choose among
+        candidates, the first candidates stand in for the tasks they will choose."""
+        if folder.out is not None and (folder.out / "reference.npz").is_file():
+            return None
+        stand_in = batch if batch.taus.ndim == 3 else batch._replace(taus=batch.taus[:, :, 0])
+
+        def build_and_compile():
+            learner = self.exp.reference_learner()
+            self._make_reference(stand_in, learner).compile()
+            return learner
+
+        return _InBackground(build_and_compile, "jaxps-reference")
+
+    def reference(self, folder: OutputFolder, batch, timing: dict,
+                  early: _InBackground | None = None):
         """The reference in chunks of the preset's ``reference_chunk`` (else
         ``chunk_size``) tasks (not the learners' ``--checkpoint-every``: the reference's
         floats, and so its counts, depend on the chunk), continued from
         ``OUT/reference.npz`` where it holds this reference's (``Reference.identity``),
-        checkpointed there after each chunk."""
+        checkpointed there after each chunk; with the learner ``early`` built
+        (``reference_in_background``)."""
         t0, n_tasks = time.perf_counter(), batch.taus.shape[1]
-        chunk = min(self.exp.reference_chunk or self.exp.chunk_size, n_tasks)
-        ref = make_reference(self.exp, batch, self.run_id["seed"], chunk)
+        ref = self._make_reference(batch, None if early is None else early.wait())
+        chunk = ref.identity["chunk"]
         path = None if folder.out is None else folder.out / "reference.npz"
         done, parts = self._cached_reference(path, ref, n_tasks)
         self.kept.ref_done = done
