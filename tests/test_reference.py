@@ -3,6 +3,7 @@ in chunks, its program compiled beside the learners, and its cache file checked 
 what a search can produce."""
 
 import dataclasses
+import threading
 
 import _tiny_cli  # (registers the task "slow-arm")
 import jax
@@ -69,12 +70,14 @@ def test_the_chunked_reference_equals_the_reference_in_one_call(batch):
 
 
 def _compiles_during(fn) -> int:
-    """How many compile events JAX reports (a lowering, an XLA compile, a compilation
-    cache request) while ``fn()`` runs."""
-    seen = []
+    """How many compile events JAX reports on this thread (a lowering, an XLA compile, a
+    compilation cache request) while ``fn()`` runs. A compile that another thread
+    finishes meanwhile is not counted: JAX calls its listeners on the thread that
+    compiles."""
+    seen, caller = [], threading.get_ident()
 
     def listen(name, *args, **kwargs):
-        if "compil" in name:
+        if "compil" in name and threading.get_ident() == caller:
             seen.append(name)
 
     jax.monitoring.register_event_listener(listen)
@@ -100,19 +103,28 @@ def test_a_reference_compiled_ahead_in_a_thread_runs_without_compiling(batch):
 def test_jaxps_run_s_reference_finds_its_program_compiled(tmp_path, monkeypatch, n_candidates):
     """``jaxps run`` builds the reference's learner and compiles its program in a thread
     while the learners run (where they choose among candidates, the first ones stand in
-    for the tasks chosen: the shapes are the same): the reference then compiles nothing,
-    and its results are those of a reference run after the learners."""
+    for the tasks chosen: the shapes are the same): the reference then compiles nothing
+    itself, and its results are those of a reference run after the learners. Here the
+    thread starts building only once the reference has begun (a slow machine's worst
+    case): the reference waits for it."""
     tiny = _tiny_cli.TINY
     monkeypatch.setitem(presets.EXPERIMENTS, "tiny-reference", dataclasses.replace(
         tiny, name="tiny-reference", reference_chunk=6, alphas=(1e-3,),
         config=tiny.config._replace(n_candidates=n_candidates)))
-    reference, compiles = workflow._Run.reference, []
+    reference, build, compiles = workflow._Run.reference, presets.Experiment.reference_learner, []
+    reference_began = threading.Event()
+
+    def late(exp):
+        assert reference_began.wait(timeout=600)
+        return build(exp)
 
     def counted(run, *args):
         result = []
+        reference_began.set()
         compiles.append(_compiles_during(lambda: result.append(reference(run, *args))))
         return result[0]
 
+    monkeypatch.setattr(presets.Experiment, "reference_learner", late)
     monkeypatch.setattr(workflow._Run, "reference", counted)
     summary = workflow.run_experiment("tiny-reference", out_dir=tmp_path / "a", progress=False)
     assert compiles == [0]
