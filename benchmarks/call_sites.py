@@ -30,7 +30,6 @@ import _common  # noqa: E402
 
 from jaxps import make_batch, make_learner  # noqa: E402
 from jaxps.app.presets import EXPERIMENTS, get_experiment  # noqa: E402
-from jaxps.app.workflow import _params  # noqa: E402
 
 MARK = "jaxps_rollout"
 
@@ -69,7 +68,7 @@ def measure(name: str, args) -> dict:
     exp = dataclasses.replace(exp, config=exp.config._replace(n_train_tasks=args.chunk))
     learner = marked(exp.build())
     n_seeds = max(1, args.learners // len(exp.alphas))
-    batch = make_batch(learner, 0, n_seeds, _params(learner, exp))
+    batch = make_batch(learner, 0, n_seeds, exp.learner_params(learner))
     state = jax.jit(jax.vmap(learner.init))(batch.keys, batch.params)
     chunk = jax.vmap(learner.run_tasks)
     inputs = (state, batch.taus, batch.eval_taus, batch.params)

@@ -59,7 +59,7 @@ def measure(name: str, n_seeds: int, seed: int, backend: str | None, n_tasks: in
 
     from jaxps import make_batch, run_batch
     from jaxps.app.presets import get_experiment
-    from jaxps.app.workflow import _params, _with_backend
+    from jaxps.app.workflow import _with_backend
 
     exp = _with_backend(get_experiment(name).setting(quick), backend)
     if n_tasks is not None:
@@ -67,7 +67,7 @@ def measure(name: str, n_seeds: int, seed: int, backend: str | None, n_tasks: in
     chunk = math.gcd(exp.chunk_size, exp.config.n_train_tasks)
     t0 = time.perf_counter()
     learner = exp.build()
-    batch = make_batch(learner, seed, n_seeds, _params(learner, exp))
+    batch = make_batch(learner, seed, n_seeds, exp.learner_params(learner))
     build_s = time.perf_counter() - t0
     rows, counting = [], exp.task["name"] == "reaching" and exp.task.get("backend") != "mjx"
 

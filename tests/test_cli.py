@@ -11,6 +11,7 @@ import pytest
 from jaxps import make_batch, make_params
 from jaxps.app import cli, workflow
 from jaxps.app.presets import EFFICIENT, EXPERIMENTS, get_experiment
+from jaxps.app.reference import reference_parts
 from jaxps.app.workflow import _parts
 
 
@@ -62,9 +63,9 @@ def test_the_reference_searches_with_its_own_sigma0():
     planar = get_experiment("planar-arm-efficient").small()
     exp = dataclasses.replace(planar, search={**planar.search, "sigma0": 0.05})
     learner = exp.build()  # 2 alphas: 3 seeds x 2 = 6 learners
-    batch = make_batch(learner, 0, 3, workflow._params(learner, exp))
+    batch = make_batch(learner, 0, 3, exp.learner_params(learner))
     np.testing.assert_allclose(batch.params.search.sigma0, np.full(6, 0.05))
-    reference, ref_batch = workflow._reference_parts(exp, batch)
+    reference, ref_batch = reference_parts(exp, batch)
     own = float(make_params(exp.reference_learner()).search.sigma0)
     assert own == pytest.approx(learner.task.sigma0) != pytest.approx(0.05)
     assert [st.name for st in reference.plan] == ["search"] and reference.search.pop_size == 10

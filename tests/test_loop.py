@@ -16,7 +16,6 @@ from test_stages import SEARCH_STAGE, _counting, previous_start
 
 from jaxps import Stage, make_batch, make_learner
 from jaxps.app.presets import EXPERIMENTS, get_experiment
-from jaxps.app.workflow import _params
 from jaxps.learner import scratch_tasks
 from jaxps.stages.steps import rollout_step
 
@@ -37,7 +36,7 @@ def test_every_preset_chunk_holds_one_rollout_call_and_one_for_the_evaluation(na
     exp = dataclasses.replace(exp, config=exp.config._replace(
         n_train_tasks=2, n_eval_tasks=2, tasks_at_once=min(exp.config.tasks_at_once, 2)))
     learner = CALL_SITES.marked(exp.build())
-    batch = make_batch(learner, 0, 2 // len(exp.alphas) or 1, _params(learner, exp))
+    batch = make_batch(learner, 0, 2 // len(exp.alphas) or 1, exp.learner_params(learner))
     state = jax.vmap(learner.init)(batch.keys, batch.params)
     inputs = (state, batch.taus, batch.eval_taus, batch.params)
     assert _sites(jax.vmap(learner.run_tasks), *inputs) == 2
@@ -120,12 +119,11 @@ def test_learners_at_different_steps_share_each_generation(key):
 _SEVERAL_EIGH = """
 import dataclasses, jax
 from jaxps.app.presets import get_experiment
-from jaxps.app.workflow import _params
 from jaxps.runner import make_batch, run_batch
 exp = get_experiment("reaching-elm").setting(True)
 exp = dataclasses.replace(exp, config=exp.config._replace(n_train_tasks=2))
 learner = exp.build()
-batch = make_batch(learner, 0, 3, _params(learner, exp))
+batch = make_batch(learner, 0, 3, exp.learner_params(learner))
 _, hist, _ = run_batch(learner, batch, chunk_size=2, progress=None)
 print("rollouts", hist.rollouts.tolist(), flush=True)
 """

@@ -14,7 +14,7 @@ from _tiny import LEARNER, PARAMS
 
 from jaxps import io, make_batch, make_params, run_scratch
 from jaxps.app import presets, workflow
-from jaxps.app.workflow import _InBackground
+from jaxps.app.reference import InBackground
 from jaxps.learner import scratch
 from jaxps.runner import compile_scratch_tasks, concat_tasks, run_scratch_tasks
 
@@ -93,7 +93,7 @@ def _compiles_during(fn) -> int:
 def test_a_reference_compiled_ahead_in_a_thread_runs_without_compiling(batch):
     """``compile_scratch_tasks`` in a thread (as ``jaxps run`` does beside the learners)
     compiles the program of a chunk: the chunk's run then compiles nothing."""
-    compiling = _InBackground(lambda: compile_scratch_tasks(LEARNER, batch, 1, 0, 3), "t")
+    compiling = InBackground(lambda: compile_scratch_tasks(LEARNER, batch, 1, 0, 3), "t")
     compiling.wait()
     assert _compiles_during(lambda: run_scratch_tasks(LEARNER, batch, 1, 0, 0, 3)) == 0
     assert _compiles_during(lambda: run_scratch_tasks(LEARNER, batch, 1, 0, 0, 1)) > 0
@@ -142,7 +142,7 @@ def test_what_the_background_raises_is_raised_by_wait():
     def fail():
         raise ValueError("no such chunk")
 
-    in_background = _InBackground(fail, "t")
+    in_background = InBackground(fail, "t")
     in_background.join()  # joins, raises nothing
     with pytest.raises(ValueError, match="no such chunk"):
         in_background.wait()

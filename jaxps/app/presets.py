@@ -24,8 +24,10 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 
+import jax.numpy as jnp
+
 from jaxps import tasks
-from jaxps.learner import Learner, LearnerConfig, build_learner
+from jaxps.learner import Learner, LearnerConfig, LearnerParams, build_learner, make_params
 
 # The stages every efficient plan begins with: no α toward an empty PS, a start from home
 # where PS fails, the hybrid search on the skill's task manifold (5 generations of 4
@@ -96,6 +98,11 @@ class Experiment:
         reference's search."""
         return dataclasses.replace(self, plan=THESIS,
                                    search=self.reference or self.search).build()
+
+    def learner_params(self, learner: Learner) -> LearnerParams:
+        """The LearnerParams of ``learner`` (this experiment's or its reference's) with
+        α = ``alphas`` (fields (C,)) and this experiment's ``params``."""
+        return make_params(learner, alpha=jnp.asarray(self.alphas), **self.params)
 
     def with_task(self, **options) -> Experiment:
         """This experiment with task options changed (e.g. ``backend="mjx"``)."""

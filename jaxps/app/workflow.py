@@ -12,7 +12,6 @@ import atexit
 import contextlib
 import dataclasses
 import fcntl
-import hashlib
 import json
 import math
 import os
@@ -22,10 +21,9 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jaxps import io, plot, validation
@@ -33,18 +31,14 @@ from jaxps.app import report
 from jaxps.app.errors import Interrupted, OutputError
 from jaxps.app.presets import Experiment, get_experiment
 from jaxps.app.progress import Progress
+from jaxps.app.reference import InBackground, Reference, make_reference, trained_on
 from jaxps.distributed import is_writer as distributed_is_writer
-from jaxps.learner import make_params, part_spec
 from jaxps.runner import (
-    compile_scratch_tasks,
     concat_tasks,
     make_batch,
     run_batch,
-    run_scratch_tasks,
     select_devices,
-    tile_params,
 )
-from jaxps.search import SearchResult
 
 
 def _chunk(exp: Experiment, checkpoint_every: int | None) -> int:
@@ -76,114 +70,6 @@ def _parts(exp: Experiment) -> dict:
                  config=exp.config._asdict(), reference=exp.reference,
                  alphas=[float(a) for a in exp.alphas], params=dict(exp.params))
     return json.loads(json.dumps(parts))
-
-
-def reference_params(reference, exp: Experiment, params):
-    """``params`` (the learners', from ``make_batch``: fields (S·C,), C = the experiment's
-    alphas) with the search params ``reference`` gets from the experiment (``_params``),
-    tiled as ``make_batch`` tiles them: the reference searches with its own σ₀ (the
-    reference search's, i.e. the task's), not with one the learners' search sets."""
-    n_seeds = params.alpha.shape[0] // len(exp.alphas)
-    return params._replace(search=tile_params(_params(reference, exp).search, n_seeds))
-
-
-def _reference_parts(exp: Experiment, batch, learner=None):
-    """(the reference's learner, ``batch`` with its params): the thesis's search from home
-    with the reference search's own σ₀; ``learner``: ``exp.reference_learner()`` built
-    before (its compiled programs are reused), else built here."""
-    reference = exp.reference_learner() if learner is None else learner
-    return reference, batch._replace(params=reference_params(reference, exp, batch.params))
-
-
-class Reference(NamedTuple):
-    """How ``jaxps run`` gets its reference, in chunks of tasks.
-
-    Attributes:
-        run: ``run(start, stop)``: the reference on the tasks [start, stop) of every seed,
-            a NamedTuple of NumPy arrays with fields (S, stop - start, ...), among them
-            ``n_rollouts`` and ``solved`` (per task).
-        identity: JSON data, equal for equal results: a run reuses ``OUT/reference.npz``
-            where its identity is this one.
-        result_type: the NamedTuple ``run`` returns (to rebuild a cached result).
-        compile: ``compile()``: compiles the program ``run`` runs for a chunk (``run``'s
-            first call finds it compiled), e.g. in a thread while the learners run.
-    """
-
-    run: Callable[[int, int], Any]
-    identity: dict
-    result_type: type
-    compile: Callable[[], None]
-
-
-def make_reference(exp: Experiment, batch, seed: int, chunk: int, learner=None) -> Reference:
-    """The thesis's search from home on the batch's tasks (``_reference_parts``, with
-    ``learner``), in chunks of ``chunk`` tasks (``run_scratch_tasks``); its identity hashes
-    the tasks and the search's params and names the task, the search, the seed and the
-    chunk."""
-    reference, ref_batch = _reference_parts(exp, batch, learner)
-    n_conditions = len(exp.alphas)
-
-    def run(start: int, stop: int):
-        return run_scratch_tasks(reference, ref_batch, n_conditions, seed, start, stop)
-
-    def compile():
-        compile_scratch_tasks(reference, ref_batch, n_conditions, seed, chunk)
-
-    per_seed = jax.tree.map(lambda x: np.asarray(x)[::n_conditions],
-                            (ref_batch.taus, ref_batch.params))
-    identity = {"task": {"name": reference.task.name, **reference.task.config},
-                "search": part_spec(reference.search), "seed": int(seed), "chunk": int(chunk),
-                "inputs_sha256": _digest(per_seed)}
-    return Reference(run, json.loads(json.dumps(identity)), SearchResult, compile)
-
-
-class _InBackground:
-    """``fn()`` in a daemon thread, started at once; ``wait()`` joins it and returns what
-    ``fn`` returned or raises what it raised."""
-
-    def __init__(self, fn: Callable[[], Any], name: str):
-        self._result = self._error = None
-
-        def target():
-            try:
-                self._result = fn()
-            except BaseException as err:  # raised by wait(), in the caller's thread
-                self._error = err
-
-        self._thread = threading.Thread(target=target, name=name, daemon=True)
-        self._thread.start()
-
-    def join(self) -> None:
-        self._thread.join()
-
-    def wait(self) -> Any:
-        self.join()
-        if self._error is not None:
-            raise self._error
-        return self._result
-
-
-def _trained_on(batch, history):
-    """The batch with the tasks its learners trained on: a learner that chooses among K
-    candidates (``LearnerConfig.n_candidates``) trained on ``history.tau``, so the
-    reference runs on those."""
-    if batch.taus.ndim == 3:
-        return batch
-    return batch._replace(taus=jnp.asarray(history.tau))
-
-
-def _digest(tree) -> str:
-    """SHA-256 over the shapes, dtypes and bytes of a pytree's arrays."""
-    digest = hashlib.sha256()
-    for leaf in jax.tree.leaves(tree):
-        leaf = np.ascontiguousarray(leaf)
-        digest.update(f"{leaf.shape}{leaf.dtype}".encode())
-        digest.update(leaf.tobytes())
-    return digest.hexdigest()
-
-
-def _params(learner, exp: Experiment):
-    return make_params(learner, alpha=jnp.asarray(exp.alphas), **exp.params)
 
 
 def _with_backend(exp: Experiment, backend: str | None) -> Experiment:
@@ -294,7 +180,7 @@ class _Run:
                          "nothing to resume")
                 return complete
         learner = self.exp.build()
-        batch = make_batch(learner, rid["seed"], rid["n_seeds"], _params(learner, self.exp))
+        batch = make_batch(learner, rid["seed"], rid["n_seeds"], self.exp.learner_params(learner))
         self.say(run_header(rid, len(self.exp.alphas), n_tasks, learner.stage_names[1:],
                             report.device_description()))
         self.clock = _Clock(t_start, folder.elapsed if resume else None)
@@ -308,7 +194,7 @@ class _Run:
             scratch = None
             if with_reference:
                 self.say("  the reference, CMA-ES from home on the same tasks ...")
-                scratch = self.reference(folder, _trained_on(batch, history), timing, early)
+                scratch = self.reference(folder, trained_on(batch, history), timing, early)
         finally:
             if early is not None:
                 early.join()  # no compile in flight at exit (after a stop, an error)
@@ -350,9 +236,9 @@ class _Run:
         chunk = min(self.exp.reference_chunk or self.exp.chunk_size, batch.taus.shape[1])
         return make_reference(self.exp, batch, self.run_id["seed"], chunk, learner)
 
-    def reference_in_background(self, folder: OutputFolder, batch) -> _InBackground | None:
+    def reference_in_background(self, folder: OutputFolder, batch) -> InBackground | None:
         """The reference's learner built and its chunk's program compiled in a thread
-        (``_InBackground`` of the learner), while the learners compile and run, where
+        (``InBackground`` of the learner), while the learners compile and run, where
         ``OUT/reference.npz`` holds none of it to continue from; else None. The program
         needs the tasks' shapes, not their values: where the learners choose among
         candidates, the first candidates stand in for the tasks they will choose."""
@@ -365,10 +251,10 @@ class _Run:
             self._make_reference(stand_in, learner).compile()
             return learner
 
-        return _InBackground(build_and_compile, "jaxps-reference")
+        return InBackground(build_and_compile, "jaxps-reference")
 
     def reference(self, folder: OutputFolder, batch, timing: dict,
-                  early: _InBackground | None = None):
+                  early: InBackground | None = None):
         """The reference in chunks of the preset's ``reference_chunk`` (else
         ``chunk_size``) tasks (not the learners' ``--checkpoint-every``: the reference's
         floats, and so its counts, depend on the chunk), continued from
