@@ -136,6 +136,10 @@ def test_jaxps_run_s_reference_finds_its_program_compiled(tmp_path, monkeypatch,
     for name in a.files:
         np.testing.assert_array_equal(a[name], b[name])
     assert summary["conditions"] == after["conditions"]
+    # the background's seconds, and the reference's wait for them (all of the compile here)
+    assert 0 < summary["scratch_waited_s"] <= summary["scratch_wall_s"]
+    assert summary["scratch_compile_s"] > 0
+    assert after["scratch_compile_s"] is None and after["scratch_waited_s"] is None
 
 
 def test_what_the_background_raises_is_raised_by_wait():

@@ -8,6 +8,7 @@ from __future__ import annotations
 import hashlib
 import json
 import threading
+import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -83,16 +84,19 @@ def make_reference(exp: Experiment, batch, seed: int, chunk: int, learner=None) 
 
 class InBackground:
     """``fn()`` in a daemon thread, started at once; ``wait()`` joins it and returns what
-    ``fn`` returned or raises what it raised."""
+    ``fn`` returned or raises what it raised; ``seconds``: how long ``fn`` ran (None until
+    it has returned or raised)."""
 
     def __init__(self, fn: Callable[[], Any], name: str):
-        self._result = self._error = None
+        self._result = self._error = self.seconds = None
 
         def target():
+            t0 = time.perf_counter()
             try:
                 self._result = fn()
             except BaseException as err:  # raised by wait(), in the caller's thread
                 self._error = err
+            self.seconds = time.perf_counter() - t0
 
         self._thread = threading.Thread(target=target, name=name, daemon=True)
         self._thread.start()

@@ -162,7 +162,8 @@ def _scratch_fields(scratch) -> dict:
             "scratch_total_rollouts": count(n_rollouts.sum(axis=1))}
 
 
-TIMES = ("wall_s", "first_chunk_s", "compile_s", "scratch_wall_s", "total_wall_s")
+TIMES = ("wall_s", "first_chunk_s", "compile_s", "scratch_wall_s", "scratch_compile_s",
+         "scratch_waited_s", "total_wall_s")
 
 
 def summarize(exp_name, learner, params, history, scratch, timing, n_seeds) -> dict:
@@ -175,8 +176,11 @@ def summarize(exp_name, learner, params, history, scratch, timing, n_seeds) -> d
     all), the ``scratch_`` fields and each condition's (α) ``total_rollouts``. Measured
     values are ``rounded``: rates, errors and ratios to 4 significant digits, times to
     1 ms. The times (``timing``) are of the whole run, after ``--resume`` its earlier
-    ``commands`` included (the time to the last chunk each kept), but for ``compile_s``
-    and ``first_chunk_s``: this command's.
+    ``commands`` included (the time to the last chunk each kept), but for ``compile_s``,
+    ``first_chunk_s``, ``scratch_compile_s`` (the reference's build and compile, beside
+    the learners) and ``scratch_waited_s`` (the part of ``scratch_wall_s`` the reference
+    waited for them): this command's (None where the reference was not compiled
+    beside the learners).
     """
     rollouts = np.asarray(history.rollouts)  # (B, N)
     alphas = np.asarray(params.alpha)

@@ -260,9 +260,14 @@ class _Run:
         floats, and so its counts, depend on the chunk), continued from
         ``OUT/reference.npz`` where it holds this reference's (``Reference.identity``),
         checkpointed there after each chunk; with the learner ``early`` built
-        (``reference_in_background``)."""
+        (``reference_in_background``): ``timing`` gets ``scratch_compile_s`` (its build
+        and compile in the background) and ``scratch_waited_s`` (how long the reference
+        waited for them after the learners)."""
         t0, n_tasks = time.perf_counter(), batch.taus.shape[1]
         ref = self._make_reference(batch, None if early is None else early.wait())
+        if early is not None:  # the background's build and compile, and the wait for them
+            timing.update(scratch_compile_s=early.seconds,
+                          scratch_waited_s=time.perf_counter() - t0)
         chunk = ref.identity["chunk"]
         path = None if folder.out is None else folder.out / "reference.npz"
         done, parts = self._cached_reference(path, ref, n_tasks)
