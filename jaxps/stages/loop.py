@@ -255,15 +255,19 @@ def _after(x, before):
     under ``vmap``) side by side can each hold a worker of its thread pool while waiting
     for the other's work (a deadlock on 2 cores). So the functions of the steps that call
     LAPACK (``_calls_lapack``) run one after another: a float leaf of ``x`` gets a select
-    on ``before`` that XLA cannot fold away (s ≠ s, with s a count of ``before``'s finite
-    entries, is never true).
+    on ``before`` that XLA cannot fold away (s ≠ s, with s the count of finite values
+    among the first entries of ``before``'s float leaves, is never true). The runtime
+    orders work by the buffers it reads, and an entry of a buffer is read only once the
+    whole buffer is written: one entry per leaf orders as much as every entry would, in
+    one small reduction (a reduction per leaf made reaching-elm's chunk 3.7 × the HLO).
     """
     if before is None:
         return x
-    counts = [jnp.isfinite(leaf).sum() for leaf in jax.tree.leaves(before) if _floating(leaf)]
-    if not counts:
+    firsts = [leaf.ravel()[:1].astype(jnp.float32) for leaf in jax.tree.leaves(before)
+              if _floating(leaf)]
+    if not firsts:
         return x
-    s = sum(counts).astype(jnp.float32)
+    s = jnp.isfinite(jnp.concatenate(firsts)).sum().astype(jnp.float32)
     never = s != s
     return jax.tree.map(lambda a: jnp.where(never, jnp.nan, a) if _floating(a) else a, x)
 
