@@ -12,7 +12,7 @@ jaxpr (every nested jaxpr: loops, conditionals, inner calls): the plan's loop an
 held-out evaluation, or the loop alone where the task's rollout is a large program
 (``Task.one_call_site``: reaching on MJX), the evaluation riding in the loop's call; then
 the chunk is lowered and compiled on the device at hand (seconds: ``lower_s``,
-``compile_s``). Reaching runs on ``--backend`` (default: MuJoCo's C engine on a CPU).
+``compile_s``; ``hlo_lines``: the lines of the optimized HLO, the program's size). Reaching runs on ``--backend`` (default: MuJoCo's C engine on a CPU).
 JSON per preset and a printed table.
 """
 
@@ -77,11 +77,12 @@ def measure(name: str, args) -> dict:
     lowered = jax.jit(chunk).lower(*inputs)
     lower_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    lowered.compile()
+    compiled = lowered.compile()
+    compile_s = time.perf_counter() - t0
     return {"preset": name, "plan": list(learner.stage_names[1:]),
             "learners": int(batch.keys.shape[0]), "chunk_tasks": args.chunk,
-            "call_sites": sites,
-            "lower_s": lower_s, "compile_s": time.perf_counter() - t0}
+            "call_sites": sites, "lower_s": lower_s, "compile_s": compile_s,
+            "hlo_lines": compiled.as_text().count("\n")}
 
 
 def main(argv=None) -> dict:
@@ -102,10 +103,10 @@ def main(argv=None) -> dict:
               f"{r['compile_s']:.1f} s", flush=True)
     payload = {**_common.provenance(args), "backend": args.backend, "rows": rows}
     _common.write_json(args.out, payload)
-    print(_common.table([[r["preset"], len(r["plan"]), r["call_sites"], r["lower_s"],
-                          r["compile_s"]] for r in rows],
-                        ["preset", "stages", "rollout call sites", "lower [s]",
-                         "compile [s]"]))
+    print(_common.table([[r["preset"], len(r["plan"]), r["call_sites"], r["hlo_lines"],
+                          r["lower_s"], r["compile_s"]] for r in rows],
+                        ["preset", "stages", "rollout call sites", "optimized HLO lines",
+                         "lower [s]", "compile [s]"]))
     return payload
 
 

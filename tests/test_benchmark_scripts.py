@@ -68,7 +68,7 @@ def check_call_sites(r, out):
     (row,) = r["rows"]  # the plan's loop (one call site however many stages), the evaluation
     assert row["preset"] == "planar-arm" and row["plan"] == ["search"]
     assert row["call_sites"] == 2
-    assert row["compile_s"] > 0
+    assert row["compile_s"] > 0 and row["hlo_lines"] > 100
 
 
 def check_default_skill(r, out):

@@ -3,6 +3,7 @@ preset and for the reference, a stage written as steps by a user, a stage with `
 alone between loops, and every row the loop asks for rolled out and counted once."""
 
 import dataclasses
+import re
 import subprocess
 import sys
 
@@ -17,6 +18,7 @@ from test_stages import SEARCH_STAGE, _counting, previous_start
 from jaxps import Stage, make_batch, make_learner
 from jaxps.app.presets import EXPERIMENTS, get_experiment
 from jaxps.learner import scratch_tasks
+from jaxps.stages import loop
 from jaxps.stages.steps import rollout_step
 
 CALL_SITES = load_benchmark("call_sites")
@@ -111,6 +113,36 @@ def test_learners_at_different_steps_share_each_generation(key):
     assert rows[-1] == 4 * CONFIG.n_eval_tasks
     assert sum(rows) == by_stage.sum() + 4 * CONFIG.n_eval_tasks
 
+
+
+def _reductions(exp) -> int:
+    """``stablehlo.reduce`` ops in the lowered chunk of ``exp`` (1 learner, 2 tasks)."""
+    learner = exp.build()
+    batch = make_batch(learner, 0, 1, exp.learner_params(learner))
+    state = jax.vmap(learner.init)(batch.keys, batch.params)
+    text = jax.jit(jax.vmap(learner.run_tasks)).lower(
+        state, batch.taus, batch.eval_taus, batch.params).as_text()
+    return len(re.findall(r"stablehlo\.reduce\b", text))
+
+
+def test_ordering_the_lapack_steps_costs_one_reduction_per_tie(monkeypatch):
+    """``_after`` ties a step's inputs to what the step before computed with at most one
+    small reduction, however many leaves either has (one per leaf made reaching-elm's chunk 3.7
+    × the HLO and its compile twice as long)."""
+    exp = get_experiment("planar-arm-efficient").setting(True)
+    exp = dataclasses.replace(exp, config=exp.config._replace(n_train_tasks=2))
+    after, ties = loop._after, []
+
+    def counted(x, before):
+        leaves = [] if before is None else jax.tree.leaves(before)
+        ties.extend([1] if any(loop._floating(leaf) for leaf in leaves) else [])
+        return after(x, before)
+
+    monkeypatch.setattr(loop, "_after", counted)
+    ordered = _reductions(exp)
+    assert len(ties) > 3  # (the plan's CMA-ES steps are ordered)
+    monkeypatch.setattr(loop, "_after", lambda x, before: x)
+    assert 0 < ordered - _reductions(exp) <= len(ties)  # (a tie traced twice counts twice)
 
 
 # reaching-elm's plan holds several CMA-ES steps; 3 learners x 2 tasks, its quick setting
