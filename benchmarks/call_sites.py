@@ -12,7 +12,8 @@ jaxpr (every nested jaxpr: loops, conditionals, inner calls): the plan's loop an
 held-out evaluation, or the loop alone where the task's rollout is a large program
 (``Task.one_call_site``: reaching on MJX), the evaluation riding in the loop's call; then
 the chunk is lowered and compiled on the device at hand (seconds: ``lower_s``,
-``compile_s``; ``hlo_lines``: the lines of the optimized HLO, the program's size). Reaching runs on ``--backend`` (default: MuJoCo's C engine on a CPU).
+``compile_s``; ``hlo_lines``: the lines of the optimized HLO, the program's size).
+Reaching runs on ``--backend`` (default: MuJoCo's C engine on a CPU).
 JSON per preset and a printed table.
 """
 

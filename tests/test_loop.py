@@ -125,10 +125,10 @@ def _reductions(exp) -> int:
     return len(re.findall(r"stablehlo\.reduce\b", text))
 
 
-def test_ordering_the_lapack_steps_costs_one_reduction_per_tie(monkeypatch):
+def test_ordering_the_lapack_steps_costs_at_most_one_reduction_per_tie(monkeypatch):
     """``_after`` ties a step's inputs to what the step before computed with at most one
-    small reduction, however many leaves either has (one per leaf made reaching-elm's chunk 3.7
-    × the HLO and its compile twice as long)."""
+    small reduction, however many leaves either has (one per leaf gives reaching-elm's
+    chunk 3.6 × the HLO and more than twice the compile time)."""
     exp = get_experiment("planar-arm-efficient").setting(True)
     exp = dataclasses.replace(exp, config=exp.config._replace(n_train_tasks=2))
     after, ties = loop._after, []

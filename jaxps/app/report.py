@@ -178,9 +178,9 @@ def summarize(exp_name, learner, params, history, scratch, timing, n_seeds) -> d
     1 ms. The times (``timing``) are of the whole run, after ``--resume`` its earlier
     ``commands`` included (the time to the last chunk each kept), but for ``compile_s``,
     ``first_chunk_s``, ``scratch_compile_s`` (the reference's build and compile, beside
-    the learners) and ``scratch_waited_s`` (the part of ``scratch_wall_s`` the reference
-    waited for them): this command's (None where the reference was not compiled
-    beside the learners).
+    the learners) and ``scratch_waited_s`` (the part of ``scratch_wall_s`` before its
+    first chunk: the wait for them and the reference's setup): this command's (the two
+    ``scratch_`` times None where the reference was not compiled beside the learners).
     """
     rollouts = np.asarray(history.rollouts)  # (B, N)
     alphas = np.asarray(params.alpha)

@@ -261,8 +261,8 @@ class _Run:
         ``OUT/reference.npz`` where it holds this reference's (``Reference.identity``),
         checkpointed there after each chunk; with the learner ``early`` built
         (``reference_in_background``): ``timing`` gets ``scratch_compile_s`` (its build
-        and compile in the background) and ``scratch_waited_s`` (how long the reference
-        waited for them after the learners)."""
+        and compile in the background) and ``scratch_waited_s`` (the wait for them after
+        the learners, with the reference's setup)."""
         t0, n_tasks = time.perf_counter(), batch.taus.shape[1]
         ref = self._make_reference(batch, None if early is None else early.wait())
         if early is not None:  # the background's build and compile, and the wait for them

@@ -257,9 +257,11 @@ def _after(x, before):
     LAPACK (``_calls_lapack``) run one after another: a float leaf of ``x`` gets a select
     on ``before`` that XLA cannot fold away (s ≠ s, with s the count of finite values
     among the first entries of ``before``'s float leaves, is never true). The runtime
-    orders work by the buffers it reads, and an entry of a buffer is read only once the
-    whole buffer is written: one entry per leaf orders as much as every entry would, in
-    one small reduction (a reduction per leaf made reaching-elm's chunk 3.7 × the HLO).
+    orders work by the buffers it reads: the first entry of a leaf that a LAPACK call
+    computed is read only once that call has run (CMA-ES's eigenvalues and eigenvectors
+    are leaves of its state), in one small reduction for all leaves (one per leaf gives
+    reaching-elm's chunk 3.6 × the HLO, benchmarks/README.md). The reaching-elm chunk
+    that deadlocks without ordering finishes with it (tests/test_loop.py).
     """
     if before is None:
         return x
