@@ -69,6 +69,8 @@ def check_call_sites(r, out):
     assert row["preset"] == "planar-arm" and row["plan"] == ["search"]
     assert row["call_sites"] == 2
     assert row["compile_s"] > 0 and row["hlo_lines"] > 100
+    by_source = row["ops_by_source"]  # the plan's loop is among the program's sources
+    assert by_source["jaxps/stages/loop.py"] > 0 and min(by_source.values()) > 0
 
 
 def check_default_skill(r, out):
@@ -248,3 +250,28 @@ def test_script_runs_and_writes_its_json(script, tmp_path, request):
 def test_shell_script_parses(script):
     proc = subprocess.run(["bash", "-n", str(script)], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_ops_by_source_names_each_op_s_innermost_jaxps_file():
+    """``call_sites.ops_by_source`` on a lowered program's text: an op is counted under the
+    innermost jaxps file of its location (through aliases, names and call sites), else
+    under the installed package of its innermost file, else as ``(no source)``."""
+    module = load_benchmark("call_sites")
+    pkg = module._PACKAGE
+    text = "\n".join([
+        "module @jit_f {",
+        '  %0 = stablehlo.add %a, %b : tensor<f32> loc(#loc4)',
+        '  %1 = stablehlo.multiply %a, %b : tensor<f32> loc(#loc1)',
+        '  %2:2 = "stablehlo.sort"(%a, %b) ({ }) : (tensor<2xf32>) -> tensor<2xf32> loc(#loc5)',
+        '  %3 = stablehlo.constant dense<0> : tensor<i32> loc(#loc)',
+        "}",
+        "#loc = loc(unknown)",
+        '#loc1 = loc("/env/lib/python3.11/site-packages/evosax/a.py":3:1)',
+        f'#loc2 = loc("{pkg}jaxps/stages/loop.py":10:2)',
+        "#loc3 = loc(callsite(#loc1 at #loc2))",
+        '#loc4 = loc("jit(f)/add"(#loc3))',
+        f'#loc5 = loc(callsite(#loc6 at callsite("{pkg}jaxps/dmp.py":5:1 at #loc2)))',
+        f'#loc6 = loc("{pkg}jaxps/search/base.py":7:3)',
+    ])
+    assert module.ops_by_source(text) == {
+        "jaxps/stages/loop.py": 1, "evosax": 1, "jaxps/search/base.py": 1, "(no source)": 1}
