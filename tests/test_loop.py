@@ -114,7 +114,6 @@ def test_learners_at_different_steps_share_each_generation(key):
     assert sum(rows) == by_stage.sum() + 4 * CONFIG.n_eval_tasks
 
 
-
 def _reductions(exp) -> int:
     """``stablehlo.reduce`` ops in the lowered chunk of ``exp`` (1 learner, 2 tasks)."""
     learner = exp.build()
